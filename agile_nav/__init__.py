@@ -1,0 +1,1 @@
+"""agile_nav: agile, anisotropy-aware navigation for quadruped robots (ROS 2 Jazzy)."""

@@ -1,0 +1,306 @@
+"""The locomotion controller core: reference -> gait -> SRB MPC (50-100 Hz) -> WBC (every step) -> joints.
+
+`Controller(cfg).update(t, state)` is called once per control period (0.002 s) with the measured
+state and returns a `JointCommand` for the joint driver law tau = tau_ff + kp (q_des - q) + kd (dq_des - dq).
+References arrive through `controller.reference` (`set_cmd_vel`, `set_trajectory`). ROS-free.
+"""
+from __future__ import annotations
+
+import time
+from collections import deque
+from dataclasses import dataclass, field, fields
+
+import numpy as np
+
+from agile_nav.control.gait import STAND, GaitScheduler, trot
+from agile_nav.control.reference import ReferenceManager, ReferenceSettings
+from agile_nav.control.robot_model import RobotModel
+from agile_nav.control.srb_mpc import MpcSettings, SrbMpc, rotz, safety_value
+from agile_nav.control.state import RobotState
+from agile_nav.control.swing import SwingPlanner
+from agile_nav.control.wbc import WbcSettings, WholeBodyController
+from agile_nav.geometry import rpy_from_quat
+from agile_nav.robot import model as robot
+
+GRAVITY = np.array([0.0, 0.0, -9.81])
+
+
+def _f(default, help_text):
+    if isinstance(default, (list, tuple)):
+        return field(default_factory=lambda: list(default), metadata={"help": help_text})
+    return field(default=default, metadata={"help": help_text})
+
+
+@dataclass
+class ControllerConfig:
+    state_source: str = _f("ground_truth", "where the state comes from: ground_truth (an estimator later)")
+    control_dt: float = _f(0.002, "control period [s] (the WBC runs every period)")
+    mpc_period: float = _f(0.01, "MPC re-solve period [s] (0.01 = 100 Hz)")
+    mpc_horizon: int = _f(10, "MPC steps")
+    mpc_dt: float = _f(0.04, "MPC step length [s]")
+    mpc_weights: list = _f([20.0, 20.0, 10.0, 2.0, 2.0, 50.0, 0.5, 0.5, 0.5, 1.0, 1.0, 1.0],
+                           "MPC state weights: roll pitch yaw, x y z, wx wy wz, vx vy vz")
+    mpc_force_weight: float = _f(1e-5, "MPC weight on squared foot forces")
+    mu: float = _f(0.6, "friction coefficient used by MPC and WBC (the sim's feet have 0.8)")
+    fz_max: float = _f(150.0, "max normal force per foot in the MPC [N]")
+    torque_limit: float = _f(robot.TORQUE_LIMIT, "joint torque limit [N m]")
+    body_height: float = _f(0.29, "trunk height reference while walking/standing [m]")
+    gait_period: float = _f(0.6, "trot cycle [s]")
+    gait_duty: float = _f(0.5, "trot stance fraction")
+    fast_gait_period: float = _f(0.4, "fast (flying) trot cycle [s]")
+    fast_gait_duty: float = _f(0.5, "fast trot stance fraction (< 0.5 gives a flight phase)")
+    fast_gait_speed: float = _f(0.8, "planar speed above which the fast trot is used [m/s]")
+    gait_mode: str = _f("auto", "auto: walk when commanded, stand when still; walk: always trot; stand")
+    stand_still_time: float = _f(0.3, "time with a zero command before walking stops [s]")
+    swing_apex: float = _f(0.08, "swing-foot apex height [m]")
+    swing_feedback: float = _f(0.1, "capture-point gain on (v - v_des) in the foothold [s]")
+    foothold_reach: list = _f([0.2, 0.12], "max foothold offset from the hip, x and y [m]")
+    swing_kp: float = _f(1700.0, "swing-foot task stiffness [1/s^2]")
+    swing_kd: float = _f(50.0, "swing-foot task damping [1/s]")
+    wbc_w_force: float = _f(1.0, "WBC weight: contact forces vs MPC")
+    wbc_w_base: float = _f(5.0, "WBC weight: base acceleration vs MPC plan")
+    wbc_w_swing: float = _f(5.0, "WBC weight: swing-foot acceleration")
+    base_kp: list = _f([0.0, 0.0, 0.0, 0.0, 0.0, 0.0], "extra PD on base pose in the WBC base task (lin, ang)")
+    v_max_x: float = _f(1.5, "velocity ellipse semi-axis, body x [m/s]")
+    v_max_y: float = _f(0.6, "velocity ellipse semi-axis, body y [m/s]")
+    w_max: float = _f(2.0, "max yaw rate command [rad/s]")
+    accel_lin: float = _f(2.0, "reference linear acceleration limit [m/s^2]")
+    accel_ang: float = _f(4.0, "reference angular acceleration limit [rad/s^2]")
+    cmd_timeout: float = _f(0.5, "cmd_vel older than this stops the robot [s]")
+    trajectory_timeout: float = _f(1.0, "a trajectory not refreshed for this long stops the robot [s]")
+    safety_enabled: bool = _f(True, "velocity safety constraint h_s in the MPC (and reference clamp)")
+    safety_l1: float = _f(1.0, "h_s weight lambda_1 on planar speed squared")
+    safety_ltheta: float = _f(0.3, "h_s weight lambda_theta on yaw rate squared")
+    safety_threshold: float = _f(1.9, "h_s threshold h_th")
+    fall_height: float = _f(0.14, "trunk below this height = fallen [m]")
+    fall_tilt: float = _f(0.9, "roll or pitch beyond this = fallen [rad]")
+    damping_kd: float = _f(1.0, "joint damping [N m s/rad] after a fall")
+    mjcf_path: str = _f("", "robot MJCF (empty: agile_nav/robot/a1.xml)")
+
+    def mpc_settings(self) -> MpcSettings:
+        return MpcSettings(horizon=self.mpc_horizon, dt=self.mpc_dt, weights=tuple(self.mpc_weights),
+                           force_weight=self.mpc_force_weight, mu=self.mu, fz_max=self.fz_max,
+                           torque_limit=self.torque_limit, safety=self.safety_enabled, safety_l1=self.safety_l1,
+                           safety_ltheta=self.safety_ltheta, safety_threshold=self.safety_threshold)
+
+    def wbc_settings(self) -> WbcSettings:
+        return WbcSettings(mu=self.mu, torque_limit=self.torque_limit, w_force=self.wbc_w_force,
+                           w_base=self.wbc_w_base, w_swing=self.wbc_w_swing, swing_kp=self.swing_kp,
+                           swing_kd=self.swing_kd)
+
+    def reference_settings(self) -> ReferenceSettings:
+        return ReferenceSettings(v_max_x=self.v_max_x, v_max_y=self.v_max_y, w_max=self.w_max,
+                                 accel_lin=self.accel_lin, accel_ang=self.accel_ang, cmd_timeout=self.cmd_timeout,
+                                 trajectory_timeout=self.trajectory_timeout, safety_clamp=self.safety_enabled,
+                                 safety_l1=self.safety_l1, safety_ltheta=self.safety_ltheta,
+                                 safety_threshold=self.safety_threshold)
+
+
+@dataclass
+class JointCommand:
+    q_des: np.ndarray | None
+    dq_des: np.ndarray | None
+    tau_ff: np.ndarray
+
+
+class Controller:
+    def __init__(self, cfg: ControllerConfig | None = None):
+        self.cfg = cfg = cfg or ControllerConfig()
+        self.model = RobotModel(cfg.mjcf_path or None)
+        self.mpc = SrbMpc(self.model.mass, self.model.nominal_inertia, cfg.mpc_settings())
+        self.wbc = WholeBodyController(cfg.wbc_settings(), self.model.joint_damping)
+        self.reference = ReferenceManager(cfg.reference_settings())
+        self.gait = GaitScheduler(trot(cfg.gait_period, cfg.gait_duty),
+                                  trot(cfg.fast_gait_period, cfg.fast_gait_duty, "fast_trot"))
+        self.swing = SwingPlanner(cfg.swing_apex, cfg.swing_feedback, cfg.foothold_reach, robot.FOOT_RADIUS)
+        self.com_height = cfg.body_height + self._com_offset_z()
+        self.mpc_ms: deque = deque(maxlen=20000)
+        self.wbc_ms: deque = deque(maxlen=20000)
+        self.reset()
+
+    def _com_offset_z(self) -> float:
+        kin = self.model.update(np.zeros(3), np.array([1.0, 0, 0, 0]), np.zeros(3), np.zeros(3),
+                                robot.STANDING_Q, np.zeros(12))
+        return float(kin.com[2])
+
+    def set_gait_mode(self, mode: str) -> None:
+        """'auto' (walk when commanded, stand when still), 'walk' (trot even in place) or 'stand'."""
+        if mode not in ("auto", "walk", "stand"):
+            raise ValueError(f"gait mode must be auto, walk or stand, not {mode!r}")
+        self.gait_mode = mode
+
+    def reset(self) -> None:
+        self.gait_mode = self.cfg.gait_mode
+        self.fallen = False
+        self.fall_reason = ""
+        self.plan = None
+        self.plan_time = -np.inf
+        self.next_mpc = -np.inf
+        self.still_since = None
+        self.safety_active = False
+        self.mpc_failures = 0
+        self.wbc_failures = 0
+        self.last_h_s = 0.0
+        self.gait.gait, self.gait.phase, self.gait._pending = STAND, 0.0, None
+
+    # ---- the control step ---------------------------------------------------------------------------
+    def update(self, t: float, state: RobotState, reference: ReferenceManager | None = None) -> JointCommand:
+        if reference is not None:
+            self.reference = reference
+        if self.fallen or not state.is_finite():
+            if not self.fallen:
+                self._fall("non-finite state")
+            return self._damping(state)
+        rpy = rpy_from_quat(*state.quat)
+        if state.pos[2] < self.cfg.fall_height or abs(rpy[0]) > self.cfg.fall_tilt or abs(rpy[1]) > self.cfg.fall_tilt:
+            self._fall(f"height {state.pos[2]:.3f} m, roll {rpy[0]:.2f}, pitch {rpy[1]:.2f} rad")
+            return self._damping(state)
+
+        kin = self.model.update(state.pos, state.quat, state.lin_vel, state.ang_vel, state.q, state.dq)
+        if t >= self.next_mpc - 1e-9:
+            self._run_mpc(t, state, kin, rpy)
+            self.next_mpc = t + self.cfg.mpc_period
+
+        t0 = time.perf_counter()
+        contacts = self.gait.contact()
+        swing = ~contacts
+        v_des = self.reference.twist
+        yaw = rpy[2]
+        c, s = np.cos(yaw), np.sin(yaw)
+        v_des_world = np.array([c * v_des[0] - s * v_des[1], s * v_des[0] + c * v_des[1]])
+        g = self.gait.gait
+        sw_pos, sw_vel, sw_acc = self.swing.update(
+            swing, self.gait.swing_progress(), kin.feet, kin.hips, kin.com[:2], state.lin_vel[:2], v_des_world,
+            v_des[2], max(g.swing_time, 1e-3), g.stance_time, self.cfg.body_height)
+
+        f_des = self._planned_forces(t) * contacts[:, None]
+        base_acc = self._base_acceleration(kin, f_des, state)
+        res = self.wbc.solve(kin, contacts, f_des, base_acc, sw_pos, sw_vel, sw_acc)
+        if not res.ok:
+            self.wbc_failures += 1
+        self.wbc_ms.append((time.perf_counter() - t0) * 1e3)
+        self.gait.advance(self.cfg.control_dt)
+        return self._joint_command(kin, state, contacts, res, sw_pos, sw_vel)
+
+    # ---- pieces -------------------------------------------------------------------------------------
+    def _run_mpc(self, t, state, kin, rpy) -> None:
+        cfg = self.cfg
+        ref = self.reference
+        ref.update(t, kin.com[0], kin.com[1], rpy[2])
+        twist = ref.twist
+        speed = float(np.hypot(twist[0], twist[1]))
+        moving = ref.moving_command or self._far_from_reference(t, kin, rpy)
+        if moving:
+            self.still_since = None
+        elif self.still_since is None:
+            self.still_since = t
+        keep_walking = moving or (not self.gait.standing and t - self.still_since < cfg.stand_still_time)
+        keep_walking = {"walk": True, "stand": False}.get(self.gait_mode, keep_walking)
+        fast = speed > cfg.fast_gait_speed or (self.gait.gait.name == "fast_trot" and speed > 0.8 * cfg.fast_gait_speed)
+        self.gait.request(keep_walking, fast)
+
+        N, dt = cfg.mpc_horizon, cfg.mpc_dt
+        times = t + dt * np.arange(N + 1)
+        pos, vel = ref.sample(times, rpy[2])
+        contacts = self.gait.horizon(dt, N)
+        x0 = np.concatenate([rpy, kin.com, kin.R @ state.ang_vel, kin.com_vel])
+        x_ref = np.zeros((N, 12))
+        x_ref[:, 2] = pos[1:, 2]
+        x_ref[:, 3:5] = pos[1:, :2]
+        x_ref[:, 5] = self.com_height
+        x_ref[:, 8] = vel[1:, 2]
+        x_ref[:, 9:11] = vel[1:, :2]
+        # lever arms: stance feet where they are, swing feet at their footholds; CoM moving with the ref
+        feet_now = kin.feet.copy()
+        swing_now = ~self.gait.contact()
+        for i in np.flatnonzero(swing_now):
+            if np.any(self.swing.target[i]):
+                feet_now[i] = self.swing.target[i]
+        com_path = kin.com + np.column_stack([pos[:N, :2] - pos[0, :2], np.zeros(N)])
+        feet = feet_now[None, :, :] - com_path[:, None, :]
+        legs = np.array([kin.J_feet[3 * i:3 * i + 3, 6 + 3 * i:9 + 3 * i] for i in range(4)])
+        self.plan = self.mpc.solve(t, x0, x_ref, contacts, feet, legs)
+        self.plan_time = t
+        if not self.plan.ok:
+            self.mpc_failures += 1
+        self.safety_active = self.plan.safety_active
+        self.last_h_s = safety_value(kin.com_vel[:2], state.ang_vel[2], cfg.safety_l1, cfg.safety_ltheta,
+                                     cfg.safety_threshold)
+        self.mpc_ms.append(self.plan.solve_ms)
+
+    def _far_from_reference(self, t, kin, rpy) -> bool:
+        if self.reference.mode != "trajectory":
+            return False
+        p, _ = self.reference.trajectory.sample(t)
+        return bool(np.hypot(*(p[0, :2] - kin.com[:2])) > 0.05 or abs(p[0, 2] - rpy[2]) > 0.05)
+
+    def _planned_forces(self, t) -> np.ndarray:
+        if self.plan is None:
+            f = np.zeros((4, 3))
+            f[:, 2] = self.model.mass * 9.81 / 4
+            return f
+        k = min(int((t - self.plan_time) / self.cfg.mpc_dt), self.cfg.mpc_horizon - 1)
+        return self.plan.forces[k]
+
+    def _base_acceleration(self, kin, f, state) -> np.ndarray:
+        """World [linear; angular] base acceleration the planned forces produce on the rigid body."""
+        acc = np.zeros(6)
+        acc[:3] = f.sum(axis=0) / self.model.mass + GRAVITY
+        R = kin.R
+        I_w = R @ self.model.nominal_inertia @ R.T
+        w = R @ state.ang_vel
+        torque = sum(np.cross(kin.feet[i] - kin.com, f[i]) for i in range(4))
+        acc[3:] = np.linalg.solve(I_w, torque - np.cross(w, I_w @ w))
+        return acc
+
+    def _joint_command(self, kin, state, contacts, res, sw_pos, sw_vel) -> JointCommand:
+        dt = self.cfg.control_dt
+        q, dq = state.q, state.dq
+        qdd = res.qdd[6:]
+        q_des = q + dq * dt + 0.5 * qdd * dt * dt
+        dq_des = dq + qdd * dt
+        for i in np.flatnonzero(~contacts):
+            j = slice(3 * i, 3 * i + 3)
+            J_leg = kin.J_feet[3 * i:3 * i + 3, 6 + 3 * i:9 + 3 * i]
+            J_base = kin.J_feet[3 * i:3 * i + 3, :6]
+            try:
+                q_des[j] = q[j] + np.linalg.solve(J_leg, sw_pos[i] - kin.feet[i])
+                dq_des[j] = np.linalg.solve(J_leg, sw_vel[i] - J_base @ kin.v[:6])
+            except np.linalg.LinAlgError:
+                pass
+        q_des = np.clip(q_des, robot.JOINT_LOWER, robot.JOINT_UPPER)
+        return JointCommand(q_des, np.clip(dq_des, -robot.VELOCITY_LIMIT, robot.VELOCITY_LIMIT), res.tau)
+
+    def _fall(self, reason: str) -> None:
+        self.fallen = True
+        self.fall_reason = reason
+
+    def _damping(self, state: RobotState) -> JointCommand:
+        dq = np.nan_to_num(np.asarray(state.dq, dtype=float))
+        return JointCommand(None, None, np.clip(-self.cfg.damping_kd * dq, -self.cfg.torque_limit,
+                                                self.cfg.torque_limit))
+
+    # ---- status -------------------------------------------------------------------------------------
+    def status(self) -> dict:
+        def pct(values, p):
+            return float(np.percentile(values, p)) if len(values) else float("nan")
+
+        return {
+            "mode": "fallen" if self.fallen else self.reference.mode,
+            "reason": self.fall_reason if self.fallen else self.reference.reason,
+            "gait": self.gait.gait.name,
+            "fallen": self.fallen,
+            "safety_enabled": self.cfg.safety_enabled,
+            "safety_active": self.safety_active,
+            "h_s": self.last_h_s,
+            "mpc_ms_p50": pct(self.mpc_ms, 50), "mpc_ms_p95": pct(self.mpc_ms, 95),
+            "wbc_ms_p50": pct(self.wbc_ms, 50), "wbc_ms_p95": pct(self.wbc_ms, 95),
+            "mpc_failures": self.mpc_failures, "wbc_failures": self.wbc_failures,
+        }
+
+
+def config_from_dict(values: dict) -> ControllerConfig:
+    from agile_nav.params import from_dict
+
+    names = {f.name for f in fields(ControllerConfig)}
+    return from_dict(ControllerConfig, {k: v for k, v in values.items() if k in names})

@@ -1,0 +1,214 @@
+"""What every agile_nav node shares: config dataclass -> ROS parameters, /diagnostics, main().
+
+A node declares one parameter per field of its config dataclass, with the field's default and its
+`metadata["help"]` as description. A malformed value (from a YAML file or `-p`) is logged with the
+reason and the default is kept, so a node never dies on a bad parameter; later changes go through
+the same validation and are rejected with a reason.
+"""
+from __future__ import annotations
+
+import dataclasses
+import sys
+import time
+from typing import Any, Callable, TypeVar
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import ParameterDescriptor, ParameterType, SetParametersResult
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+
+from agile_nav.params import coerce_value
+
+T = TypeVar("T")
+
+OK, WARN, ERROR, STALE = (DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR,
+                          DiagnosticStatus.STALE)
+
+
+def _param_type(default: Any) -> int:
+    if isinstance(default, bool):
+        return ParameterType.PARAMETER_BOOL
+    if isinstance(default, int):
+        return ParameterType.PARAMETER_INTEGER
+    if isinstance(default, float):
+        return ParameterType.PARAMETER_DOUBLE
+    if isinstance(default, str):
+        return ParameterType.PARAMETER_STRING
+    if isinstance(default, (list, tuple)):
+        if default and isinstance(default[0], str):
+            return ParameterType.PARAMETER_STRING_ARRAY
+        if default and isinstance(default[0], int) and not isinstance(default[0], bool):
+            return ParameterType.PARAMETER_INTEGER_ARRAY
+        if default and isinstance(default[0], bool):
+            return ParameterType.PARAMETER_BOOL_ARRAY
+        return ParameterType.PARAMETER_DOUBLE_ARRAY
+    raise TypeError(f"unsupported parameter default {default!r}")
+
+
+def declare_config(node: Node, cls: type[T], prefix: str = "",
+                   on_change: Callable[[T], None] | None = None) -> T:
+    """Declare `prefix + field` for every field of `cls`; return the config built from their values.
+
+    Values are type-checked by `agile_nav.params` rules (an int is accepted for a float), not by
+    rclpy's strict typing, so `speed: 1` in a YAML file does not kill the node.
+    """
+    defaults = cls()
+    values: dict[str, Any] = {}
+    for f in dataclasses.fields(cls):
+        default = getattr(defaults, f.name)
+        desc = ParameterDescriptor(description=f.metadata.get("help", ""), dynamic_typing=True)
+        name = prefix + f.name
+        try:
+            param = node.declare_parameter(name, _ros_value(default), desc)
+            raw = param.value
+        except Exception as e:  # e.g. an override whose type rclpy cannot read
+            node.get_logger().error(f"parameter {name}: {e}; using default {default!r}")
+            raw = default
+        try:
+            values[f.name] = coerce_value(name, raw if raw is not None else default, default)
+        except ValueError as e:
+            node.get_logger().error(f"{e}; using default {default!r}")
+            values[f.name] = default
+    cfg = cls(**values)
+    node._agile_configs = getattr(node, "_agile_configs", [])  # noqa: SLF001 - keep callbacks alive
+
+    def _validate(params: list[Parameter]) -> SetParametersResult:
+        nonlocal cfg
+        changes = {}
+        for p in params:
+            if not p.name.startswith(prefix):
+                continue
+            key = p.name[len(prefix):]
+            if key not in values:
+                continue
+            try:
+                changes[key] = coerce_value(p.name, p.value, getattr(defaults, key))
+            except ValueError as e:
+                return SetParametersResult(successful=False, reason=str(e))
+        if changes:
+            new = dataclasses.replace(cfg, **changes)
+            if on_change is None:
+                return SetParametersResult(successful=False,
+                                           reason="this parameter is read at start-up only")
+            try:
+                on_change(new)
+            except Exception as e:  # the node says why it cannot take the value
+                return SetParametersResult(successful=False, reason=str(e))
+            cfg = new
+        return SetParametersResult(successful=True)
+
+    node.add_on_set_parameters_callback(_validate)
+    node._agile_configs.append(_validate)
+    return cfg
+
+
+def _ros_value(v: Any) -> Any:
+    if isinstance(v, tuple):
+        return list(v)
+    if isinstance(v, list) and not v:
+        return Parameter.Type.DOUBLE_ARRAY  # an empty list has no inferable type
+    return v
+
+
+class DiagnosticsPublisher:
+    """One DiagnosticStatus per node on /diagnostics, at 1 Hz and whenever `publish()` is called.
+
+    `set(level, message, **values)` updates what the next message says; `event(...)` sets and
+    publishes at once (for falls, failures, state changes).
+    """
+
+    def __init__(self, node: Node, name: str | None = None, period: float = 1.0,
+                 topic: str = "/diagnostics"):
+        self._node = node
+        self._name = name or node.get_name()
+        self._pub = node.create_publisher(DiagnosticArray, topic, 10)
+        self.level, self.message, self.values = STALE, "starting", {}
+        # Wall-clock timer: diagnostics must flow even when sim time stands still (lockstep stall).
+        self._timer = node.create_timer(period, self.publish,
+                                        clock=rclpy.clock.Clock(clock_type=rclpy.clock.ClockType.STEADY_TIME))
+
+    def set(self, level: int, message: str, **values: Any) -> None:
+        self.level, self.message = level, message
+        self.values.update(values)
+
+    def event(self, level: int, message: str, **values: Any) -> None:
+        self.set(level, message, **values)
+        self.publish()
+
+    def publish(self) -> None:
+        st = DiagnosticStatus(level=self.level, name=self._name, message=self.message,
+                              hardware_id="agile_nav")
+        st.values = [KeyValue(key=str(k), value=_fmt(v)) for k, v in self.values.items()]
+        msg = DiagnosticArray(status=[st])
+        msg.header.stamp = self._node.get_clock().now().to_msg()
+        self._pub.publish(msg)
+
+
+def _fmt(v: Any) -> str:
+    if isinstance(v, float):
+        return f"{v:.6g}"
+    return str(v)
+
+
+def diagnostic_values(status: DiagnosticStatus) -> dict[str, str]:
+    return {kv.key: kv.value for kv in status.values}
+
+
+class RateStats:
+    """Running timing figures (ms) for diagnostics: last, median and p95 of a recent window."""
+
+    def __init__(self, window: int = 200):
+        self._window, self._samples = window, []
+
+    def add(self, seconds: float) -> None:
+        self._samples.append(seconds * 1e3)
+        if len(self._samples) > self._window:
+            del self._samples[0]
+
+    def summary(self, prefix: str) -> dict[str, float]:
+        if not self._samples:
+            return {}
+        s = sorted(self._samples)
+        return {f"{prefix}_last_ms": self._samples[-1], f"{prefix}_p50_ms": s[len(s) // 2],
+                f"{prefix}_p95_ms": s[min(len(s) - 1, int(0.95 * len(s)))]}
+
+
+class Stopwatch:
+    def __enter__(self):
+        self.t0 = time.perf_counter()
+        return self
+
+    def __exit__(self, *exc):
+        self.seconds = time.perf_counter() - self.t0
+
+
+def run_node(factory: Callable[..., Node], args: list[str] | None = None) -> int:
+    """main() body: init, spin, clean shutdown on SIGINT/SIGTERM; returns the exit code."""
+    rclpy.init(args=args if args is not None else sys.argv)
+    node = None
+    code = 0
+    try:
+        node = factory()
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except Exception as e:  # a start-up error: say it in one line, not a traceback wall
+        name = node.get_name() if node is not None else getattr(factory, "__name__", "node")
+        print(f"[{name}] fatal: {type(e).__name__}: {e}", file=sys.stderr)
+        code = 1
+    finally:
+        if node is not None:
+            close = getattr(node, "close", None)
+            if callable(close):
+                try:
+                    close()
+                except Exception as e:
+                    print(f"[{node.get_name()}] error while closing: {e}", file=sys.stderr)
+            node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()
+    return code

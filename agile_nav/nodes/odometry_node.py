@@ -1,0 +1,113 @@
+"""`odometry` node: KISS-ICP lidar odometry (`agile_nav.perception.odometry.LidarOdometry`).
+
+Subscribes  `points_topic` (sensor_msgs/PointCloud2 in `lidar_frame`, sensor-data QoS).
+Publishes   `odom_topic` (nav_msgs/Odometry): `odom_frame` -> `base_frame`, pose with a drift-model
+            covariance, twist in `base_frame`, stamped with the scan time; `/diagnostics` (processing
+            ms per scan, scans registered/skipped and the last reason).
+Service     `~/reset` (std_srvs/Trigger): restart the pipeline with base_link at `initial_pose`
+            (set that parameter first to reset elsewhere: `ros2 param set /odometry initial_pose
+            "[x, y, yaw]"`).
+Empty, tiny, NaN-laden, out-of-order or wrong-frame scans are skipped with a throttled warning.
+Works in sim time and real time alike: everything is stamped from the scans.
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+from nav_msgs.msg import Odometry
+from rclpy.node import Node
+from rclpy.qos import qos_profile_sensor_data
+from sensor_msgs.msg import PointCloud2
+from std_srvs.srv import Trigger
+
+from agile_nav.conversions import OdomState, cloud_from_msg, odometry_to_msg, stamp_to_sec
+from agile_nav.nodes.common import ERROR, OK, WARN, DiagnosticsPublisher, RateStats, declare_config, run_node
+from agile_nav.perception.odometry import LidarOdometry, OdometryConfig, pose_matrix
+
+
+@dataclass
+class OdometryNodeConfig:
+    points_topic: str = field(default="/points", metadata={"help": "input point cloud topic"})
+    odom_topic: str = field(default="/odom", metadata={"help": "output odometry topic"})
+    lidar_frame: str = field(default="lidar_link", metadata={"help": "frame the clouds must be in (the extrinsic's child)"})
+    odom_frame: str = field(default="odom", metadata={"help": "header.frame_id of the odometry"})
+    base_frame: str = field(default="base_link", metadata={"help": "child_frame_id of the odometry"})
+    warn_period: float = field(default=2.0, metadata={"help": "at most one warning of each kind per this many seconds"})
+
+
+class OdometryNode(Node):
+    def __init__(self, **kwargs):
+        super().__init__("odometry", **kwargs)
+        self.ncfg = declare_config(self, OdometryNodeConfig)
+        self.cfg = declare_config(self, OdometryConfig, on_change=self._on_param_change)
+        self.odometry = LidarOdometry(self.cfg)
+        self.pub = self.create_publisher(Odometry, self.ncfg.odom_topic, 10)
+        self.sub = self.create_subscription(PointCloud2, self.ncfg.points_topic, self._on_points,
+                                            qos_profile_sensor_data)
+        self.srv = self.create_service(Trigger, "~/reset", self._on_reset)
+        self.diag = DiagnosticsPublisher(self)
+        self.timing = RateStats()
+        self.registered = 0
+        self.skipped = 0
+        self.last_reason = ""
+        self.diag.set(OK, "waiting for scans", registered=0, skipped=0)
+
+    def _on_param_change(self, new: OdometryConfig) -> None:
+        changed = {f.name for f in dataclasses.fields(new) if getattr(new, f.name) != getattr(self.cfg, f.name)}
+        if changed - {"initial_pose"}:
+            raise ValueError(f"{sorted(changed - {'initial_pose'})}: read at start-up only")
+        pose_matrix(new.initial_pose)  # raises with a reason when malformed
+        self.cfg = new
+        self.odometry.cfg = new
+
+    def _on_reset(self, request, response):
+        self.odometry.reset(self.cfg.initial_pose)
+        response.success = True
+        response.message = f"odometry restarted at {list(self.cfg.initial_pose)}"
+        self.get_logger().info(response.message)
+        self.diag.event(OK, "reset", registered=self.registered, skipped=self.skipped)
+        return response
+
+    def _skip(self, reason: str) -> None:
+        self.skipped += 1
+        self.last_reason = reason
+        self.get_logger().warning(f"scan skipped: {reason}", throttle_duration_sec=self.ncfg.warn_period)
+        self.diag.set(WARN, f"scan skipped: {reason}", skipped=self.skipped, last_skip_reason=reason)
+
+    def _on_points(self, msg: PointCloud2) -> None:
+        if msg.header.frame_id != self.ncfg.lidar_frame:
+            self._skip(f"cloud in frame '{msg.header.frame_id}', expected '{self.ncfg.lidar_frame}'")
+            return
+        try:
+            cloud = cloud_from_msg(msg)
+        except ValueError as e:
+            self._skip(f"malformed cloud: {e}")
+            return
+        try:
+            result = self.odometry.register(cloud.xyz, stamp_to_sec(msg.header.stamp), cloud.time)
+        except Exception as e:  # a library failure must not take the node down
+            self.get_logger().error(f"registration failed: {type(e).__name__}: {e}")
+            self.diag.event(ERROR, f"registration failed: {e}")
+            return
+        if not result.ok:
+            self._skip(result.reason)
+            return
+        est = result.estimate
+        state = OdomState(est.stamp, est.position, est.quat_wxyz, est.linear_velocity, est.angular_velocity,
+                          self.ncfg.odom_frame, self.ncfg.base_frame)
+        self.pub.publish(odometry_to_msg(state, est.pose_covariance, est.twist_covariance))
+        self.registered += 1
+        self.timing.add(est.process_ms * 1e-3)
+        level = OK if self.skipped == 0 or self.last_reason == "" else WARN
+        self.diag.set(level, "tracking" if level == OK else f"tracking; last skip: {self.last_reason}",
+                      registered=self.registered, skipped=self.skipped, points=est.num_points,
+                      distance_m=self.odometry.distance, **self.timing.summary("process"))
+
+
+def main(args=None) -> int:
+    return run_node(OdometryNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,152 @@
+"""`recorder`: topics -> a rosbag2 bag (MCAP by default) written with the `rosbags` library.
+
+Subscribes raw, so each message is stored exactly as it was serialized on the wire. Topics may be
+names or fnmatch patterns (`/*/markers`); topics that appear after start-up are picked up by a
+periodic graph scan. The QoS the publishers offer is stored in the bag so that transient-local
+topics such as `/map` replay right. SIGINT or SIGTERM: what is already in the middleware queue is
+taken and written, then the bag is closed.
+"""
+from __future__ import annotations
+
+import fnmatch
+import importlib
+import signal
+import sys
+import time
+from dataclasses import dataclass, field
+
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from agile_nav.bagio import BagWriter, QosSpec
+from agile_nav.nodes.common import OK, WARN, DiagnosticsPublisher, declare_config
+
+DEFAULT_TOPICS = [
+    "/clock", "/points", "/imu", "/joint_states", "/joint_commands", "/ground_truth/odom", "/odom",
+    "/map", "/edf", "/goal_pose", "/plan", "/trajectory", "/trajectory_path", "/cmd_vel",
+    "/diagnostics", "/*/markers", "/sim/status",
+]
+
+
+@dataclass
+class RecorderConfig:
+    topics: list = field(default_factory=lambda: list(DEFAULT_TOPICS),
+                         metadata={"help": "topic names or fnmatch patterns to record"})
+    output: str = field(default="", metadata={
+        "help": "bag directory; empty: rosbag2_YYYY_MM_DD-HH_MM_SS in the working directory"})
+    storage: str = field(default="mcap", metadata={"help": "storage plugin: mcap or sqlite3"})
+    overwrite: bool = field(default=False, metadata={"help": "replace an existing bag at output"})
+    discovery_period: float = field(default=0.5, metadata={
+        "help": "seconds between scans of the ROS graph for new topics"})
+    drain_seconds: float = field(default=0.5, metadata={
+        "help": "on shutdown, keep taking queued messages this long (wall time) before closing"})
+
+
+def _import_msg(type_name: str):
+    pkg, kind, name = type_name.split("/")
+    return getattr(importlib.import_module(f"{pkg}.{kind}"), name)
+
+
+def _qos_spec(p: QoSProfile) -> QosSpec:
+    rel = "best_effort" if p.reliability == ReliabilityPolicy.BEST_EFFORT else "reliable"
+    dur = "transient_local" if p.durability == DurabilityPolicy.TRANSIENT_LOCAL else "volatile"
+    hist = "keep_all" if p.history == HistoryPolicy.KEEP_ALL else "keep_last"
+    return QosSpec(rel, dur, hist, max(int(p.depth), 1))
+
+
+class Recorder(Node):
+    def __init__(self):
+        super().__init__("recorder")
+        self.cfg = declare_config(self, RecorderConfig)
+        out = self.cfg.output or time.strftime("rosbag2_%Y_%m_%d-%H_%M_%S")
+        self.writer = BagWriter(out, self.cfg.storage, self.cfg.overwrite)  # raises on an existing bag
+        self._subs = {}
+        self._bad_topics: set[str] = set()
+        self.diag = DiagnosticsPublisher(self)
+        self.diag.set(OK, "recording", bag=str(self.writer.path), topics=0, messages=0)
+        self.create_timer(self.cfg.discovery_period, self._discover,
+                          clock=rclpy.clock.Clock(clock_type=rclpy.clock.ClockType.STEADY_TIME))
+        self.get_logger().info(f"recording to {self.writer.path} ({self.cfg.storage})")
+        self._discover()
+
+    def _wanted(self, topic: str) -> bool:
+        return any(fnmatch.fnmatchcase(topic, pat) for pat in self.cfg.topics)
+
+    def _discover(self) -> None:
+        for topic, types in self.get_topic_names_and_types():
+            if topic in self._subs or topic in self._bad_topics or not self._wanted(topic):
+                continue
+            pubs = self.get_publishers_info_by_topic(topic)
+            if not pubs:
+                continue  # only a subscriber so far: no offered QoS to match yet
+            try:
+                if len(types) != 1:
+                    raise ValueError(f"it has {len(types)} types {types}")
+                msg_cls = _import_msg(types[0])
+                offered = [_qos_spec(p.qos_profile) for p in pubs]
+                self.writer.add_topic(topic, types[0], offered)
+            except Exception as e:
+                self._bad_topics.add(topic)
+                self.get_logger().warning(f"not recording {topic}: {e}")
+                continue
+            # Match the most demanding publisher: transient-local if any offers it (late-joiner data
+            # such as /map), best effort if any publisher is best effort (else we would miss it).
+            qos = QoSProfile(depth=max(100, max(o.depth for o in offered)))
+            qos.reliability = (ReliabilityPolicy.BEST_EFFORT
+                               if any(o.reliability == "best_effort" for o in offered)
+                               else ReliabilityPolicy.RELIABLE)
+            qos.durability = (DurabilityPolicy.TRANSIENT_LOCAL
+                              if any(o.durability == "transient_local" for o in offered)
+                              else DurabilityPolicy.VOLATILE)
+            self._subs[topic] = self.create_subscription(
+                msg_cls, topic, lambda data, t=topic: self._on_message(t, data), qos, raw=True)
+            self.get_logger().info(f"recording {topic} [{types[0]}]")
+        self.diag.set(OK, "recording", topics=len(self._subs),
+                      messages=sum(self.writer.counts.values()))
+
+    def _on_message(self, topic: str, data: bytes) -> None:
+        self.writer.write(topic, self.get_clock().now().nanoseconds, data)
+
+    def close(self) -> None:
+        self.writer.close()
+        counts = ", ".join(f"{t}: {n}" for t, n in sorted(self.writer.counts.items()))
+        self.get_logger().info(f"bag {self.writer.path} closed ({counts or 'no messages'})")
+
+
+def main(args=None) -> int:
+    # Our own signal handling: rclpy's would shut the context down at once and lose what is still
+    # queued; we stop spinning, take what is queued, and close the bag.
+    rclpy.init(args=args if args is not None else sys.argv,
+               signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
+    stop = {"now": False}
+
+    def _on_signal(signum, frame):
+        stop["now"] = True
+
+    signal.signal(signal.SIGINT, _on_signal)
+    signal.signal(signal.SIGTERM, _on_signal)
+    try:
+        node = Recorder()
+    except Exception as e:
+        print(f"[recorder] fatal: {e}", file=sys.stderr)
+        rclpy.shutdown()
+        return 1
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    try:
+        while not stop["now"] and rclpy.ok():
+            executor.spin_once(timeout_sec=0.1)
+        end = time.monotonic() + node.cfg.drain_seconds
+        while time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.02)
+    finally:
+        node.close()
+        node.destroy_node()
+        rclpy.shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,240 @@
+"""Probabilistic 2D occupancy (log-odds) from lidar scans, and its signed EDF.
+
+`OccupancyGrid` is a bounded grid (row 0 = lowest y, like nav_msgs/OccupancyGrid and `GridMap`).
+Each scan marks the cells of its endpoints inside a height band as hits and the cells its beams cross
+inside that band as misses (each cell at most once per scan, hits win), with clamped log-odds so a
+removed obstacle fades after a few scans. Beams are clipped to the square local window around the
+robot (the paper's 6 m perception radius) and to the grid; nothing outside the grid is stored.
+`LocalMapper` is the pipeline the node drives: lidar extrinsic, trunk-relative height band, window.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from agile_nav.perception.odometry import pose_matrix
+from agile_nav.planning.gridmap import DistanceField, GridMap
+
+
+def logit(p: float) -> float:
+    return float(np.log(p / (1.0 - p)))
+
+
+@dataclass
+class MappingConfig:
+    resolution: float = field(default=0.05, metadata={"help": "grid cell size (m)"})
+    bounds: list = field(default_factory=lambda: [-5.0, -10.0, 35.0, 10.0], metadata={
+        "help": "global grid extent [xmin, ymin, xmax, ymax] in the map frame (m); the grid never grows"})
+    p_hit: float = field(default=0.7, metadata={"help": "occupancy probability of a cell holding a beam endpoint"})
+    p_miss: float = field(default=0.4, metadata={"help": "occupancy probability of a cell a beam passes through"})
+    p_min: float = field(default=0.12, metadata={"help": "lower clamp of the cell probability"})
+    p_max: float = field(default=0.95, metadata={"help": "upper clamp of the cell probability (bounds how long a removed obstacle lingers)"})
+    occupied_threshold: float = field(default=0.5, metadata={
+        "help": "cells above this probability are obstacles in the EDF (/map carries the probability itself)"})
+    unknown_is_occupied: bool = field(default=False, metadata={"help": "treat never-observed cells as obstacles in the EDF"})
+    z_min: float = field(default=-0.2, metadata={
+        "help": "lowest point height relative to the trunk that counts (m); below is ground"})
+    z_max: float = field(default=0.5, metadata={
+        "help": "highest point height relative to the trunk that counts (m); above is overhang"})
+    local_radius: float = field(default=6.0, metadata={
+        "help": "half side of the square local window around the robot that scans update (m)"})
+    clear_margin: float = field(default=0.05, metadata={
+        "help": "beams stop clearing this far before their endpoint (m), so a hit does not erase its own wall"})
+    lidar_extrinsic: list = field(default_factory=lambda: [0.12, 0.0, 0.117, 0.0, 0.0, 0.0], metadata={
+        "help": "pose of lidar_link in base_link [x, y, z, roll, pitch, yaw] (m, rad)"})
+
+
+@dataclass
+class UpdateStats:
+    points: int = 0  # finite points received
+    hits: int = 0  # endpoints marked occupied
+    outside_grid: int = 0  # endpoints in the height band that fall outside the grid (ignored)
+    outside_window: int = 0  # endpoints in the band beyond the local window (beam clipped, no hit)
+    free_cells: int = 0
+    hit_cells: int = 0
+
+
+class OccupancyGrid:
+    """Log-odds occupancy over a fixed extent."""
+
+    def __init__(self, cfg: MappingConfig):
+        xmin, ymin, xmax, ymax = (float(v) for v in cfg.bounds)
+        if not (cfg.resolution > 0 and xmax > xmin and ymax > ymin):
+            raise ValueError(f"bad grid: resolution {cfg.resolution}, bounds {cfg.bounds}")
+        if not (0 < cfg.p_min < cfg.p_miss < 0.5 < cfg.p_hit < cfg.p_max < 1):
+            raise ValueError("need 0 < p_min < p_miss < 0.5 < p_hit < p_max < 1")
+        self.cfg = cfg
+        self.resolution = float(cfg.resolution)
+        self.origin_xy = (xmin, ymin)
+        self.width = int(round((xmax - xmin) / self.resolution))
+        self.height = int(round((ymax - ymin) / self.resolution))
+        self.l_hit, self.l_miss = logit(cfg.p_hit), logit(cfg.p_miss)
+        self.l_min, self.l_max = logit(cfg.p_min), logit(cfg.p_max)
+        self.l_occ = logit(cfg.occupied_threshold)
+        self.clear()
+
+    def clear(self) -> None:
+        self.log_odds = np.zeros((self.height, self.width), dtype=np.float32)
+        self.observed = np.zeros((self.height, self.width), dtype=bool)
+
+    @property
+    def bounds(self) -> tuple[float, float, float, float]:
+        x0, y0 = self.origin_xy
+        return x0, y0, x0 + self.width * self.resolution, y0 + self.height * self.resolution
+
+    # ---- update ---------------------------------------------------------------------------------
+    def update(self, sensor_xyz, points_xyz, z_band: tuple[float, float], window: tuple[float, float, float, float]) -> UpdateStats:
+        """Integrate one scan: beams from `sensor_xyz` (3,) to `points_xyz` (N, 3), both in the map frame;
+        only the parts of beams inside the height band `z_band` and the `window` (xmin, ymin, xmax, ymax)
+        count."""
+        s = np.asarray(sensor_xyz, dtype=np.float64)
+        p = np.asarray(points_xyz, dtype=np.float64).reshape(-1, 3)
+        p = p[np.all(np.isfinite(p), axis=1)]
+        st = UpdateStats(points=len(p))
+        if len(p) == 0 or not np.all(np.isfinite(s)):
+            return st
+        zlo, zhi = z_band
+        in_band = (p[:, 2] >= zlo) & (p[:, 2] <= zhi)
+        gx0, gy0, gx1, gy1 = self.bounds
+        in_grid = (p[:, 0] >= gx0) & (p[:, 0] < gx1) & (p[:, 1] >= gy0) & (p[:, 1] < gy1)
+        wx0, wy0, wx1, wy1 = window
+        in_window = (p[:, 0] >= wx0) & (p[:, 0] <= wx1) & (p[:, 1] >= wy0) & (p[:, 1] <= wy1)
+        st.outside_grid = int(np.count_nonzero(in_band & ~in_grid))
+        st.outside_window = int(np.count_nonzero(in_band & in_grid & ~in_window))
+        hit = in_band & in_grid & in_window
+        st.hits = int(np.count_nonzero(hit))
+
+        box = (max(gx0, wx0), max(gy0, wy0), min(gx1, wx1) - 1e-6, min(gy1, wy1) - 1e-6)
+        free_idx = self._beam_cells(s, p, hit, (zlo, zhi), box)
+        hit_idx = self._cells(p[hit, 0], p[hit, 1])
+        free = np.zeros(self.log_odds.size, dtype=bool)
+        free[free_idx] = True
+        hits = np.zeros(self.log_odds.size, dtype=bool)
+        hits[hit_idx] = True
+        free &= ~hits
+        flat = self.log_odds.ravel()
+        flat[free] += self.l_miss
+        flat[hits] += self.l_hit
+        np.clip(flat, self.l_min, self.l_max, out=flat)
+        obs = self.observed.ravel()
+        obs |= free
+        obs |= hits
+        st.free_cells, st.hit_cells = int(free.sum()), int(hits.sum())
+        return st
+
+    def _cells(self, x, y) -> np.ndarray:
+        col = ((x - self.origin_xy[0]) / self.resolution).astype(np.int64)
+        row = ((y - self.origin_xy[1]) / self.resolution).astype(np.int64)
+        return row * self.width + col
+
+    def _beam_cells(self, s, p, hit, z_band, box) -> np.ndarray:
+        """Flat indices of the cells crossed by the in-band, in-box part of every beam (with repeats)."""
+        zlo, zhi = z_band
+        d = p - s
+        # height band: z(t) = s_z + t d_z
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t1 = (zlo - s[2]) / d[:, 2]
+            t2 = (zhi - s[2]) / d[:, 2]
+        flat_beam = np.abs(d[:, 2]) < 1e-9
+        inside = (s[2] >= zlo) & (s[2] <= zhi)
+        ta = np.where(flat_beam, 0.0 if inside else np.inf, np.maximum(0.0, np.minimum(t1, t2)))
+        tb = np.where(flat_beam, 1.0 if inside else -np.inf, np.minimum(1.0, np.maximum(t1, t2)))
+        # the 2D box (Liang-Barsky, per axis)
+        for axis, lo, hi in ((0, box[0], box[2]), (1, box[1], box[3])):
+            with np.errstate(divide="ignore", invalid="ignore"):
+                u1 = (lo - s[axis]) / d[:, axis]
+                u2 = (hi - s[axis]) / d[:, axis]
+            still = np.abs(d[:, axis]) < 1e-12
+            ok = (s[axis] >= lo) & (s[axis] <= hi)
+            ta = np.where(still, np.where(ok, ta, np.inf), np.maximum(ta, np.minimum(u1, u2)))
+            tb = np.where(still, np.where(ok, tb, -np.inf), np.minimum(tb, np.maximum(u1, u2)))
+        length = np.hypot(d[:, 0], d[:, 1])
+        # stop short of the endpoint of a hit so the beam does not clear the wall it hit
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t_stop = 1.0 - self.cfg.clear_margin / length
+        tb = np.where(hit, np.minimum(tb, t_stop), tb)
+        keep = (tb > ta) & (length > 1e-9)
+        if not keep.any():
+            return np.empty(0, dtype=np.int64)
+        a = s[:2] + ta[keep, None] * d[keep, :2]
+        b = s[:2] + tb[keep, None] * d[keep, :2]
+        # beams ending in the same cell from the same start cell clear the same cells: keep one
+        key = self._cells(a[:, 0], a[:, 1]) * self.log_odds.size + self._cells(b[:, 0], b[:, 1])
+        _, first = np.unique(key, return_index=True)
+        a, b = a[first], b[first]
+        # march in cell units, one cell per step (a diagonal may skip a corner cell; later scans get it)
+        a_c = ((a - self.origin_xy) / self.resolution).astype(np.float32)
+        seg = ((b - a) / self.resolution).astype(np.float32)
+        seg_len = np.hypot(seg[:, 0], seg[:, 1])
+        n = seg_len.astype(np.int64) + 2  # both ends included
+        step = seg / np.maximum(n - 1, 1).astype(np.float32)[:, None]
+        beam = np.repeat(np.arange(len(n), dtype=np.int32), n)
+        k = np.arange(len(beam), dtype=np.int32) - np.repeat((np.cumsum(n) - n).astype(np.int32), n)
+        k = k.astype(np.float32)
+        col = (a_c[beam, 0] + k * step[beam, 0]).astype(np.int32)
+        row = (a_c[beam, 1] + k * step[beam, 1]).astype(np.int32)
+        row *= np.int32(self.width)
+        row += col
+        return row
+
+    # ---- read-out -------------------------------------------------------------------------------
+    def probabilities(self) -> np.ndarray:
+        return 1.0 / (1.0 + np.exp(-self.log_odds))
+
+    def occupied(self) -> np.ndarray:
+        """bool (H, W): cells above the occupied threshold."""
+        return self.log_odds > self.l_occ
+
+    def ros_values(self) -> np.ndarray:
+        """int8 (H, W) as nav_msgs/OccupancyGrid wants: -1 unknown, else probability in percent."""
+        out = np.rint(100.0 * self.probabilities()).astype(np.int8)
+        out[~self.observed] = -1
+        return out
+
+    def to_gridmap(self) -> GridMap:
+        occ = self.occupied()
+        unknown = ~self.observed
+        if self.cfg.unknown_is_occupied:
+            occ = occ | unknown
+        return GridMap(occ, self.resolution, self.origin_xy, unknown)
+
+    def distance_field(self) -> DistanceField:
+        return DistanceField.from_gridmap(self.to_gridmap())
+
+
+def edf_on_grid(edf: DistanceField, grid: OccupancyGrid) -> np.ndarray:
+    """The EDF's values on exactly the cells of `grid` (the EDF may carry a border ring)."""
+    off_c = int(round((grid.origin_xy[0] - edf.origin_xy[0]) / grid.resolution))
+    off_r = int(round((grid.origin_xy[1] - edf.origin_xy[1]) / grid.resolution))
+    return edf.values[off_r:off_r + grid.height, off_c:off_c + grid.width]
+
+
+class LocalMapper:
+    """Scans in lidar_link + base_link pose in the map frame -> global grid updated in the local window."""
+
+    def __init__(self, cfg: MappingConfig | None = None):
+        self.cfg = cfg or MappingConfig()
+        self.grid = OccupancyGrid(self.cfg)
+        self.base_from_lidar = pose_matrix(self.cfg.lidar_extrinsic)
+        self.scans = 0
+        self.outside_grid_total = 0
+
+    def window(self, xy) -> tuple[float, float, float, float]:
+        r = self.cfg.local_radius
+        return xy[0] - r, xy[1] - r, xy[0] + r, xy[1] + r
+
+    def integrate(self, points_lidar, map_from_base: np.ndarray) -> UpdateStats:
+        """Add one scan (N, 3) in lidar_link taken with base_link at `map_from_base` (4x4)."""
+        T = np.asarray(map_from_base, dtype=np.float64) @ self.base_from_lidar
+        pts = np.asarray(points_lidar, dtype=np.float64).reshape(-1, 3)
+        pts_map = pts @ T[:3, :3].T + T[:3, 3]
+        trunk_z = float(map_from_base[2, 3])
+        st = self.grid.update(T[:3, 3], pts_map, (trunk_z + self.cfg.z_min, trunk_z + self.cfg.z_max),
+                              self.window(map_from_base[:2, 3]))
+        self.scans += 1
+        self.outside_grid_total += st.outside_grid
+        return st
+
+    def distance_field(self) -> DistanceField:
+        return self.grid.distance_field()

@@ -1,0 +1,201 @@
+"""Lidar odometry of the base_link with KISS-ICP (`kiss_icp.kiss_icp.KissICP`).
+
+`LidarOdometry.register(points, stamp, times)` checks the scan, moves it into base_link with the
+lidar extrinsic, registers it with KISS-ICP and returns the base pose in the odom frame (aligned with
+the map by `initial_pose`), the body-frame twist and covariances. KISS-ICP itself gives no covariance;
+ours follows a drift model (error grows with distance travelled and rotation turned, rates set from
+the drift measured on simulated corridor scans), which is what a consumer fusing this odometry needs.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from kiss_icp.config import KISSConfig
+from kiss_icp.kiss_icp import KissICP
+from scipy.spatial.transform import Rotation
+
+from agile_nav.geometry import quat_from_rpy, rot_from_quat
+
+
+@dataclass
+class OdometryConfig:
+    voxel_size: float = field(default=0.2, metadata={
+        "help": "KISS-ICP voxel size (m); the library default (max_range/100) drifts badly on these scans"})
+    max_range: float = field(default=40.0, metadata={"help": "points farther than this from base_link are dropped (m)"})
+    min_range: float = field(default=0.3, metadata={"help": "points closer than this to base_link are dropped (m)"})
+    max_points_per_voxel: int = field(default=20, metadata={"help": "KISS-ICP local map points per voxel"})
+    deskew: bool = field(default=False, metadata={
+        "help": "motion-compensate with the per-point time offsets (constant-velocity model)"})
+    initial_threshold: float = field(default=2.0, metadata={"help": "KISS-ICP initial correspondence threshold (m)"})
+    min_motion_th: float = field(default=0.1, metadata={"help": "KISS-ICP motion below which the threshold is not adapted (m)"})
+    max_num_iterations: int = field(default=500, metadata={"help": "ICP iterations per scan at most"})
+    convergence_criterion: float = field(default=1e-4, metadata={"help": "ICP stops when the update is smaller"})
+    max_num_threads: int = field(default=1, metadata={"help": "KISS-ICP threads (0 = all cores; more did not help on 2 cores)"})
+    lidar_extrinsic: list = field(default_factory=lambda: [0.12, 0.0, 0.117, 0.0, 0.0, 0.0], metadata={
+        "help": "pose of lidar_link in base_link [x, y, z, roll, pitch, yaw] (m, rad); default: the a1.xml site"})
+    initial_pose: list = field(default_factory=lambda: [0.0, 0.0, 0.0], metadata={
+        "help": "base_link pose in odom at the first scan: [x, y, yaw] or [x, y, z, roll, pitch, yaw]"})
+    min_points: int = field(default=200, metadata={"help": "scans with fewer valid points are skipped"})
+    translation_drift: float = field(default=0.01, metadata={
+        "help": "position standard deviation gained per metre travelled (fraction of distance)"})
+    yaw_drift_per_m: float = field(default=0.0017, metadata={"help": "yaw standard deviation gained per metre travelled (rad/m)"})
+    yaw_drift_per_rad: float = field(default=0.01, metadata={"help": "yaw standard deviation gained per radian turned"})
+    position_sigma_min: float = field(default=0.02, metadata={"help": "floor of the position standard deviation (m)"})
+    angle_sigma_min: float = field(default=0.005, metadata={"help": "floor of the roll/pitch/yaw standard deviation (rad)"})
+    scan_position_sigma: float = field(default=0.01, metadata={
+        "help": "registration error of one scan (m), sets the twist covariance with the scan period"})
+    scan_angle_sigma: float = field(default=0.002, metadata={"help": "registration error of one scan (rad)"})
+
+
+@dataclass
+class OdometryEstimate:
+    """One registered scan: base_link in odom (pose 4x4), twist in base_link, covariances in ROS order
+    (x, y, z, rot x, rot y, rot z)."""
+
+    stamp: float
+    pose: np.ndarray
+    linear_velocity: np.ndarray
+    angular_velocity: np.ndarray
+    pose_covariance: np.ndarray
+    twist_covariance: np.ndarray
+    num_points: int
+    process_ms: float
+
+    @property
+    def position(self) -> np.ndarray:
+        return self.pose[:3, 3].copy()
+
+    @property
+    def quat_wxyz(self) -> np.ndarray:
+        x, y, z, w = Rotation.from_matrix(self.pose[:3, :3]).as_quat()
+        return np.array([w, x, y, z])
+
+    @property
+    def yaw(self) -> float:
+        return float(np.arctan2(self.pose[1, 0], self.pose[0, 0]))
+
+
+@dataclass
+class ScanResult:
+    ok: bool
+    reason: str = ""
+    estimate: OdometryEstimate | None = None
+    dropped_points: int = 0  # non-finite or out-of-range points removed before registration
+
+
+def pose_matrix(values) -> np.ndarray:
+    """4x4 from [x, y, yaw] or [x, y, z, roll, pitch, yaw]."""
+    v = [float(a) for a in values]
+    if len(v) == 3:
+        v = [v[0], v[1], 0.0, 0.0, 0.0, v[2]]
+    if len(v) != 6 or not np.all(np.isfinite(v)):
+        raise ValueError(f"pose must be 3 ([x, y, yaw]) or 6 ([x, y, z, roll, pitch, yaw]) finite numbers, got {values!r}")
+    T = np.eye(4)
+    T[:3, :3] = rot_from_quat(*quat_from_rpy(v[3], v[4], v[5]))
+    T[:3, 3] = v[:3]
+    return T
+
+
+def kiss_config(cfg: OdometryConfig) -> KISSConfig:
+    kc = KISSConfig()
+    kc.data.max_range = cfg.max_range
+    kc.data.min_range = cfg.min_range
+    kc.data.deskew = cfg.deskew
+    kc.mapping.voxel_size = cfg.voxel_size
+    kc.mapping.max_points_per_voxel = cfg.max_points_per_voxel
+    kc.registration.max_num_iterations = cfg.max_num_iterations
+    kc.registration.convergence_criterion = cfg.convergence_criterion
+    kc.registration.max_num_threads = cfg.max_num_threads
+    kc.adaptive_threshold.initial_threshold = cfg.initial_threshold
+    kc.adaptive_threshold.min_motion_th = cfg.min_motion_th
+    return kc
+
+
+class LidarOdometry:
+    """KISS-ICP on scans expressed in base_link, so its poses are base_link motions."""
+
+    def __init__(self, cfg: OdometryConfig | None = None):
+        self.cfg = cfg or OdometryConfig()
+        if not self.cfg.voxel_size > 0:
+            raise ValueError(f"voxel_size must be positive, got {self.cfg.voxel_size}")
+        self.base_from_lidar = pose_matrix(self.cfg.lidar_extrinsic)
+        self.reset(self.cfg.initial_pose)
+
+    def reset(self, pose=None) -> None:
+        """Restart the pipeline (empty local map) with base_link at `pose` ([x, y, yaw] / 6-vector / 4x4)."""
+        if pose is None:
+            pose = self.cfg.initial_pose
+        pose = np.asarray(pose, dtype=float)
+        self.odom_from_start = pose.copy() if pose.shape == (4, 4) else pose_matrix(pose)
+        self._icp = KissICP(kiss_config(self.cfg))
+        self.last_stamp: float | None = None
+        self.last: OdometryEstimate | None = None
+        self.distance = 0.0  # metres travelled since reset
+        self.rotation = 0.0  # radians turned since reset
+        self.scans = 0
+
+    def register(self, points, stamp: float, times=None) -> ScanResult:
+        """Register one scan (N, 3) in lidar_link taken at `stamp` (s); `times` are per-point offsets (s)."""
+        t0 = time.perf_counter()
+        if self.last_stamp is not None and not stamp > self.last_stamp:
+            return ScanResult(False, f"out-of-order scan: stamp {stamp:.3f} s is not after {self.last_stamp:.3f} s")
+        pts = np.asarray(points, dtype=np.float64)
+        if pts.ndim != 2 or pts.shape[1] < 3 or len(pts) == 0:
+            return ScanResult(False, f"empty scan (shape {pts.shape})")
+        pts = pts[:, :3]
+        pts = pts @ self.base_from_lidar[:3, :3].T + self.base_from_lidar[:3, 3]
+        r = np.linalg.norm(pts, axis=1)
+        keep = np.isfinite(r) & (r > self.cfg.min_range) & (r < self.cfg.max_range)
+        n_valid = int(keep.sum())
+        dropped = len(pts) - n_valid
+        if n_valid < self.cfg.min_points:
+            return ScanResult(False, f"scan too small: {n_valid} valid of {len(pts)} points "
+                                     f"(need {self.cfg.min_points})", dropped_points=dropped)
+        pts = np.ascontiguousarray(pts[keep])
+        stamps, end_offset = self._timestamps(times, keep)
+
+        self._icp.register_frame(pts, stamps)
+        start_from_base = self._icp.last_pose
+        delta = self._icp.last_delta  # previous base -> this base
+        stamp_end = stamp + end_offset  # with deskew, KISS-ICP's pose is the scan's end
+        pose = self.odom_from_start @ start_from_base
+        lin, ang = np.zeros(3), np.zeros(3)
+        if self.last_stamp is not None:
+            dt = stamp_end - self.last.stamp
+            if dt > 0:
+                lin, ang = delta[:3, 3] / dt, Rotation.from_matrix(delta[:3, :3]).as_rotvec() / dt
+            self.distance += float(np.linalg.norm(delta[:3, 3]))
+            self.rotation += float(np.linalg.norm(Rotation.from_matrix(delta[:3, :3]).as_rotvec()))
+        period = (stamp_end - self.last.stamp) if self.last is not None else 0.1
+        est = OdometryEstimate(stamp_end, pose, lin, ang, self._pose_covariance(), self._twist_covariance(period),
+                               n_valid, (time.perf_counter() - t0) * 1e3)
+        self.last_stamp, self.last = stamp, est
+        self.scans += 1
+        return ScanResult(True, "", est, dropped)
+
+    def _timestamps(self, times, keep) -> tuple[np.ndarray, float]:
+        """Per-point times for KISS-ICP (empty when not deskewing: KISS-ICP then leaves the scan as is)."""
+        if not self.cfg.deskew or times is None:
+            return np.empty(0), 0.0
+        t = np.asarray(times, dtype=np.float64).ravel()
+        if len(t) != len(keep):
+            return np.empty(0), 0.0
+        t = t[keep]
+        if not np.all(np.isfinite(t)) or np.ptp(t) <= 0:  # KISS-ICP normalises by the span
+            return np.empty(0), 0.0
+        return np.ascontiguousarray(t), float(t.max())
+
+    def _pose_covariance(self) -> np.ndarray:
+        c = self.cfg
+        s_xy = c.position_sigma_min + c.translation_drift * self.distance
+        s_yaw = c.angle_sigma_min + c.yaw_drift_per_m * self.distance + c.yaw_drift_per_rad * self.rotation
+        s_rp = c.angle_sigma_min + c.yaw_drift_per_m * self.distance
+        return np.diag(np.square([s_xy, s_xy, s_xy, s_rp, s_rp, s_yaw]))
+
+    def _twist_covariance(self, period: float) -> np.ndarray:
+        period = max(period, 1e-3)
+        s_v = np.sqrt(2.0) * self.cfg.scan_position_sigma / period
+        s_w = np.sqrt(2.0) * self.cfg.scan_angle_sigma / period
+        return np.diag(np.square([s_v, s_v, s_v, s_w, s_w, s_w]))

@@ -1,0 +1,166 @@
+"""Cost of the NTO (Eq. 3a) on MINCO coefficients, with its exact partial gradients dJ/dc and dJ/dT.
+
+J = lambda_s * sum_j int u^T R u dt                        (Eq. 4, closed form; u = p^(energy_derivative))
+  + lambda_c * sum_j sum_samples f_d(clearance) |v| dt      (Eq. 5, footprint circles on the signed EDF)
+  + lambda_t * sum_j T_j                                    (Eq. 6)
+  + penalties  rho * max(h, 0)^2 dt on the ellipse (Eq. 7, yaw from the trajectory), |v_x|, |v_y| <= v_max,
+    |a_x|, |a_y| <= a_max, |w| <= w_max, |w_dot| <= w_dot_max (Eq. 3d), clearance >= footprint margin,
+    and, when yaw is tied to the direction of travel (NOY-T), the lateral body velocity.
+
+The sampled terms use K + 1 trapezoid samples at t = T_j * i / K of every segment, evaluated for all
+segments at once: position/velocity/acceleration/jerk = T^-d * (A_d @ (c * T^k)), with A_d precomputed.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from agile_nav.planning.minco import FALL, NCOEF
+
+
+def hinge_sq(h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """max(h, 0)^2 and its derivative."""
+    hp = np.maximum(h, 0.0)
+    return hp * hp, 2.0 * hp
+
+
+class TrajectoryCost:
+    """Evaluates the NTO cost for a fixed number of segments (the sampling matrices depend on K only)."""
+
+    def __init__(self, cfg, edf, footprint):
+        self.cfg = cfg
+        self.edf = edf
+        self.footprint = footprint
+        K = int(cfg.samples_per_segment)
+        if K < 2:
+            raise ValueError("samples_per_segment must be >= 2")
+        alpha = np.arange(K + 1) / K
+        self.alpha = alpha
+        self.weights = np.full(K + 1, 1.0 / K)
+        self.weights[[0, -1]] *= 0.5
+        k = np.arange(NCOEF)
+        # A[d, i, k] = d^d/dalpha^d alpha^k at alpha_i, for d = 0..3
+        self.A = np.stack([FALL[d][None, :] * alpha[:, None] ** np.maximum(k - d, 0)[None, :] for d in range(4)])
+        self.S = K + 1
+        self._A_stack = self.A.reshape(4 * self.S, NCOEF)
+        self._A3T = np.ascontiguousarray(self.A[:3].reshape(3 * self.S, NCOEF).T)
+        self._k = np.arange(NCOEF, dtype=float)
+        self._neg_d = -np.arange(4.0)
+        self._d3 = np.arange(3.0)
+        # energy Gram matrix pattern for u = p^(r)
+        r = int(cfg.energy_derivative)
+        f = FALL[r]
+        self._eF = np.outer(f, f)
+        expo = k[:, None] + k[None, :] - 2 * r + 1
+        self._eExp = np.maximum(expo, 1)
+        self._eF = np.where(expo >= 1, self._eF, 0.0)
+        self._eFn = self._eF / self._eExp
+        self.R = np.array([1.0, 1.0, float(cfg.energy_yaw_weight)])
+        self._inv_v2 = 1.0 / np.square([cfg.v_max, cfg.v_max, cfg.w_max])
+        self._inv_a2 = 1.0 / np.square([cfg.a_max, cfg.a_max, cfg.w_dot_max])
+        self.clear_required = footprint.margin + cfg.clearance_extra
+
+    # ---- sampling -------------------------------------------------------------------------------
+    def sample(self, coeffs: np.ndarray, T: np.ndarray) -> np.ndarray:
+        """Derivatives 0..3 at the samples: (N, 4, S, dim)."""
+        N = len(T)
+        scaled = coeffs * (T[:, None] ** self._k)[:, :, None]
+        D = (self._A_stack @ scaled).reshape(N, 4, self.S, coeffs.shape[2])
+        return D * (T[:, None] ** self._neg_d)[:, :, None, None]
+
+    # ---- the cost -------------------------------------------------------------------------------
+    def __call__(self, coeffs: np.ndarray, T: np.ndarray, terms: dict | None = None):
+        """(J, dJ/dc (N, 8, dim), partial dJ/dT (N,)); per-term values go into `terms` when given."""
+        cfg = self.cfg
+        N = len(T)
+        Tk = T[:, None, None]
+
+        # energy (closed form): sum_d R_d c_d^T Q(T) c_d
+        TQ = T[:, None, None] ** self._eExp
+        Qc = (self._eFn * TQ) @ coeffs
+        Rc = coeffs * self.R
+        e_seg = np.einsum("nkd,nkd->n", Rc, Qc)
+        de_dT = np.einsum("nkd,nkd->n", Rc, (self._eF * (TQ / Tk)) @ coeffs)
+        J_energy = cfg.lambda_s * e_seg.sum()
+        gc = (2.0 * cfg.lambda_s) * Qc * self.R
+        gT = cfg.lambda_s * de_dT + cfg.lambda_t
+        J_time = cfg.lambda_t * T.sum()
+
+        # sampled terms: L(p, v, a) integrated with weights w_i * T_j
+        D = self.sample(coeffs, T)
+        p, v, a = D[:, 0], D[:, 1], D[:, 2]
+        L, G, parts = self._integrand(p, v, a)           # G: (N, 3, S, dim) = dL/d(p, v, a)
+        wt = self.weights * T[:, None]                   # (N, S) quadrature weight
+        J_samp = float((L * wt).sum())
+        G *= wt[:, None, :, None]
+        # partial dJ/dT: the samples move with T (t_i = alpha_i T) and the weights scale with T
+        gT += L @ self.weights
+        gT += np.einsum("nasd,nasd,s->n", G, D[:, 1:], self.alpha)
+        # dJ/dc: sum_d T^(k-d) A_d^T G_d
+        G *= (1.0 / T[:, None] ** self._d3)[:, :, None, None]
+        H = self._A3T @ G.reshape(N, 3 * self.S, -1)
+        gc += H * (T[:, None] ** self._k)[:, :, None]
+
+        J = J_energy + J_time + J_samp
+        if terms is not None:
+            terms["energy"] = J_energy
+            terms["time"] = J_time
+            for name, val in parts.items():
+                terms[name] = float((val * wt).sum())
+        return J, gc, gT
+
+    def _integrand(self, p, v, a):
+        """Per-sample cost L (N, S), its gradient G (N, 3, S, 3) w.r.t. (p, v, a), and the parts of L."""
+        cfg = self.cfg
+        s2 = (1.0 - cfg.constraint_margin) ** 2
+        G = np.zeros((p.shape[0], 3) + p.shape[1:])
+        Gp, Gv = G[:, 0], G[:, 1]
+        parts = {}
+        vx, vy, th = v[..., 0], v[..., 1], p[..., 2]
+        c, s = np.cos(th), np.sin(th)
+        vbx = c * vx + s * vy
+        vby = c * vy - s * vx
+
+        # ellipse (Eq. 7): e = vbx^2/vmx^2 + vby^2/vmy^2 <= 1; d vbx/d th = vby, d vby/d th = -vbx
+        ix, iy = 1.0 / cfg.v_mx ** 2, 1.0 / cfg.v_my ** 2
+        pen, dpen = hinge_sq(vbx * vbx * ix + vby * vby * iy - s2)
+        L = parts["ellipse"] = cfg.rho_ellipse * pen
+        gx = (2.0 * cfg.rho_ellipse * ix) * dpen * vbx          # dL/d vbx
+        gy = (2.0 * cfg.rho_ellipse * iy) * dpen * vby          # dL/d vby
+
+        # lateral body velocity when yaw follows the direction of travel (NOY-T)
+        if cfg.tie_yaw_to_heading:
+            parts["heading"] = cfg.rho_heading * iy * vby * vby
+            L = L + parts["heading"]
+            gy = gy + (2.0 * cfg.rho_heading * iy) * vby
+        Gv[..., 0] = gx * c - gy * s
+        Gv[..., 1] = gx * s + gy * c
+        Gp[..., 2] = gx * vby - gy * vbx
+
+        # box bounds per axis: |v_xy| <= v_max, |w| <= w_max, |a_xy| <= a_max, |w_dot| <= w_dot_max
+        for name, i, X, inv, rho in (("velocity", 1, v, self._inv_v2, cfg.rho_velocity),
+                                     ("acceleration", 2, a, self._inv_a2, cfg.rho_acceleration)):
+            pen, dpen = hinge_sq(X * X * inv - s2)
+            parts[name] = rho * pen.sum(axis=-1)
+            L = L + parts[name]
+            G[:, i] += (2.0 * rho) * dpen * X * inv
+
+        # obstacles, per footprint circle: Eq. 5 cost f_d(clearance) |v| and the hard clearance penalty
+        shp = p.shape[:-1]
+        clear, cgrad = self.footprint.circle_clearance(self.edf, p[..., 0].ravel(), p[..., 1].ravel(),
+                                                       th.ravel(), with_grad=True)
+        dth = cfg.d_th
+        h = np.maximum(dth - clear, 0.0) * (1.0 / dth)
+        speed = np.sqrt(vx * vx + vy * vy + cfg.obstacle_speed_floor ** 2).reshape(-1)
+        fsum = (h * h * h).sum(axis=1)
+        parts["obstacle"] = (cfg.lambda_c * fsum * speed).reshape(shp)
+        L = L + parts["obstacle"]
+        g_speed = (cfg.lambda_c * fsum / speed).reshape(shp)
+        Gv[..., 0] += g_speed * vx
+        Gv[..., 1] += g_speed * vy
+        pen, dpen = hinge_sq((self.clear_required - clear) * (1.0 / dth))
+        parts["clearance"] = (cfg.rho_clearance * pen.sum(axis=1)).reshape(shp)
+        L = L + parts["clearance"]
+        # d/d clearance of both terms
+        g_clear = (-3.0 * cfg.lambda_c / dth) * h * h * speed[:, None] - (cfg.rho_clearance / dth) * dpen
+        Gp += np.einsum("mk,mkd->md", g_clear, cgrad).reshape(Gp.shape)
+        return L, G, parts

@@ -1,0 +1,100 @@
+"""The robot's yaw-aware footprint: a few body-frame circles checked against the signed EDF.
+
+One implementation used by the search, the optimizer, the planner node and the report: clearance of a
+pose = min over circles of (EDF at the circle centre - circle radius); free when clearance >= margin.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from agile_nav.planning.gridmap import DistanceField
+
+
+class Footprint:
+    """Circles (K, 3) = [x, y, r] in the body frame (x forward), plus a safety margin in metres."""
+
+    def __init__(self, circles, margin: float = 0.0):
+        circles = np.asarray(circles, dtype=float).reshape(-1, 3)
+        if len(circles) == 0 or np.any(circles[:, 2] < 0) or not np.all(np.isfinite(circles)):
+            raise ValueError(f"footprint needs at least one circle with finite centre and radius >= 0")
+        if not (math.isfinite(margin) and margin >= 0):
+            raise ValueError(f"footprint margin must be >= 0, got {margin!r}")
+        self.circles = circles
+        self.margin = float(margin)
+        # The bilinear EDF changes by at most |dx| + |dy| <= sqrt(2) |dp| between two points, so a pose
+        # whose body origin has EDF >= outer_radius + margin is free for every yaw, and one with
+        # EDF < inner_radius + margin collides for every yaw.
+        reach = np.sqrt(2.0) * np.hypot(circles[:, 0], circles[:, 1])
+        self.outer_radius = float(np.max(reach + circles[:, 2]))
+        self.inner_radius = float(max(0.0, np.max(circles[:, 2] - reach)))
+
+    @classmethod
+    def from_rectangle(cls, length: float = 0.5, width: float = 0.3, n_circles: int = 3,
+                       margin: float = 0.05) -> "Footprint":
+        """`n_circles` equal circles along x covering a length x width rectangle centred on the body."""
+        if length <= 0 or width <= 0 or n_circles < 1:
+            raise ValueError("footprint rectangle needs length > 0, width > 0 and at least one circle")
+        piece = length / n_circles
+        xs = -length / 2 + piece / 2 + piece * np.arange(n_circles)
+        r = math.hypot(piece / 2, width / 2)
+        return cls(np.column_stack([xs, np.zeros(n_circles), np.full(n_circles, r)]), margin)
+
+    def centers_world(self, x, y, yaw) -> np.ndarray:
+        """(N, K, 2) world positions of the circle centres for N poses."""
+        x, y, yaw = (np.asarray(a, dtype=float).reshape(-1) for a in (x, y, yaw))
+        c, s = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
+        bx, by = self.circles[:, 0][None, :], self.circles[:, 1][None, :]
+        out = np.empty((len(x), len(self.circles), 2))
+        out[:, :, 0] = x[:, None] + c * bx - s * by
+        out[:, :, 1] = y[:, None] + s * bx + c * by
+        return out
+
+    def circle_clearance(self, edf: DistanceField, x, y, yaw, with_grad: bool = False):
+        """Per-circle clearance (N, K) = EDF(centre) - r; with `with_grad`, also d/d(x, y, yaw) (N, K, 3)."""
+        yaw = np.asarray(yaw, dtype=float).reshape(-1)
+        centers = self.centers_world(x, y, yaw)
+        n, k = centers.shape[:2]
+        if not with_grad:
+            return edf.distance(centers.reshape(-1, 2)).reshape(n, k) - self.circles[:, 2][None, :]
+        d, g = edf.query(centers.reshape(-1, 2))
+        clear = d.reshape(n, k) - self.circles[:, 2][None, :]
+        g = g.reshape(n, k, 2)
+        c, s = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
+        bx, by = self.circles[:, 0][None, :], self.circles[:, 1][None, :]
+        dcx = -s * bx - c * by  # d(centre)/d(yaw)
+        dcy = c * bx - s * by
+        grad = np.empty((n, k, 3))
+        grad[:, :, 0] = g[:, :, 0]
+        grad[:, :, 1] = g[:, :, 1]
+        grad[:, :, 2] = g[:, :, 0] * dcx + g[:, :, 1] * dcy
+        return clear, grad
+
+    def clearance(self, edf: DistanceField, x, y, yaw) -> np.ndarray:
+        """(N,) min over circles of EDF(centre) - r (margin not subtracted)."""
+        return self.circle_clearance(edf, x, y, yaw).min(axis=1)
+
+    def clearance_and_grad(self, edf: DistanceField, x, y, yaw) -> tuple[np.ndarray, np.ndarray]:
+        """(N,) clearance and (N, 3) its gradient w.r.t. (x, y, yaw), taken from the closest circle."""
+        clear, grad = self.circle_clearance(edf, x, y, yaw, with_grad=True)
+        k = np.argmin(clear, axis=1)
+        rows = np.arange(len(k))
+        return clear[rows, k], grad[rows, k]
+
+    def is_free(self, edf: DistanceField, x, y, yaw) -> np.ndarray:
+        """(N,) True where clearance >= margin."""
+        return self.clearance(edf, x, y, yaw) >= self.margin
+
+    def all_free(self, edf: DistanceField, x, y, yaw) -> bool:
+        """True when every pose is free; poses far from obstacles skip the per-circle check."""
+        x = np.asarray(x, dtype=float).reshape(-1)
+        y = np.asarray(y, dtype=float).reshape(-1)
+        yaw = np.asarray(yaw, dtype=float).reshape(-1)
+        d = edf.distance(np.column_stack([x, y]))
+        if np.any(d < self.inner_radius + self.margin):
+            return False
+        near = d < self.outer_radius + self.margin
+        if not near.any():
+            return True
+        return bool(np.all(self.clearance(edf, x[near], y[near], yaw[near]) >= self.margin))

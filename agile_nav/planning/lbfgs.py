@@ -1,0 +1,86 @@
+"""A small L-BFGS with the Lewis-Overton weak-Wolfe line search (bisection / doubling).
+
+Lewis & Overton (2013) showed this line search keeps BFGS working on functions that are only piecewise
+smooth, which is what the hinge penalties of the NTO are; it needs no interpolation, so it is also cheap.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass
+class LbfgsResult:
+    x: np.ndarray
+    f: float
+    iterations: int
+    evaluations: int
+    reason: str
+
+
+def lbfgs(fun, x0: np.ndarray, max_iterations: int = 200, memory: int = 8, g_tol: float = 1e-5,
+          f_rel_tol: float = 1e-6, past: int = 3, c1: float = 1e-4, c2: float = 0.9,
+          max_linesearch: int = 40) -> LbfgsResult:
+    """Minimise fun(x) -> (f, g). Stops when ||g||_inf <= g_tol * max(1, ||x||_inf), when the cost
+    decreased by less than f_rel_tol (relative) over the last `past` iterations, or at max_iterations."""
+    x = np.array(x0, dtype=float)
+    f, g = fun(x)
+    nev = 1
+    if not np.isfinite(f):
+        return LbfgsResult(x, f, 0, nev, "non-finite cost at the initial guess")
+    S, Y, RHO = [], [], []
+    history = [f]
+    for it in range(1, max_iterations + 1):
+        if np.max(np.abs(g)) <= g_tol * max(1.0, np.max(np.abs(x))):
+            return LbfgsResult(x, f, it - 1, nev, "gradient tolerance")
+        # two-loop recursion
+        d = -g
+        alphas = []
+        for s, y, rho in zip(reversed(S), reversed(Y), reversed(RHO)):
+            al = rho * (s @ d)
+            alphas.append(al)
+            d = d - al * y
+        if S:
+            d = d * ((S[-1] @ Y[-1]) / (Y[-1] @ Y[-1]))
+        else:
+            d = d / max(1.0, np.linalg.norm(g))  # first step: unit length at most
+        for (s, y, rho), al in zip(zip(S, Y, RHO), reversed(alphas)):
+            be = rho * (y @ d)
+            d = d + (al - be) * s
+        gd = g @ d
+        if gd >= 0:  # not a descent direction (curvature info went bad): restart from steepest descent
+            S, Y, RHO = [], [], []
+            d = -g / max(1.0, np.linalg.norm(g))
+            gd = g @ d
+        # Lewis-Overton weak Wolfe line search
+        lo, hi, t = 0.0, np.inf, 1.0
+        accepted = False
+        for _ in range(max_linesearch):
+            xn = x + t * d
+            fn, gn = fun(xn)
+            nev += 1
+            if not np.isfinite(fn) or fn > f + c1 * t * gd:
+                hi = t
+            elif gn @ d < c2 * gd:
+                lo = t
+            else:
+                accepted = True
+                break
+            t = 0.5 * (lo + hi) if np.isfinite(hi) else 2.0 * lo
+        if not accepted:
+            if np.isfinite(fn) and fn < f:  # take the progress we have
+                pass
+            else:
+                return LbfgsResult(x, f, it, nev, "line search failed")
+        s, y = xn - x, gn - g
+        sy = s @ y
+        if sy > 1e-12 * (y @ y):
+            S.append(s); Y.append(y); RHO.append(1.0 / sy)
+            if len(S) > memory:
+                S.pop(0); Y.pop(0); RHO.pop(0)
+        x, f, g = xn, fn, gn
+        history.append(f)
+        if len(history) > past and (history[-1 - past] - f) <= f_rel_tol * max(1.0, abs(f)):
+            return LbfgsResult(x, f, it, nev, "cost converged")
+    return LbfgsResult(x, f, max_iterations, nev, "iteration limit")

@@ -1,0 +1,88 @@
+"""Minimum-acceleration-energy edges of the double integrator (Eq. 1), vectorised over many edges.
+
+Per axis mu in {x, y, yaw}, fixed start position and velocity, fixed final position, free final velocity,
+J = int_0^T a^2 dt. Pontryagin gives a(t) = alpha (t - T) (the costate of the velocity vanishes at a free
+end), hence p(t) = p_i + v_i t + alpha (t^3 / 6 - T t^2 / 2), and p(T) = p_f gives
+    alpha = -3 (p_f - p_i - v_i T) / T^3,      J = alpha^2 T^3 / 3,      v(T) = 3 (p_f - p_i) / (2 T) - v_i / 2.
+(The paper's printed alpha, -(p_f - v_i T + p_i) / 3, is a typo.) With a fixed final velocity (the edge
+into the goal, ending at rest) the minimiser is the cubic Hermite segment.
+
+Edges are cubics in local time tau with ascending coefficients (E, 4, 3), as in PiecewisePolynomial.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+# 8-point Gauss-Legendre nodes/weights on [0, 1] for the arc length of a segment
+_GL_X, _GL_W = np.polynomial.legendre.leggauss(8)
+_GL_X = 0.5 * (_GL_X + 1.0)
+_GL_W = 0.5 * _GL_W
+
+
+def reference_duration(dxy, dyaw, v_ref: float, w_ref: float, min_duration: float = 1e-3) -> np.ndarray:
+    """T_ref = max(|dxy| / v_ref, |dyaw| / w_ref) with dyaw already wrapped; never below min_duration."""
+    return np.maximum(np.maximum(np.asarray(dxy) / v_ref, np.abs(dyaw) / w_ref), min_duration)
+
+
+def free_end_alpha(p0, v0, p1, T) -> np.ndarray:
+    """alpha (E, 3) of Eq. (1) (corrected): p0, v0, p1 (E, 3), T (E,)."""
+    T = np.asarray(T, dtype=float)[..., None]
+    return -3.0 * (p1 - p0 - v0 * T) / T ** 3
+
+
+def free_end_coeffs(p0, v0, p1, T) -> np.ndarray:
+    """Cubic coefficients (E, 4, 3) of the free-final-velocity edge (p0, v0 may be (3,) for all edges)."""
+    alpha = free_end_alpha(p0, v0, p1, T)
+    out = np.empty(alpha.shape[:-1] + (4, 3))
+    out[..., 0, :] = p0
+    out[..., 1, :] = v0
+    out[..., 2, :] = -0.5 * alpha * np.asarray(T, dtype=float)[..., None]
+    out[..., 3, :] = alpha / 6.0
+    return out
+
+
+def fixed_end_coeffs(p0, v0, p1, v1, T) -> np.ndarray:
+    """Cubic coefficients (E, 4, 3) of the minimum-energy edge with fixed final velocity (Hermite)."""
+    T = np.asarray(T, dtype=float)[..., None]
+    dp = p1 - p0
+    out = np.empty(np.broadcast_shapes(np.shape(dp), np.shape(T))[:-1] + (4, 3))
+    out[..., 0, :] = p0
+    out[..., 1, :] = v0
+    out[..., 2, :] = (3.0 * dp - (2.0 * v0 + v1) * T) / T ** 2
+    out[..., 3, :] = (-2.0 * dp + (v0 + v1) * T) / T ** 3
+    return out
+
+
+def energy(coeffs, T) -> np.ndarray:
+    """int_0^T |a|^2 dt summed over the axes, (E,), for cubic coefficients (E, 4, 3)."""
+    T = np.asarray(T, dtype=float)[..., None]
+    c2, c3 = coeffs[..., 2, :], coeffs[..., 3, :]
+    per_axis = 4 * c2 ** 2 * T + 12 * c2 * c3 * T ** 2 + 12 * c3 ** 2 * T ** 3
+    return per_axis.sum(axis=-1)
+
+
+def end_state(coeffs, T) -> tuple[np.ndarray, np.ndarray]:
+    """Position and velocity (E, 3) at tau = T."""
+    T = np.asarray(T, dtype=float)[..., None]
+    c0, c1, c2, c3 = (coeffs[..., i, :] for i in range(4))
+    return c0 + T * (c1 + T * (c2 + T * c3)), c1 + T * (2 * c2 + 3 * T * c3)
+
+
+def xy_arc_length(coeffs, T) -> np.ndarray:
+    """Length (E,) of the xy curve, int_0^T |v_xy| dt by 8-point Gauss-Legendre."""
+    T = np.asarray(T, dtype=float)
+    tau = T[:, None] * _GL_X[None, :]  # (E, 8)
+    c1, c2, c3 = coeffs[:, 1, :2], coeffs[:, 2, :2], coeffs[:, 3, :2]
+    v = c1[:, None, :] + tau[..., None] * (2 * c2[:, None, :] + 3 * tau[..., None] * c3[:, None, :])
+    speed = np.sqrt((v * v).sum(axis=-1))
+    return T * (speed @ _GL_W)
+
+
+def sample_edge(coeffs, T: float, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Positions and velocities (S, 3) of one edge (coeffs (4, 3)) at steps <= dt, both ends included."""
+    n = max(1, int(np.ceil(T / dt - 1e-9)))
+    tau = (np.arange(n + 1) * (T / n))[:, None]
+    c0, c1, c2, c3 = coeffs
+    p = c0 + tau * (c1 + tau * (c2 + tau * c3))
+    v = c1 + tau * (2 * c2 + 3 * tau * c3)
+    return p, v

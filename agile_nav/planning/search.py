@@ -1,0 +1,315 @@
+"""Kinodynamic LazyPRM* (Alg. 1): A* over the perturbed-grid roadmap with OBVP edges (Eq. 1), the yaw-aware
+edge cost of Eq. (2) and lazy collision checking.
+
+Lazy means an edge is collision-checked only when it is popped from the open set, i.e. when its child
+would be closed through it: candidates are pushed unchecked with their cost, so most edges that are
+generated are never checked. A node's state (yaw, velocity) is fixed by the edge that closes it.
+
+Heuristic: the Euclidean distance to the goal. It is admissible and consistent because every edge costs at
+least its chord. A yaw term lambda_yaw * wrap(goal_yaw - yaw)^2 would not be: a total turn D spread over
+n edges costs only lambda_yaw * D^2 / n, and n is unbounded (perturbed neighbours can be arbitrarily close),
+so the only yaw lower bound valid for every path is 0.
+"""
+from __future__ import annotations
+
+import heapq
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from agile_nav.geometry import wrap_angle
+from agile_nav.planning import obvp
+from agile_nav.planning.footprint import Footprint
+from agile_nav.planning.gridmap import DistanceField, GridMap
+from agile_nav.planning.roadmap import Roadmap, neighbour_offsets
+from agile_nav.planning.trajectory import PiecewisePolynomial
+
+
+@dataclass
+class SearchConfig:
+    search_grid_size: float = field(default=0.4, metadata={"help": "roadmap cell size delta_g (m)"})
+    search_grid_bias: float = field(default=0.2, metadata={"help": "max uniform perturbation delta_b of a roadmap state (m)"})
+    search_neighbor_radius: int = field(default=3, metadata={"help": "neighbours within this many cells are connected"})
+    search_lambda_yaw: float = field(default=0.06, metadata={"help": "weight of the squared yaw change in the edge cost, Eq. 2"})
+    search_v_ref: float = field(default=1.2, metadata={"help": "reference linear speed for edge durations (m/s)"})
+    search_w_ref: float = field(default=1.2, metadata={"help": "reference yaw rate for edge durations (rad/s)"})
+    search_max_iterations: int = field(default=1200, metadata={"help": "max nodes closed (A* pops) before giving up"})
+    search_collision_dt: float = field(default=0.01, metadata={"help": "time step of the footprint check along an edge (s)"})
+    search_seed: int = field(default=0, metadata={"help": "seed of the roadmap perturbation"})
+    search_goal_snap_radius: float = field(default=0.5, metadata={"help": "a goal in collision moves to the nearest safe roadmap state within this radius (m)"})
+
+
+class Reason:
+    OK = "ok"
+    GOAL_MOVED = "goal_moved"  # still ok: the goal was in collision and moved to a safe roadmap state
+    INVALID_INPUT = "invalid_input"
+    START_OUTSIDE_MAP = "start_outside_map"
+    GOAL_OUTSIDE_MAP = "goal_outside_map"
+    START_IN_COLLISION = "start_in_collision"
+    GOAL_IN_COLLISION = "goal_in_collision"
+    UNREACHABLE = "goal_unreachable"
+    ITERATION_LIMIT = "iteration_limit"
+
+
+@dataclass
+class SearchResult:
+    ok: bool
+    reason: str
+    waypoints: np.ndarray  # (M, 3) x, y, yaw (yaw continuous, unwrapped)
+    times: np.ndarray  # (M,) time of each waypoint from the start
+    velocities: np.ndarray  # (M, 3)
+    trajectory: PiecewisePolynomial | None  # the piecewise cubic KD-T
+    stats: dict = field(default_factory=dict)
+    tree: np.ndarray | None = None  # (E, S, 2) xy samples of every edge that closed a node (for plots)
+
+
+class KinodynamicSearch:
+    """Plans [x, y, yaw] from a start state to a goal pose on one map. Build once per map; `plan` many times."""
+
+    def __init__(self, edf: DistanceField, footprint: Footprint, bounds, config: SearchConfig | None = None):
+        self.cfg = config or SearchConfig()
+        if self.cfg.search_v_ref <= 0 or self.cfg.search_w_ref <= 0 or self.cfg.search_collision_dt <= 0:
+            raise ValueError("search_v_ref, search_w_ref and search_collision_dt must be > 0")
+        self.edf = edf
+        self.footprint = footprint
+        self.bounds = tuple(float(b) for b in bounds)
+        self.roadmap = Roadmap(self.bounds, self.cfg.search_grid_size, self.cfg.search_grid_bias,
+                               self.cfg.search_seed).prune(edf, footprint)
+        self.offsets = neighbour_offsets(self.cfg.search_neighbor_radius)
+        self._offsets_with_self = np.vstack([[0, 0], self.offsets])
+        rm = self.roadmap
+        # neighbour table (cells, K) of flat indices; out-of-grid entries point to the sentinel size + 2
+        self._cell_x = np.tile(np.arange(rm.nx), rm.ny)
+        self._cell_y = np.repeat(np.arange(rm.ny), rm.nx)
+        cx = self._cell_x[:, None] + self.offsets[None, :, 0]
+        cy = self._cell_y[:, None] + self.offsets[None, :, 1]
+        inside = (cx >= 0) & (cx < rm.nx) & (cy >= 0) & (cy < rm.ny)
+        self._nbr = np.where(inside, cy * rm.nx + cx, rm.size + 2)
+
+    @classmethod
+    def from_gridmap(cls, gm: GridMap, footprint: Footprint, config: SearchConfig | None = None):
+        return cls(DistanceField.from_gridmap(gm), footprint, gm.bounds, config)
+
+    # ---- public ---------------------------------------------------------------------------------
+    def plan(self, start, goal, start_velocity=None, yaw: bool = True) -> SearchResult:
+        """Search from start (x, y, yaw) with start_velocity (vx, vy, wz; default rest) to goal (x, y, yaw).
+        yaw=False ties yaw to the direction of travel (the paper's KDY-T)."""
+        t0 = time.perf_counter()
+        stats: dict = {"yaw_planned": bool(yaw)}
+        try:
+            start = np.asarray(start, dtype=float).reshape(3)
+            goal = np.asarray(goal, dtype=float).reshape(3)
+            v0 = np.zeros(3) if start_velocity is None else np.asarray(start_velocity, dtype=float).reshape(3)
+        except (TypeError, ValueError):
+            return self._fail(Reason.INVALID_INPUT, "start, goal and start velocity must be 3 numbers each", stats, t0)
+        if not (np.all(np.isfinite(start)) and np.all(np.isfinite(goal)) and np.all(np.isfinite(v0))):
+            return self._fail(Reason.INVALID_INPUT, "start, goal or start velocity is not finite", stats, t0)
+        x0, y0, x1, y1 = self.bounds
+        if not (x0 <= start[0] < x1 and y0 <= start[1] < y1):
+            return self._fail(Reason.START_OUTSIDE_MAP, f"start {start[:2].tolist()} is outside the map {list(self.bounds)}", stats, t0)
+        if not (x0 <= goal[0] < x1 and y0 <= goal[1] < y1):
+            return self._fail(Reason.GOAL_OUTSIDE_MAP, f"goal {goal[:2].tolist()} is outside the map {list(self.bounds)}", stats, t0)
+        fp, edf = self.footprint, self.edf
+        start_clear = float(fp.clearance(edf, start[0], start[1], start[2])[0])
+        if start_clear < fp.margin:
+            return self._fail(Reason.START_IN_COLLISION, f"start footprint clearance {start_clear:.3f} m < margin {fp.margin} m", stats, t0)
+        reason = Reason.OK
+        if not fp.is_free(edf, goal[0], goal[1], goal[2])[0]:
+            rm = self.roadmap
+            k = rm.nearest_valid(goal, self.cfg.search_goal_snap_radius, lambda idx: fp.is_free(
+                edf, rm.flat_xy[idx, 0], rm.flat_xy[idx, 1], np.full(len(idx), goal[2])))
+            if k is None:
+                return self._fail(Reason.GOAL_IN_COLLISION, f"goal footprint collides and no safe roadmap state lies within {self.cfg.search_goal_snap_radius} m", stats, t0)
+            moved = rm.flat_xy[k]
+            stats["goal_requested"] = goal.tolist()
+            stats["goal_moved_m"] = float(np.hypot(*(moved - goal[:2])))
+            stats["message"] = f"goal in collision, moved {stats['goal_moved_m']:.3f} m to a safe roadmap state"
+            goal = np.array([moved[0], moved[1], goal[2]])
+            reason = Reason.GOAL_MOVED
+        stats["goal_used"] = goal.tolist()
+        return self._search(start, v0, goal, yaw, reason, stats, t0)
+
+    # ---- the A* loop ----------------------------------------------------------------------------
+    def _search(self, start, v0, goal, plan_yaw, reason, stats, t0) -> SearchResult:
+        cfg, rm = self.cfg, self.roadmap
+        n_rm = rm.size
+        START, GOAL, NONE = n_rm, n_rm + 1, n_rm + 2  # NONE: the always-closed sentinel of the table
+        xy = np.vstack([rm.flat_xy, start[:2], goal[:2], [0.0, 0.0]])
+        h = np.hypot(xy[:, 0] - goal[0], xy[:, 1] - goal[1])
+        state_p = np.zeros((n_rm + 3, 3))
+        state_v = np.zeros((n_rm + 3, 3))
+        closed = np.ones(n_rm + 3, dtype=bool)
+        closed[:n_rm] = ~rm.valid  # invalid states are never candidates
+        closed[GOAL] = False
+        g_closed = np.full(n_rm + 3, np.inf)
+        # roadmap cells (and the start) from which the goal is a neighbour
+        gx, gy = rm.cell_of(goal)
+        sx, sy = rm.cell_of(start)
+        r2 = cfg.search_neighbor_radius ** 2
+        near_goal = np.zeros(n_rm + 3, dtype=bool)
+        near_goal[:n_rm] = ((self._cell_x - gx) ** 2 + (self._cell_y - gy) ** 2 <= r2)
+        near_goal[START] = (sx - gx) ** 2 + (sy - gy) ** 2 <= r2
+        cx, cy = sx + self._offsets_with_self[:, 0], sy + self._offsets_with_self[:, 1]
+        inside = (cx >= 0) & (cx < rm.nx) & (cy >= 0) & (cy < rm.ny)
+        start_nbrs = (cy * rm.nx + cx)[inside]
+        arrival = {}  # node -> (expansion id, row): the edge that closed it
+        expansions = []  # per expansion: parent, coeffs (k, 4, 3), durations (k,)
+        lam, inv_v, inv_w = cfg.search_lambda_yaw, 1.0 / cfg.search_v_ref, 1.0 / cfg.search_w_ref
+        heap = []
+        counts = {"iterations": 0, "expanded": 0, "edges_generated": 0, "edges_checked": 0, "edges_in_collision": 0}
+        nbr_table = self._nbr
+        zeros3 = np.zeros(3)
+
+        def expand(n: int, g_n: float):
+            idx = start_nbrs if n == START else nbr_table[n]
+            idx = idx[~closed[idx]]
+            to_goal = near_goal[n]
+            if to_goal:
+                idx = np.append(idx, GOAL)
+            k = len(idx)
+            if k == 0:
+                return
+            p_n, v_n = state_p[n], state_v[n]
+            p1 = np.empty((k, 3))
+            p1[:, :2] = xy[idx]
+            d = p1[:, :2] - p_n[:2]
+            dist = np.sqrt(np.einsum("ij,ij->i", d, d))
+            # yaw of a roadmap state = direction from the parent (Alg. 1 l. 21); the goal keeps its own
+            dyaw = (np.arctan2(d[:, 1], d[:, 0]) - p_n[2] + np.pi) % (2 * np.pi) - np.pi
+            dyaw[dist < 1e-9] = 0.0
+            if to_goal and plan_yaw:
+                dyaw[-1] = wrap_angle(goal[2] - p_n[2])
+            p1[:, 2] = p_n[2] + dyaw
+            T = np.maximum(np.maximum(dist * inv_v, np.abs(dyaw) * inv_w), 1e-3)
+            coeffs = obvp.free_end_coeffs(p_n, v_n, p1, T)
+            if to_goal:  # the edge into the goal ends at rest
+                coeffs[-1] = obvp.fixed_end_coeffs(p_n, v_n, p1[-1], zeros3, T[-1])
+            g = g_n + lam * dyaw * dyaw + obvp.xy_arc_length(coeffs, T)
+            f = g + h[idx]
+            eid = len(expansions)
+            expansions.append((n, coeffs, T))
+            counts["expanded"] += 1
+            counts["edges_generated"] += k
+            push = heapq.heappush
+            for j, (fj, gj, cj) in enumerate(zip(f.tolist(), g.tolist(), idx.tolist())):
+                push(heap, (fj, -gj, cj, eid, j))  # ties: prefer the deeper node
+
+        state_p[START], state_v[START] = start, v0
+        closed[START] = True
+        g_closed[START] = 0.0
+        expand(START, 0.0)
+        counts["iterations"] = 1
+        result_reason = None
+        while True:
+            if not heap:
+                result_reason = Reason.UNREACHABLE
+                break
+            f, neg_g, c, eid, j = heapq.heappop(heap)
+            if closed[c]:
+                continue
+            if counts["iterations"] >= cfg.search_max_iterations:
+                result_reason = Reason.ITERATION_LIMIT
+                break
+            counts["iterations"] += 1
+            parent, coeffs_all, T_all = expansions[eid]
+            coeffs, T = coeffs_all[j], float(T_all[j])
+            counts["edges_checked"] += 1
+            if not self._edge_free(coeffs, T, plan_yaw):
+                counts["edges_in_collision"] += 1
+                continue
+            closed[c] = True
+            g_closed[c] = -neg_g
+            arrival[c] = (eid, j)
+            p_end, v_end = obvp.end_state(coeffs[None], np.array([T]))
+            state_p[c], state_v[c] = p_end[0], v_end[0]
+            if c == GOAL:
+                break
+            expand(c, -neg_g)
+        stats.update(counts)
+        stats["roadmap_states"] = int(n_rm)
+        stats["roadmap_valid"] = int(rm.valid.sum())
+        stats["tree_size"] = len(arrival)
+        tree = self._tree(arrival, expansions)
+        if result_reason is not None:
+            msg = ("open set empty: the goal cannot be reached on the roadmap" if result_reason == Reason.UNREACHABLE
+                   else f"iteration limit {cfg.search_max_iterations} reached")
+            res = self._fail(result_reason, msg, stats, t0)
+            res.tree = tree
+            return res
+        return self._build_result(GOAL, START, arrival, expansions, state_p, state_v, g_closed, plan_yaw,
+                                  reason, stats, t0, tree)
+
+    # ---- pieces ---------------------------------------------------------------------------------
+    def _edge_free(self, coeffs, T: float, plan_yaw: bool) -> bool:
+        p, v = obvp.sample_edge(coeffs, T, self.cfg.search_collision_dt)
+        yaw = p[:, 2] if plan_yaw else travel_heading(v, fallback=p[-1, :2] - p[0, :2])
+        return self.footprint.all_free(self.edf, p[:, 0], p[:, 1], yaw)
+
+    def _build_result(self, goal_node, start_node, arrival, expansions, state_p, state_v, g_closed,
+                      plan_yaw, reason, stats, t0, tree) -> SearchResult:
+        chain = [goal_node]
+        while chain[-1] != start_node:
+            eid, _ = arrival[chain[-1]]
+            chain.append(expansions[eid][0])
+        chain.reverse()
+        coeffs = np.array([expansions[arrival[n][0]][1][arrival[n][1]] for n in chain[1:]])
+        durations = np.array([expansions[arrival[n][0]][2][arrival[n][1]] for n in chain[1:]])
+        traj = PiecewisePolynomial(durations, coeffs)
+        if not plan_yaw:
+            traj = heading_from_travel(traj)
+        times = traj.knot_times
+        waypoints, velocities = traj.knot_states(0), traj.knot_states(1)
+        stats["path_cost"] = float(g_closed[goal_node])
+        stats["duration_s"] = traj.duration
+        stats["segments"] = traj.num_segments
+        stats["search_ms"] = (time.perf_counter() - t0) * 1e3
+        return SearchResult(True, reason, waypoints, times, velocities, traj, stats, tree)
+
+    @staticmethod
+    def _tree(arrival, expansions, samples: int = 8) -> np.ndarray:
+        if not arrival:
+            return np.zeros((0, samples + 1, 2))
+        coeffs = np.array([expansions[e][1][j] for e, j in arrival.values()])
+        T = np.array([expansions[e][2][j] for e, j in arrival.values()])
+        tau = T[:, None] * np.linspace(0, 1, samples + 1)[None, :]
+        pts = sum(coeffs[:, i, None, :2] * tau[..., None] ** i for i in range(4))
+        return pts
+
+    def _fail(self, reason, message, stats, t0) -> SearchResult:
+        stats["message"] = message
+        stats["search_ms"] = (time.perf_counter() - t0) * 1e3
+        return SearchResult(False, reason, np.zeros((0, 3)), np.zeros(0), np.zeros((0, 3)), None, stats)
+
+
+def travel_heading(v, fallback) -> np.ndarray:
+    """Direction of the xy velocity (S,), the fallback direction where the robot is (nearly) at rest."""
+    speed = np.hypot(v[:, 0], v[:, 1])
+    fb = math.atan2(fallback[1], fallback[0]) if np.hypot(*fallback) > 1e-9 else 0.0
+    return np.unwrap(np.where(speed > 1e-6, np.arctan2(v[:, 1], v[:, 0]), fb))
+
+
+def heading_from_travel(traj: PiecewisePolynomial) -> PiecewisePolynomial:
+    """Replace the yaw axis by a C1 cubic through the travel direction and its rate at every knot
+    (KDY-T: yaw tied to the direction of travel)."""
+    t = traj.knot_times
+    _, v, a = traj.sample(t)
+    # at rest (start, goal) the direction is that of the neighbouring segment's chord
+    pos = traj.knot_states(0)
+    chords = np.diff(pos[:, :2], axis=0)
+    fallback = np.vstack([chords, chords[-1:]])
+    speed2 = v[:, 0] ** 2 + v[:, 1] ** 2
+    moving = speed2 > 1e-6
+    head = np.where(moving, np.arctan2(v[:, 1], v[:, 0]), np.arctan2(fallback[:, 1], fallback[:, 0]))
+    head = np.unwrap(head)
+    rate = np.where(moving, (v[:, 0] * a[:, 1] - v[:, 1] * a[:, 0]) / np.maximum(speed2, 1e-6), 0.0)
+    yaw_pp = PiecewisePolynomial.from_cubic_hermite(t, head[:, None], rate[:, None]) if np.all(traj.durations > 0) \
+        else None
+    coeffs = traj.coeffs.copy()
+    if traj.order < 3:
+        coeffs = np.concatenate([coeffs, np.zeros((traj.num_segments, 3 - traj.order, traj.dims))], axis=1)
+    coeffs[:, :, 2] = 0.0
+    if yaw_pp is not None:
+        coeffs[:, :4, 2] = yaw_pp.coeffs[:, :, 0]
+    return PiecewisePolynomial(traj.durations, coeffs)

@@ -1,0 +1,118 @@
+"""Piecewise polynomials over [x, y, yaw]: the common trajectory type of the search and the optimizer.
+
+Segment j lasts durations[j]; on it p(t) = sum_i coeffs[j, i] * tau^i with tau = t - t_j the local time
+(ascending powers, any order). Yaw is continuous (unwrapped); wrap it for display only.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+class PiecewisePolynomial:
+    def __init__(self, durations, coeffs):
+        durations = np.asarray(durations, dtype=float).reshape(-1)
+        coeffs = np.asarray(coeffs, dtype=float)
+        if coeffs.ndim == 2:  # single segment
+            coeffs = coeffs[None]
+        if coeffs.ndim != 3 or coeffs.shape[0] != len(durations) or len(durations) == 0:
+            raise ValueError(f"coeffs must be (segments, order + 1, dims) with one duration per segment, "
+                             f"got coeffs {coeffs.shape} and {len(durations)} durations")
+        if np.any(durations < 0) or not np.all(np.isfinite(durations)) or not np.all(np.isfinite(coeffs)):
+            raise ValueError("durations must be finite and >= 0, coefficients finite")
+        self.durations = durations
+        self.coeffs = coeffs
+        self.knot_times = np.concatenate([[0.0], np.cumsum(durations)])
+
+    # ---- shape ----------------------------------------------------------------------------------
+    @property
+    def duration(self) -> float:
+        return float(self.knot_times[-1])
+
+    @property
+    def num_segments(self) -> int:
+        return len(self.durations)
+
+    @property
+    def order(self) -> int:
+        return self.coeffs.shape[1] - 1
+
+    @property
+    def dims(self) -> int:
+        return self.coeffs.shape[2]
+
+    # ---- evaluation -----------------------------------------------------------------------------
+    def segment_index(self, t) -> np.ndarray:
+        """Segment of each time (times outside [0, duration] map to the first/last segment)."""
+        t = np.asarray(t, dtype=float).reshape(-1)
+        return np.clip(np.searchsorted(self.knot_times, t, side="right") - 1, 0, self.num_segments - 1)
+
+    def evaluate(self, t, order: int = 0) -> np.ndarray:
+        """(N, dims) `order`-th time derivative at times t; t is clamped to [0, duration]."""
+        t = np.clip(np.asarray(t, dtype=float).reshape(-1), 0.0, self.duration)
+        seg = self.segment_index(t)
+        tau = t - self.knot_times[seg]
+        n = self.order + 1
+        if order >= n:
+            return np.zeros((len(t), self.dims))
+        powers = np.arange(n - order)
+        # d^order/dtau^order tau^i = i! / (i - order)! tau^(i - order)
+        factor = np.array([math.perm(i + order, order) for i in powers], dtype=float)
+        c = self.coeffs[seg, order:, :] * factor[None, :, None]  # (N, n - order, dims)
+        basis = tau[:, None] ** powers[None, :]
+        return np.einsum("nk,nkd->nd", basis, c)
+
+    def sample(self, t) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Position, velocity, acceleration (N, dims) at times t."""
+        return self.evaluate(t, 0), self.evaluate(t, 1), self.evaluate(t, 2)
+
+    def sample_jerk(self, t) -> np.ndarray:
+        return self.evaluate(t, 3)
+
+    def uniform_times(self, dt: float) -> np.ndarray:
+        """0, dt, 2 dt, ... and the final time."""
+        if not (dt > 0):
+            raise ValueError(f"dt must be > 0, got {dt!r}")
+        n = int(math.floor(self.duration / dt + 1e-9))
+        t = np.arange(n + 1) * dt
+        if self.duration - t[-1] > 1e-9:
+            t = np.append(t, self.duration)
+        return t
+
+    def sample_uniform(self, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(t, p, v, a) every dt from 0 to the end (the end included)."""
+        t = self.uniform_times(dt)
+        p, v, a = self.sample(t)
+        return t, p, v, a
+
+    def knot_states(self, order: int = 0) -> np.ndarray:
+        """(segments + 1, dims) derivative `order` at the knots (segment starts and the end)."""
+        return self.evaluate(self.knot_times, order)
+
+    # ---- construction ---------------------------------------------------------------------------
+    @classmethod
+    def from_cubic_hermite(cls, times, positions, velocities) -> "PiecewisePolynomial":
+        """C1 piecewise cubic through knot positions (M, dims) and velocities (M, dims) at times (M,)."""
+        times = np.asarray(times, dtype=float)
+        p = np.asarray(positions, dtype=float)
+        v = np.asarray(velocities, dtype=float)
+        h = np.diff(times)
+        if np.any(h <= 0):
+            raise ValueError("knot times must increase")
+        hh = h[:, None]
+        dp = p[1:] - p[:-1]
+        c2 = (3 * dp - (2 * v[:-1] + v[1:]) * hh) / hh ** 2
+        c3 = (-2 * dp + (v[:-1] + v[1:]) * hh) / hh ** 3
+        return cls(h, np.stack([p[:-1], v[:-1], c2, c3], axis=1))
+
+    def to_dict(self) -> dict:
+        return {"durations": self.durations.tolist(), "coeffs": self.coeffs.tolist()}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "PiecewisePolynomial":
+        return cls(d["durations"], d["coeffs"])
+
+    def __repr__(self) -> str:
+        return (f"PiecewisePolynomial(segments={self.num_segments}, order={self.order}, "
+                f"duration={self.duration:.3f} s)")

@@ -1,0 +1,259 @@
+"""Perception cores: log-odds occupancy + EDF and KISS-ICP odometry, on synthetic and simulated scans.
+
+Synthetic scans come from a small numpy ray caster against axis-aligned boxes and the floor (below);
+the must-show figures (drift, map F1) come from the simulator's lidar driven along a known path
+through the `corridor` world (test_perception_sim section at the end).
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from agile_nav.perception.occupancy import LocalMapper, MappingConfig, OccupancyGrid, edf_on_grid
+from agile_nav.perception.odometry import LidarOdometry, OdometryConfig, pose_matrix
+
+TRUNK_Z = 0.3
+
+
+# ---------------------------------------------------------------- a tiny ray caster for unit tests
+def mid360_dirs(n: int, rng) -> np.ndarray:
+    """Unit directions spread like a Livox Mid-360 (360 deg x -7..52 deg), seeded."""
+    az = rng.uniform(-np.pi, np.pi, n)
+    el = np.deg2rad(rng.uniform(-7.0, 52.0, n))
+    return np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], axis=1)
+
+
+def cast(origin, dirs, boxes, max_range: float = 40.0) -> np.ndarray:
+    """First hits (K, 3) of rays from `origin` against boxes (M, 6: xmin ymin zmin xmax ymax zmax) and
+    the floor z = 0; rays without a hit within max_range are dropped."""
+    o = np.asarray(origin, float)
+    t_best = np.full(len(dirs), np.inf)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = 1.0 / dirs
+        for b in np.asarray(boxes, float).reshape(-1, 6):
+            t1, t2 = (b[:3] - o) * inv, (b[3:] - o) * inv
+            tmin = np.nanmax(np.minimum(t1, t2), axis=1)
+            tmax = np.nanmin(np.maximum(t1, t2), axis=1)
+            hit = (tmax >= tmin) & (tmin > 0)
+            t_best = np.where(hit & (tmin < t_best), tmin, t_best)
+        t_floor = -o[2] / dirs[:, 2]
+    floor = (dirs[:, 2] < 0) & (t_floor < t_best)
+    t_best = np.where(floor, t_floor, t_best)
+    ok = t_best < max_range
+    return o + t_best[ok, None] * dirs[ok]
+
+
+def base_pose(x, y, yaw, z=TRUNK_Z) -> np.ndarray:
+    return pose_matrix([x, y, z, 0.0, 0.0, yaw])
+
+
+def scan_at(T_map_base, base_from_lidar, boxes, rng, n=10000, noise=0.01) -> np.ndarray:
+    """A scan in lidar_link (float32) taken with base_link at T_map_base."""
+    T = T_map_base @ base_from_lidar
+    pts = cast(T[:3, 3], mid360_dirs(n, rng) @ T[:3, :3].T, boxes)
+    local = (pts - T[:3, 3]) @ T[:3, :3]
+    return (local + rng.normal(0.0, noise, local.shape)).astype(np.float32)
+
+
+ROOM = np.array([  # a 22 m x 6 m walled room with five 1 m tall boxes
+    [-1.1, -3.1, 0, 21.1, -3.0, 1.0], [-1.1, 3.0, 0, 21.1, 3.1, 1.0],
+    [-1.1, -3.0, 0, -1.0, 3.0, 1.0], [21.0, -3.0, 0, 21.1, 3.0, 1.0],
+    [3.0, 1.0, 0, 3.5, 1.6, 1.0], [6.0, -2.0, 0, 6.8, -1.5, 1.0], [9.0, 0.5, 0, 9.4, 2.0, 1.0],
+    [13.0, -1.2, 0, 13.5, -0.4, 1.0], [16.0, 1.0, 0, 17.0, 1.5, 1.0],
+])
+
+
+def cell_of(grid: OccupancyGrid, x, y) -> tuple[int, int]:
+    return int((y - grid.origin_xy[1]) / grid.resolution), int((x - grid.origin_xy[0]) / grid.resolution)
+
+
+# ---------------------------------------------------------------- occupancy grid
+@pytest.fixture
+def mapper():
+    return LocalMapper(MappingConfig(bounds=[-2.0, -4.0, 10.0, 4.0]))
+
+
+def test_box_marked_free_space_cleared(mapper):
+    rng = np.random.default_rng(1)
+    box = np.array([[3.0, -0.5, 0.0, 3.4, 0.5, 1.0]])
+    T = base_pose(0.0, 0.0, 0.0)
+    for _ in range(3):
+        mapper.integrate(scan_at(T, mapper.base_from_lidar, box, rng), T)
+    g = mapper.grid
+    occ = g.occupied()
+    # the face towards the sensor is occupied, the space in front free, the box's shadow unknown
+    assert occ[cell_of(g, 3.02, 0.0)] and occ[cell_of(g, 3.02, 0.4)]
+    p = g.probabilities()
+    for x in (0.8, 1.5, 2.5, 2.85):
+        assert p[cell_of(g, x, 0.0)] < 0.5 and g.observed[cell_of(g, x, 0.0)]
+    assert not g.observed[cell_of(g, 4.5, 0.0)]
+    # the floor is never an obstacle: everything occupied lies on the box's surface
+    rows, cols = np.nonzero(occ)
+    xs = g.origin_xy[0] + (cols + 0.5) * g.resolution
+    ys = g.origin_xy[1] + (rows + 0.5) * g.resolution
+    assert len(xs) > 10
+    assert np.all((xs > 2.9) & (xs < 3.5) & (np.abs(ys) < 0.6))
+
+
+def test_height_band_ignores_ground_clutter_and_overhang(mapper):
+    rng = np.random.default_rng(2)
+    low = [2.0, -1.0, 0.0, 2.5, 1.0, 0.05]  # 5 cm: below trunk - 0.2 m
+    overhang = [3.0, -1.0, 1.0, 3.5, 1.0, 1.5]  # starts 0.7 m above the trunk
+    post = [4.0, 2.0, 0.0, 4.2, 2.2, 1.0]
+    T = base_pose(0.0, 0.0, 0.0)
+    mapper.integrate(scan_at(T, mapper.base_from_lidar, [low, overhang, post], rng), T)
+    g = mapper.grid
+    occ = g.occupied()
+    assert occ[cell_of(g, 4.01, 2.1)]
+    assert not occ[cell_of(g, 2.25, 0.0)] and not occ[cell_of(g, 3.25, 0.0)]
+    # beams passing under the overhang clear the floor area below it
+    assert g.probabilities()[cell_of(g, 3.25, 0.0)] < 0.5
+
+
+def test_log_odds_clamped_and_removed_obstacle_fades(mapper):
+    rng = np.random.default_rng(3)
+    box = [[3.0, -0.5, 0.0, 3.4, 0.5, 1.0]]
+    T = base_pose(0.0, 0.0, 0.0)
+    for _ in range(20):
+        mapper.integrate(scan_at(T, mapper.base_from_lidar, box, rng), T)
+    g = mapper.grid
+    face = cell_of(g, 3.02, 0.0)
+    assert g.log_odds[face] == pytest.approx(g.l_max, abs=1e-5)
+    assert g.log_odds.min() >= g.l_min - 1e-6
+    # saturated at p_max: k scans of misses bring it below the threshold, k = ceil((l_max - l_occ) / |l_miss|)
+    bound = int(np.ceil((g.l_max - g.l_occ) / -g.l_miss))
+    (r0, c0), (r1, c1) = cell_of(g, 3.0, -0.5), cell_of(g, 3.4, 0.5)
+    assert g.occupied()[r0:r1 + 1, c0:c1 + 1].any()
+    scans_to_clear = None
+    for k in range(1, 20):
+        mapper.integrate(scan_at(T, mapper.base_from_lidar, [], rng), T)
+        if not g.occupied()[r0:r1 + 1, c0:c1 + 1].any():
+            scans_to_clear = k
+            break
+    # not faster than the clamp allows, and gone within 3 map updates at 2 Hz (5 scans each at 10 Hz)
+    assert scans_to_clear is not None and bound <= scans_to_clear <= 15, (scans_to_clear, bound)
+
+
+def test_outside_grid_counted_and_window_bounds_updates():
+    cfg = MappingConfig(bounds=[-2.0, -2.0, 2.0, 2.0], local_radius=6.0)
+    m = LocalMapper(cfg)
+    rng = np.random.default_rng(4)
+    T = base_pose(0.0, 0.0, 0.0)
+    st = m.integrate(scan_at(T, m.base_from_lidar, [[3.0, -1.0, 0.0, 3.2, 1.0, 1.0]], rng), T)
+    assert st.outside_grid > 100 and st.hits == 0
+    assert m.outside_grid_total == st.outside_grid
+    assert not m.grid.occupied().any() and m.grid.observed.any()
+
+    small = LocalMapper(MappingConfig(bounds=[-2.0, -4.0, 10.0, 4.0], local_radius=2.0))
+    st = small.integrate(scan_at(T, small.base_from_lidar, [[3.0, -1.0, 0.0, 3.2, 1.0, 1.0]], rng), T)
+    assert st.outside_window > 100 and st.hits == 0
+    rows, cols = np.nonzero(small.grid.observed)
+    xs = small.grid.origin_xy[0] + cols * small.grid.resolution
+    assert xs.max() < 2.0 + 1e-9
+
+
+def test_nan_points_and_empty_scan_are_harmless(mapper):
+    T = base_pose(0.0, 0.0, 0.0)
+    before = mapper.grid.log_odds.copy()
+    assert mapper.integrate(np.zeros((0, 3)), T).points == 0
+    assert mapper.integrate(np.full((50, 3), np.nan), T).points == 0
+    np.testing.assert_array_equal(before, mapper.grid.log_odds)
+
+
+def test_edf_signed_on_map_grid_and_ros_values(mapper):
+    rng = np.random.default_rng(5)
+    box = [[3.0, -0.5, 0.0, 3.4, 0.5, 1.0]]
+    T = base_pose(0.0, 0.0, 0.0)
+    for _ in range(3):
+        mapper.integrate(scan_at(T, mapper.base_from_lidar, box, rng), T)
+    edf = mapper.distance_field()
+    d, grad = edf.query(np.array([[2.0, 0.0], [3.1, 0.0]]))
+    assert d[0] == pytest.approx(1.0, abs=0.08)  # the box face is at x = 3
+    assert grad[0, 0] < -0.9  # distance grows away from the face
+    values = edf_on_grid(edf, mapper.grid)
+    assert values.shape == mapper.grid.log_odds.shape
+    assert values[cell_of(mapper.grid, 3.02, 0.0)] < 0
+    ros = mapper.grid.ros_values()
+    assert ros.dtype == np.int8 and set(np.unique(ros)) <= set(range(-1, 101))
+    assert ros[cell_of(mapper.grid, 3.02, 0.0)] >= 90 and ros[cell_of(mapper.grid, 9.0, 3.5)] == -1
+
+
+def test_bad_grid_parameters_rejected():
+    with pytest.raises(ValueError):
+        OccupancyGrid(MappingConfig(bounds=[0.0, 0.0, -1.0, 1.0]))
+    with pytest.raises(ValueError):
+        OccupancyGrid(MappingConfig(p_hit=0.4))
+
+
+# ---------------------------------------------------------------- odometry on synthetic scans
+def path_pose(k: int) -> np.ndarray:
+    return base_pose(0.08 * k, 0.3 * np.sin(0.05 * k), 0.2 * np.sin(0.03 * k))
+
+
+def test_odometry_tracks_synthetic_room_and_survives_bad_scans():
+    rng = np.random.default_rng(6)
+    start = path_pose(0)
+    odo = LidarOdometry(OdometryConfig(initial_pose=[0.0, 0.0, TRUNK_Z, 0.0, 0.0, 0.0]))
+    bad = {10: np.zeros((0, 3), np.float32), 20: np.ones((5, 3), np.float32),
+           30: np.full((5000, 3), np.nan, np.float32), 40: np.zeros((10, 2), np.float32)}
+    reasons = []
+    errors = []
+    for k in range(60):
+        T = path_pose(k)
+        if k in bad:
+            r = odo.register(bad[k], 0.1 * k - 0.05)
+            assert not r.ok
+            reasons.append(r.reason)
+        r = odo.register(scan_at(T, odo.base_from_lidar, ROOM, rng, n=6000), 0.1 * k)
+        assert r.ok, r.reason
+        errors.append(np.linalg.norm(r.estimate.pose[:3, 3] - T[:3, 3]))
+        if k == 50:  # a scan from the past
+            late = odo.register(scan_at(T, odo.base_from_lidar, ROOM, rng, n=6000), 0.1 * k - 0.3)
+            assert not late.ok and "out-of-order" in late.reason
+    assert "empty" in reasons[0] and "too small" in reasons[1] and "too small" in reasons[2]
+    assert "empty" in reasons[3]
+    np.testing.assert_allclose(errors[0], 0.0, atol=1e-9)  # the first scan sits at initial_pose
+    assert max(errors) < 0.05, max(errors)
+    est = r.estimate
+    yaw_true = 0.2 * np.sin(0.03 * 59)
+    assert abs(est.yaw - yaw_true) < np.deg2rad(0.5)
+    # body-frame twist: about 0.8 m/s forward at 10 Hz
+    assert est.linear_velocity[0] == pytest.approx(0.8 * np.cos(0.0), abs=0.15)
+    assert odo.distance == pytest.approx(np.linalg.norm(path_pose(59)[:2, 3] - start[:2, 3]), rel=0.1)
+
+
+def test_odometry_covariance_grows_with_distance_and_reset():
+    rng = np.random.default_rng(7)
+    odo = LidarOdometry(OdometryConfig(initial_pose=[0.0, 0.0, TRUNK_Z, 0.0, 0.0, 0.0]))
+    covs = []
+    for k in range(15):
+        r = odo.register(scan_at(path_pose(k), odo.base_from_lidar, ROOM, rng, n=5000), 0.1 * k)
+        covs.append(r.estimate.pose_covariance)
+    assert np.all(np.linalg.eigvalsh(covs[-1]) > 0) and np.all(np.linalg.eigvalsh(r.estimate.twist_covariance) > 0)
+    assert covs[-1][0, 0] > covs[0][0, 0] and covs[-1][5, 5] > covs[0][5, 5]
+    # reset at a given pose: the next scan is registered there, with a fresh covariance
+    T = path_pose(30)
+    odo.reset([T[0, 3], T[1, 3], T[2, 3], 0.0, 0.0, np.arctan2(T[1, 0], T[0, 0])])
+    r = odo.register(scan_at(T, odo.base_from_lidar, ROOM, rng, n=5000), 0.05)  # time may restart
+    assert r.ok
+    np.testing.assert_allclose(r.estimate.pose, T, atol=1e-9)
+    np.testing.assert_allclose(r.estimate.pose_covariance, covs[0])
+
+
+def test_odometry_with_rotated_lidar_mount():
+    """A lidar mounted yawed by 90 deg and pitched: the extrinsic brings its motion back to base_link."""
+    rng = np.random.default_rng(8)
+    ext = [0.1, 0.02, 0.12, 0.0, 0.1, np.pi / 2]
+    odo = LidarOdometry(OdometryConfig(lidar_extrinsic=ext, initial_pose=[0.0, 0.0, TRUNK_Z, 0.0, 0.0, 0.0]))
+    for k in range(25):
+        T = path_pose(k)
+        r = odo.register(scan_at(T, pose_matrix(ext), ROOM, rng, n=5000), 0.1 * k)
+    assert np.linalg.norm(r.estimate.pose[:3, 3] - T[:3, 3]) < 0.05
+    assert r.estimate.linear_velocity[0] > 0.6  # forward is base x, not lidar x
+
+
+def test_bad_config_rejected():
+    with pytest.raises(ValueError):
+        LidarOdometry(OdometryConfig(voxel_size=0.0))
+    with pytest.raises(ValueError):
+        LidarOdometry(OdometryConfig(initial_pose=[0.0, 1.0]))
