@@ -119,16 +119,18 @@ def test_recorder_sigint_mid_stream_keeps_every_message(ros_context, executor, t
     assert topics["/chatter"] == ("std_msgs/msg/String", len(sent))
     spin_until(executor, lambda: bool(wire_map), 5.0)
     got = [m.data for m in read_bag(bag, ["/chatter"])]
-    # Every message, in order, byte for byte: the CDR payload as serialized, plus the zero padding
-    # to a 4-byte boundary that the inter-process transport adds.
+    # Every message, in order, as serialized: the CDR payload plus the padding to a 4-byte boundary
+    # that the inter-process transport adds (Fast CDR leaves alignment bytes uninitialised, so the
+    # payload is compared decoded, the length exactly).
     assert len(got) == len(sent)
     for g, m in zip(got, sent):
         ser = serialize_message(m)
-        assert g == ser + bytes(-len(ser) % 4)
+        assert len(g) == len(ser) + (-len(ser) % 4) and g[:len(ser)] == ser
     assert [deserialize_message(g, String) for g in got] == sent
     (map_msg,) = list(read_bag(bag, ["/map"]))
     assert map_msg.data == wire_map[0]
-    assert map_msg.data == serialize_message(grid)
+    assert deserialize_message(map_msg.data, OccupancyGrid) == \
+        deserialize_message(serialize_message(grid), OccupancyGrid)
     (qos,) = bag_offered_qos(bag)["/map"]
     assert qos.durability.name == "TRANSIENT_LOCAL"
     assert (bag / "metadata.yaml").read_text().count("version: 9") == 1

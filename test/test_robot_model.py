@@ -79,6 +79,15 @@ def test_mass_matrix_gravity_and_feet_agree(models):
                                        atol=1e-12)
 
 
+def test_sensor_mounts_match_the_file(models):
+    m, d, _, _ = models
+    np.testing.assert_allclose(m.site(rm.LIDAR_SITE).pos, rm.LIDAR_OFFSET)
+    np.testing.assert_allclose(m.site(rm.IMU_SITE).pos, rm.IMU_OFFSET)
+    assert m.site(rm.LIDAR_SITE).bodyid[0] == m.body(rm.BASE_BODY).id
+    np.testing.assert_allclose(m.site(rm.LIDAR_SITE).quat, [1, 0, 0, 0])
+    assert set(m.geom_group) == {rm.ROBOT_GEOM_GROUP}
+
+
 def test_standing_pose_puts_feet_under_hips_at_standing_height(models):
     m, d, _, _ = models
     d.qpos[:] = 0.0

@@ -43,9 +43,10 @@ class ControllerConfig:
     mpc_force_weight: float = _f(1e-5, "MPC weight on squared foot forces")
     mu: float = _f(0.6, "friction coefficient used by MPC and WBC (the sim's feet have 0.8)")
     fz_max: float = _f(150.0, "max normal force per foot in the MPC [N]")
+    mpc_torque_limits: bool = _f(True, "fold joint torque limits into the MPC force bounds (current leg Jacobians)")
     torque_limit: float = _f(robot.TORQUE_LIMIT, "joint torque limit [N m]")
     body_height: float = _f(0.29, "trunk height reference while walking/standing [m]")
-    gait_period: float = _f(0.6, "trot cycle [s]")
+    gait_period: float = _f(0.4, "trot cycle [s] (0.6 s as legged_control needs a longer horizon here)")
     gait_duty: float = _f(0.5, "trot stance fraction")
     fast_gait_period: float = _f(0.4, "fast (flying) trot cycle [s]")
     fast_gait_duty: float = _f(0.5, "fast trot stance fraction (< 0.5 gives a flight phase)")
@@ -58,7 +59,7 @@ class ControllerConfig:
     swing_kp: float = _f(1700.0, "swing-foot task stiffness [1/s^2]")
     swing_kd: float = _f(50.0, "swing-foot task damping [1/s]")
     wbc_w_force: float = _f(1.0, "WBC weight: contact forces vs MPC")
-    wbc_w_base: float = _f(5.0, "WBC weight: base acceleration vs MPC plan")
+    wbc_w_base: float = _f(0.0, "WBC weight: base acceleration vs MPC plan")
     wbc_w_swing: float = _f(5.0, "WBC weight: swing-foot acceleration")
     base_kp: list = _f([0.0, 0.0, 0.0, 0.0, 0.0, 0.0], "extra PD on base pose in the WBC base task (lin, ang)")
     v_max_x: float = _f(1.5, "velocity ellipse semi-axis, body x [m/s]")
@@ -174,7 +175,7 @@ class Controller:
             v_des[2], max(g.swing_time, 1e-3), g.stance_time, self.cfg.body_height)
 
         f_des = self._planned_forces(t) * contacts[:, None]
-        base_acc = self._base_acceleration(kin, f_des, state)
+        base_acc = self._base_acceleration(kin, f_des, state) if self.cfg.wbc_w_base > 0 else None
         res = self.wbc.solve(kin, contacts, f_des, base_acc, sw_pos, sw_vel, sw_acc)
         if not res.ok:
             self.wbc_failures += 1
@@ -219,7 +220,8 @@ class Controller:
         com_path = kin.com + np.column_stack([pos[:N, :2] - pos[0, :2], np.zeros(N)])
         feet = feet_now[None, :, :] - com_path[:, None, :]
         legs = np.array([kin.J_feet[3 * i:3 * i + 3, 6 + 3 * i:9 + 3 * i] for i in range(4)])
-        self.plan = self.mpc.solve(t, x0, x_ref, contacts, feet, legs)
+        self.mpc_xref = x_ref[0]
+        self.plan = self.mpc.solve(t, x0, x_ref, contacts, feet, legs if self.cfg.mpc_torque_limits else None)
         self.plan_time = t
         if not self.plan.ok:
             self.mpc_failures += 1

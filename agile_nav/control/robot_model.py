@@ -82,7 +82,6 @@ class RobotModel:
         q_pin = self.to_pin_q(pos, quat_wxyz, q)
         v = np.concatenate([R.T @ lin_vel_world, ang_vel_body, dq])
         pin.computeAllTerms(model, data, q_pin, v)  # M (upper), nle, Jacobians, CoM, kinematics
-        pin.computeJointJacobiansTimeVariation(model, data, q_pin, v)
         pin.updateFramePlacements(model, data)
         M = np.triu(data.M) + np.triu(data.M, 1).T
         n = len(self.foot_frames)
@@ -96,7 +95,8 @@ class RobotModel:
             dJdq[3 * i:3 * i + 3] = pin.getFrameClassicalAcceleration(model, data, fid, WORLD_ALIGNED).linear
             feet[i] = data.oMf[fid].translation
             feet_vel[i] = Ji @ v
-        # computeAllTerms leaves data.a at zero, so the classical acceleration above is J_dot v.
+        # computeAllTerms leaves data.a at zero, so the classical acceleration above is J_dot v
+        # (checked against finite differences in test_control.py).
         hips = np.array([data.oMf[f].translation for f in self.thigh_frames])
         return Kinematics(M=M, h=np.array(data.nle), J_feet=J, dJdq_feet=dJdq, feet=feet, feet_vel=feet_vel,
                           com=np.array(data.com[0]), com_vel=np.array(data.vcom[0]), hips=hips, R=R, v=v)

@@ -21,6 +21,8 @@ from dataclasses import dataclass
 import numpy as np
 import proxsuite
 
+from agile_nav.control.wbc import friction_pyramid
+
 GRAVITY = np.array([0.0, 0.0, -9.81])
 
 
@@ -75,6 +77,7 @@ class SrbMpc:
     def __init__(self, mass: float, inertia_body: np.ndarray, settings: MpcSettings):
         self.m = mass
         self.I_body = np.asarray(inertia_body)
+        self.I_body_inv = np.linalg.inv(self.I_body)
         self.s = settings
         self.prev: MpcResult | None = None
         self.prev_time = 0.0
@@ -86,7 +89,7 @@ class SrbMpc:
         Ac = np.zeros((12, 12))
         Ac[0:3, 6:9] = Rz.T
         Ac[3:6, 9:12] = np.eye(3)
-        I_inv = Rz @ np.linalg.inv(self.I_body) @ Rz.T
+        I_inv = Rz @ self.I_body_inv @ Rz.T
         Bc = np.zeros((12, 12))
         for i in range(4):
             Bc[6:9, 3 * i:3 * i + 3] = I_inv @ skew(r_feet[i])
@@ -148,16 +151,7 @@ class SrbMpc:
         hi = []
         # friction pyramid and normal-force bounds, per stance foot and step
         n_feet = n_f // 3
-        fric = np.zeros((5 * n_feet, n))
-        for j in range(n_feet):
-            b = 3 * j
-            fric[5 * j + 0, [b, b + 2]] = [1.0, -s.mu]
-            fric[5 * j + 1, [b, b + 2]] = [-1.0, -s.mu]
-            fric[5 * j + 2, [b + 1, b + 2]] = [1.0, -s.mu]
-            fric[5 * j + 3, [b + 1, b + 2]] = [-1.0, -s.mu]
-            fric[5 * j + 4, b + 2] = 1.0
-        lo_f = np.tile([-1e20, -1e20, -1e20, -1e20, 0.0], n_feet)
-        hi_f = np.tile([0.0, 0.0, 0.0, 0.0, s.fz_max / sc], n_feet)
+        fric, lo_f, hi_f = friction_pyramid(n_feet, n, 0, s.mu, s.fz_max / sc)
         rows_C.append(fric)
         lo.append(lo_f)
         hi.append(hi_f)

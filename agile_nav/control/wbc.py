@@ -39,10 +39,27 @@ class WbcResult:
     ok: bool
 
 
+def friction_pyramid(n_feet: int, n_vars: int, first: int, mu: float, fz_max: float):
+    """Rows (5 per foot) |fx| <= mu fz, |fy| <= mu fz, 0 <= fz <= fz_max for forces stored from `first`."""
+    C = np.zeros((5 * n_feet, n_vars))
+    c = first + 3 * np.arange(n_feet)
+    r = 5 * np.arange(n_feet)
+    C[r, c], C[r + 1, c] = 1.0, -1.0
+    C[r + 2, c + 1], C[r + 3, c + 1] = 1.0, -1.0
+    C[r, c + 2] = C[r + 1, c + 2] = C[r + 2, c + 2] = C[r + 3, c + 2] = -mu
+    C[r + 4, c + 2] = 1.0
+    lo = np.tile([-1e20, -1e20, -1e20, -1e20, 0.0], n_feet)
+    hi = np.tile([0.0, 0.0, 0.0, 0.0, fz_max], n_feet)
+    return C, lo, hi
+
+
 class WholeBodyController:
     def __init__(self, settings: WbcSettings, joint_damping: np.ndarray):
         self.s = settings
         self.damping = np.asarray(joint_damping)
+        self._Cf, self._lf, self._uf = friction_pyramid(4, 30, 18, settings.mu, settings.fz_max)
+        self._H0 = settings.w_reg * np.eye(30)
+        self._H0[18:, 18:] += settings.w_force * np.eye(12)
 
     def solve(self, kin: Kinematics, contacts, f_des, base_acc_des, swing_pos, swing_vel, swing_acc) -> WbcResult:
         """contacts (4,) bool; f_des (4, 3); base_acc_des (6,) world [linear; angular];
@@ -70,16 +87,7 @@ class WholeBodyController:
         b = np.concatenate(b_rows)
 
         # inequalities: friction pyramid + normal bounds (4 feet), torque limits
-        Cf = np.zeros((20, n))
-        for i in range(4):
-            c = nv + 3 * i
-            Cf[5 * i + 0, [c, c + 2]] = [1.0, -s.mu]
-            Cf[5 * i + 1, [c, c + 2]] = [-1.0, -s.mu]
-            Cf[5 * i + 2, [c + 1, c + 2]] = [1.0, -s.mu]
-            Cf[5 * i + 3, [c + 1, c + 2]] = [-1.0, -s.mu]
-            Cf[5 * i + 4, c + 2] = 1.0
-        lf = np.tile([-1e20, -1e20, -1e20, -1e20, 0.0], 4)
-        uf = np.tile([0.0, 0.0, 0.0, 0.0, s.fz_max], 4)
+        Cf, lf, uf = self._Cf, self._lf, self._uf
         tau_bias = h[6:] + self.damping * kin.v[6:]
         Ct = np.hstack([M[6:], -J[:, 6:].T])
         C = np.vstack([Cf, Ct])
@@ -87,35 +95,27 @@ class WholeBodyController:
         hi = np.concatenate([uf, s.torque_limit - tau_bias])
 
         # tasks, as weighted least squares
-        H = s.w_reg * np.eye(n)
+        H = self._H0.copy()          # regularisation + force tracking |f - f_des|^2
         g = np.zeros(n)
+        g[nv:] = -s.w_force * np.asarray(f_des).reshape(12)
 
-        def add(Ai, bi, w):
-            nonlocal H, g
-            H += w * Ai.T @ Ai
-            g -= w * Ai.T @ bi
-
-        Af = np.zeros((12, n))
-        Af[:, nv:] = np.eye(12)
-        add(Af, np.asarray(f_des).reshape(12), s.w_force)
-
-        # base: world linear acc = R (vdot_b + w_b x v_b), world angular acc = R wdot_b
-        R = kin.R
-        v_b, w_b = kin.v[:3], kin.v[3:6]
-        Ab = np.zeros((6, n))
-        Ab[:3, :3] = R
-        Ab[3:, 3:6] = R
-        bb = np.asarray(base_acc_des, dtype=float).copy()
-        bb[:3] -= R @ np.cross(w_b, v_b)
-        add(Ab, bb, s.w_base)
+        if s.w_base > 0 and base_acc_des is not None:
+            # base: world linear acc = R (vdot_b + w_b x v_b), world angular acc = R wdot_b
+            R = kin.R
+            v_b, w_b = kin.v[:3], kin.v[3:6]
+            bb = np.asarray(base_acc_des, dtype=float).copy()
+            bb[:3] -= R @ np.cross(w_b, v_b)
+            H[:3, :3] += s.w_base * np.eye(3)
+            H[3:6, 3:6] += s.w_base * np.eye(3)
+            g[:3] -= s.w_base * R.T @ bb[:3]
+            g[3:6] -= s.w_base * R.T @ bb[3:]
 
         for i in np.flatnonzero(~contacts):
-            r = slice(3 * i, 3 * i + 3)
+            Ji = J[3 * i:3 * i + 3]
             a_cmd = (swing_acc[i] + s.swing_kp * (swing_pos[i] - kin.feet[i])
                      + s.swing_kd * (swing_vel[i] - kin.feet_vel[i]))
-            As = np.zeros((3, n))
-            As[:, :nv] = J[r]
-            add(As, a_cmd - kin.dJdq_feet[r], s.w_swing)
+            H[:nv, :nv] += s.w_swing * Ji.T @ Ji
+            g[:nv] -= s.w_swing * Ji.T @ (a_cmd - kin.dJdq_feet[3 * i:3 * i + 3])
 
         qp = proxsuite.proxqp.dense.QP(n, A.shape[0], C.shape[0])
         qp.settings.eps_abs = s.eps_abs

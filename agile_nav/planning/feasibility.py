@@ -35,9 +35,12 @@ class FeasibilityReport:
     # per-segment worst time-scale ratio (>1 means too fast), used to repair by stretching time
     segment_speed_ratio: np.ndarray | None = None
     segment_clear_violation: np.ndarray | None = None
+    start_violates: list = field(default_factory=list)  # limits the (fixed) start state already breaks
 
     def summary(self) -> str:
         bad = ", ".join(f"{k} {v:.3g}" for k, v in self.violations.items()) or "none"
+        if self.start_violates:
+            bad += f" (the fixed start state already violates {', '.join(self.start_violates)})"
         return (f"{'feasible' if self.ok else 'INFEASIBLE'}: T {self.duration_s:.2f} s, ellipse "
                 f"{self.max_ellipse:.3f}, |v| {self.max_speed_xy:.2f}, |a| {self.max_acc_xy:.2f}, |w| "
                 f"{self.max_omega:.2f}, |w_dot| {self.max_omega_dot:.2f}, clearance {self.min_clearance_m:.3f} m; "
@@ -103,11 +106,12 @@ def check_trajectory(traj, edf, footprint, cfg, start_state: np.ndarray | None =
     rep.max_omega_dot = float(np.abs(a[:, 2]).max())
     worst = np.zeros(traj.num_segments)
     for name, r in ratios.items():
-        excess = float(r.max()) - 1.0
-        # ratios are sqrt of the limited quantity for ellipse/acceleration: compare the quantity itself
-        val = (r.max() ** 2 - 1.0) if name in ("ellipse", "acceleration", "omega_dot") else excess
-        if val > tol:
-            viol[name] = float(val)
+        # ellipse / acceleration ratios are square roots (time-scale factors): compare the quantity itself
+        q = r * r if name in ("ellipse", "acceleration", "omega_dot") else r
+        if q.max() - 1.0 > tol:
+            viol[name] = float(q.max() - 1.0)
+            if q[0] - 1.0 > tol:
+                rep.start_violates.append(name)
         np.maximum.at(worst, seg, r)
     rep.segment_speed_ratio = worst
 

@@ -6,10 +6,19 @@ pose = min over circles of (EDF at the circle centre - circle radius); free when
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from agile_nav.planning.gridmap import DistanceField
+
+
+@dataclass
+class FootprintConfig:
+    footprint_length: float = field(default=0.5, metadata={"help": "robot rectangle length along body x (m)"})
+    footprint_width: float = field(default=0.3, metadata={"help": "robot rectangle width along body y (m)"})
+    footprint_circles: int = field(default=3, metadata={"help": "circles covering the rectangle"})
+    footprint_margin: float = field(default=0.05, metadata={"help": "safety margin: free when clearance >= this (m)"})
 
 
 class Footprint:
@@ -40,6 +49,11 @@ class Footprint:
         xs = -length / 2 + piece / 2 + piece * np.arange(n_circles)
         r = math.hypot(piece / 2, width / 2)
         return cls(np.column_stack([xs, np.zeros(n_circles), np.full(n_circles, r)]), margin)
+
+    @classmethod
+    def from_config(cls, cfg: FootprintConfig) -> "Footprint":
+        return cls.from_rectangle(cfg.footprint_length, cfg.footprint_width, cfg.footprint_circles,
+                                  cfg.footprint_margin)
 
     def centers_world(self, x, y, yaw) -> np.ndarray:
         """(N, K, 2) world positions of the circle centres for N poses."""
@@ -87,14 +101,12 @@ class Footprint:
         return self.clearance(edf, x, y, yaw) >= self.margin
 
     def all_free(self, edf: DistanceField, x, y, yaw) -> bool:
-        """True when every pose is free; poses far from obstacles skip the per-circle check."""
+        """True when every pose is free. Screens with the EDF's cheap lower bound at the body origin:
+        poses it clears by the outer radius are free at any yaw; only the rest get the per-circle check."""
         x = np.asarray(x, dtype=float).reshape(-1)
         y = np.asarray(y, dtype=float).reshape(-1)
-        yaw = np.asarray(yaw, dtype=float).reshape(-1)
-        d = edf.distance(np.column_stack([x, y]))
-        if np.any(d < self.inner_radius + self.margin):
-            return False
-        near = d < self.outer_radius + self.margin
+        near = edf.lower_bound(np.column_stack([x, y])) < self.outer_radius + self.margin
         if not near.any():
             return True
-        return bool(np.all(self.clearance(edf, x[near], y[near], yaw[near]) >= self.margin))
+        yaw = np.asarray(yaw, dtype=float).reshape(-1)
+        return bool(self.clearance(edf, x[near], y[near], yaw[near]).min() >= self.margin)

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import cv2
@@ -18,6 +18,13 @@ import yaml
 # nav2 map_saver's trinary pixel values and thresholds.
 _PGM_OCCUPIED, _PGM_FREE, _PGM_UNKNOWN = 0, 254, 205
 _SAVE_OCCUPIED_THRESH, _SAVE_FREE_THRESH = 0.65, 0.196  # 205 (unknown) -> 0.196 stays unknown
+
+
+@dataclass
+class MapConfig:
+    map_unknown_is_occupied: bool = field(default=True, metadata={"help": "treat unknown map cells as obstacles"})
+    map_edf_resolution: float = field(default=0.05, metadata={
+        "help": "cell size (m) of the EDF; a map of another resolution is resampled (coarser: any occupied)"})
 
 
 @dataclass
@@ -79,6 +86,32 @@ class GridMap:
         xs = self.origin_xy[0] + (np.arange(w) + 0.5) * self.resolution
         ys = self.origin_xy[1] + (np.arange(h) + 0.5) * self.resolution
         return xs, ys
+
+    def resampled(self, resolution: float) -> "GridMap":
+        """The same extent on cells of `resolution`; a new cell is occupied (unknown) when any source cell
+        it overlaps is, so coarsening never removes an obstacle."""
+        if abs(resolution - self.resolution) < 1e-12:
+            return self
+        h, w = self.occupied.shape
+        sx, sy = self.size_xy
+        nw, nh = max(1, int(math.ceil(sx / resolution - 1e-9))), max(1, int(math.ceil(sy / resolution - 1e-9)))
+
+        def spans(n_new, n_old):
+            lo = np.floor(np.arange(n_new) * resolution / self.resolution + 1e-9).astype(int)
+            hi = np.ceil((np.arange(n_new) + 1) * resolution / self.resolution - 1e-9).astype(int)
+            return np.clip(lo, 0, n_old - 1), np.clip(np.maximum(hi, lo + 1), 1, n_old)
+
+        r0, r1 = spans(nh, h)
+        c0, c1 = spans(nw, w)
+
+        def any_in(mask):
+            s = np.zeros((h + 1, w + 1), dtype=np.int64)  # 2-D prefix sums: any() over every block at once
+            s[1:, 1:] = np.cumsum(np.cumsum(mask, axis=0), axis=1)
+            tot = s[r1][:, c1] - s[r0][:, c1] - s[r1][:, c0] + s[r0][:, c0]
+            return tot > 0
+
+        unknown = any_in(self.unknown) if self.unknown is not None else None
+        return GridMap(any_in(self.occupied), resolution, self.origin_xy, unknown)
 
     # ---- construction ---------------------------------------------------------------------------
     @classmethod
@@ -199,6 +232,17 @@ class DistanceField:
         # a 1-cell-wide grid has no second column/row to interpolate with: reuse the first
         self._dj, self._di = (1 if w > 1 else 0), (w if h > 1 else 0)
         self._ijmax = np.array([max(w - 2, 0), max(h - 2, 0)], dtype=np.intp)
+        # per interpolation cell the min of its 4 corner samples: a lower bound of the bilinear distance
+        # anywhere in that cell, for cheap screening (one gather instead of four)
+        vals = self.values
+        if h > 1 and w > 1:
+            lower = np.minimum(np.minimum(vals[:-1, :-1], vals[:-1, 1:]), np.minimum(vals[1:, :-1], vals[1:, 1:]))
+        else:
+            lower = np.full((max(h - 1, 1), max(w - 1, 1)), vals.min())
+        self._lower = np.ascontiguousarray(lower)
+        self._lower_flat = self._lower.ravel()
+        self._lower_w = self._lower.shape[1]
+        self._lower_max = (self._lower.shape[1] - 1, self._lower.shape[0] - 1)
 
     @classmethod
     def from_gridmap(cls, gm: GridMap) -> "DistanceField":
@@ -228,6 +272,28 @@ class DistanceField:
     def distance(self, xy) -> np.ndarray:
         """Signed distance only (same as `query(xy)[0]`, cheaper)."""
         return self._interpolate(xy, False)[0]
+
+    def lower_bound(self, xy) -> np.ndarray:
+        """(N,) a lower bound of `distance(xy)`, cheaper; points off the interpolation grid get -inf."""
+        xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+        uv = (xy - self._origin) * self._inv_res - 0.5
+        ij = np.floor(uv).astype(np.intp)
+        bad = (ij < 0).any(axis=1) | (ij[:, 0] > self._lower_max[0]) | (ij[:, 1] > self._lower_max[1])
+        if bad.any():
+            ij[bad] = 0
+            out = self._lower_flat[ij[:, 1] * self._lower_w + ij[:, 0]]
+            out[bad] = -np.inf
+            return out
+        return self._lower_flat[ij[:, 1] * self._lower_w + ij[:, 0]]
+
+    def lower_bound_at(self, x: float, y: float) -> float:
+        """Scalar `lower_bound` in plain Python (no array overhead)."""
+        u = (x - self.origin_xy[0]) * self._inv_res - 0.5
+        v = (y - self.origin_xy[1]) * self._inv_res - 0.5
+        j, i = math.floor(u), math.floor(v)
+        if j < 0 or i < 0 or j > self._lower_max[0] or i > self._lower_max[1]:
+            return -math.inf
+        return float(self._lower_flat[i * self._lower_w + j])
 
     def _interpolate(self, xy, with_grad: bool):
         xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)

@@ -14,6 +14,7 @@ local time in [0, T_j].
 """
 from __future__ import annotations
 
+from functools import lru_cache
 from math import factorial
 
 import numpy as np
@@ -41,6 +42,53 @@ def derivative_rows(T: np.ndarray, kmax: int = NCOEF) -> np.ndarray:
     return FALL[None, : kmax + 1] * T[:, None, None] ** EXP[None, : kmax + 1]
 
 
+@lru_cache(maxsize=64)
+def _pattern(N: int):
+    """Sparsity pattern of M for N segments (cached: building it is a Python loop). Returns band
+    storage indices, which entries are constants / basis values B[seg, k, i], the waypoint rows, and
+    the rows whose entries depend on T_j (with their segment and derivative order)."""
+    n = NCOEF * N
+    rows, cols = [], []
+    # each entry is a constant (seg_idx -1) or the basis value B[seg_idx, der_k, coef_i] at T_seg
+    const_val, seg_idx, der_k, coef_i = [], [], [], []
+    for k in range(NSTATE):                       # start state: k! c_{0,k}
+        rows.append(k); cols.append(k); const_val.append(falling(k, k))
+        seg_idx.append(-1); der_k.append(0); coef_i.append(0)
+    for j in range(N - 1):
+        r0 = NSTATE + NCOEF * j
+        for i in range(NCOEF):                    # waypoint: p_j(T_j) = q_j
+            rows.append(r0); cols.append(NCOEF * j + i); const_val.append(0.0)
+            seg_idx.append(j); der_k.append(0); coef_i.append(i)
+        for k in range(NCOEF - 1):                # continuity of derivative k = 0..6
+            r = r0 + 1 + k
+            for i in range(k, NCOEF):
+                rows.append(r); cols.append(NCOEF * j + i); const_val.append(0.0)
+                seg_idx.append(j); der_k.append(k); coef_i.append(i)
+            rows.append(r); cols.append(NCOEF * (j + 1) + k); const_val.append(-falling(k, k))
+            seg_idx.append(-1); der_k.append(0); coef_i.append(0)
+    rt = n - NSTATE
+    for k in range(NSTATE):                       # end state
+        for i in range(k, NCOEF):
+            rows.append(rt + k); cols.append(NCOEF * (N - 1) + i); const_val.append(0.0)
+            seg_idx.append(N - 1); der_k.append(k); coef_i.append(i)
+    rows, cols = np.array(rows), np.array(cols)
+    seg_idx = np.array(seg_idx)
+    is_var = seg_idx >= 0
+    wp_rows = NSTATE + NCOEF * np.arange(N - 1)    # rows of b holding the inner waypoints
+    # for dJ/dT_j: the rows whose entries depend on T_j and the derivative order they hold
+    # (junction j: waypoint row has k=0, continuity rows k=0..6; last segment: tail rows k=0..3)
+    tr_rows, tr_seg, tr_k = [], [], []
+    for j in range(N - 1):
+        r0 = NSTATE + NCOEF * j
+        tr_rows.append(r0); tr_seg.append(j); tr_k.append(0)
+        for k in range(NCOEF - 1):
+            tr_rows.append(r0 + 1 + k); tr_seg.append(j); tr_k.append(k)
+    for k in range(NSTATE):
+        tr_rows.append(rt + k); tr_seg.append(N - 1); tr_k.append(k)
+    return (KL + KU + rows - cols, cols, is_var, np.array(const_val), seg_idx[is_var], np.array(der_k)[is_var],
+            np.array(coef_i)[is_var], wp_rows, np.array(tr_rows), np.array(tr_seg), np.array(tr_k))
+
+
 class Minco:
     """Banded MINCO system for `n_seg` segments of `dim` dimensions.
 
@@ -56,55 +104,8 @@ class Minco:
         self._piv = None
         self.T = None
         self.coeffs = None
-        self._build_pattern()
-
-    def _build_pattern(self):
-        """Row/column indices and which values go where; the values depend on T only."""
-        N = self.n_seg
-        rows, cols = [], []
-        # kind: 0 = constant value, 1 = derivative-of-basis value B[j, k, i] at T_j
-        const_val, seg_idx, der_k, coef_i = [], [], [], []
-        for k in range(NSTATE):                       # start state: k! c_{0,k}
-            rows.append(k); cols.append(k); const_val.append(falling(k, k))
-            seg_idx.append(-1); der_k.append(0); coef_i.append(0)
-        for j in range(N - 1):
-            r0 = NSTATE + NCOEF * j
-            for i in range(NCOEF):                    # waypoint: p_j(T_j) = q_j
-                rows.append(r0); cols.append(NCOEF * j + i); const_val.append(0.0)
-                seg_idx.append(j); der_k.append(0); coef_i.append(i)
-            for k in range(NCOEF - 1):                # continuity of derivative k = 0..6
-                r = r0 + 1 + k
-                for i in range(k, NCOEF):
-                    rows.append(r); cols.append(NCOEF * j + i); const_val.append(0.0)
-                    seg_idx.append(j); der_k.append(k); coef_i.append(i)
-                rows.append(r); cols.append(NCOEF * (j + 1) + k); const_val.append(-falling(k, k))
-                seg_idx.append(-1); der_k.append(0); coef_i.append(0)
-        rt = self.n - NSTATE
-        for k in range(NSTATE):                       # end state
-            for i in range(k, NCOEF):
-                rows.append(rt + k); cols.append(NCOEF * (N - 1) + i); const_val.append(0.0)
-                seg_idx.append(N - 1); der_k.append(k); coef_i.append(i)
-        rows, cols = np.array(rows), np.array(cols)
-        self._band_r = KL + KU + rows - cols           # LAPACK band storage row
-        self._band_c = cols
-        seg_idx = np.array(seg_idx)
-        self._is_var = seg_idx >= 0
-        self._const = np.array(const_val)
-        self._var_seg, self._var_k, self._var_i = seg_idx[self._is_var], np.array(der_k)[self._is_var], \
-            np.array(coef_i)[self._is_var]
-        # rows of b holding the inner waypoints / head / tail
-        self.wp_rows = NSTATE + NCOEF * np.arange(N - 1)
-        # for dJ/dT_j: the rows whose entries depend on T_j and the derivative order they hold
-        # (junction j: waypoint row has k=0, continuity rows k=0..6; last segment: tail rows k=0..3)
-        tr_rows, tr_seg, tr_k = [], [], []
-        for j in range(N - 1):
-            r0 = NSTATE + NCOEF * j
-            tr_rows.append(r0); tr_seg.append(j); tr_k.append(0)
-            for k in range(NCOEF - 1):
-                tr_rows.append(r0 + 1 + k); tr_seg.append(j); tr_k.append(k)
-        for k in range(NSTATE):
-            tr_rows.append(rt + k); tr_seg.append(N - 1); tr_k.append(k)
-        self._tr_rows, self._tr_seg, self._tr_k = np.array(tr_rows), np.array(tr_seg), np.array(tr_k)
+        (self._band_r, self._band_c, self._is_var, self._const, self._var_seg, self._var_k, self._var_i,
+         self.wp_rows, self._tr_rows, self._tr_seg, self._tr_k) = _pattern(n_seg)
 
     def solve(self, head: np.ndarray, tail: np.ndarray, q: np.ndarray, T: np.ndarray) -> np.ndarray:
         """Coefficients (N, 8, dim) for start/end states head, tail (4, dim), inner waypoints q (N-1, dim)

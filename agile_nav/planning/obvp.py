@@ -78,6 +78,16 @@ def xy_arc_length(coeffs, T) -> np.ndarray:
     return T * (speed @ _GL_W)
 
 
+def bezier_points(coeffs, T: float) -> np.ndarray:
+    """The 4 Bezier control points (4, D) of one cubic segment (coeffs (4, D)) on [0, T]; the curve
+    lies in their convex hull."""
+    c0, c1, c2, c3 = coeffs
+    b1 = c0 + c1 * (T / 3.0)
+    b2 = b1 + (c1 * (T / 3.0) + c2 * (T * T / 3.0))
+    b3 = c0 + T * (c1 + T * (c2 + T * c3))
+    return np.stack([c0, b1, b2, b3])
+
+
 def sample_edge(coeffs, T: float, dt: float) -> tuple[np.ndarray, np.ndarray]:
     """Positions and velocities (S, 3) of one edge (coeffs (4, 3)) at steps <= dt, both ends included."""
     n = max(1, int(np.ceil(T / dt - 1e-9)))
@@ -86,3 +96,32 @@ def sample_edge(coeffs, T: float, dt: float) -> tuple[np.ndarray, np.ndarray]:
     p = c0 + tau * (c1 + tau * (c2 + tau * c3))
     v = c1 + tau * (2 * c2 + 3 * tau * c3)
     return p, v
+
+
+def heading_cubic(coeffs, T) -> np.ndarray:
+    """(E, 4) yaw coefficients that follow the xy travel direction of each cubic edge (E, 4, >=2): the
+    cubic Hermite through the direction atan2(v) and its rate (v x a) / |v|^2 at both ends. At rest the
+    direction is that of the acceleration (starting: a, stopping: -a), else the chord; the rate is 0."""
+    T = np.asarray(T, dtype=float)
+    c1, c2, c3 = coeffs[:, 1, :2], coeffs[:, 2, :2], coeffs[:, 3, :2]
+    Tc = T[:, None]
+    v = (c1, c1 + Tc * (2 * c2 + 3 * Tc * c3))
+    a = (2 * c2, 2 * c2 + 6 * Tc * c3)
+    end = coeffs[:, 0, :2] + Tc * (c1 + Tc * (c2 + Tc * c3))
+    chord = end - coeffs[:, 0, :2]
+    heads, rates = [], []
+    for vv, aa, sign in ((v[0], a[0], 1.0), (v[1], a[1], -1.0)):
+        s2 = (vv ** 2).sum(axis=1)
+        moving = s2 > 1e-8
+        acc_dir = sign * aa
+        use_acc = ~moving & ((acc_dir ** 2).sum(axis=1) > 1e-12)
+        d = np.where(moving[:, None], vv, np.where(use_acc[:, None], acc_dir, chord))
+        heads.append(np.arctan2(d[:, 1], d[:, 0]))
+        rates.append(np.where(moving, (vv[:, 0] * aa[:, 1] - vv[:, 1] * aa[:, 0]) / np.maximum(s2, 1e-8), 0.0))
+    h0 = heads[0]
+    h1 = h0 + (heads[1] - h0 + np.pi) % (2 * np.pi) - np.pi
+    r0, r1 = rates
+    dh = h1 - h0
+    k2 = (3 * dh - (2 * r0 + r1) * T) / T ** 2
+    k3 = (-2 * dh + (r0 + r1) * T) / T ** 3
+    return np.column_stack([h0, r0, k2, k3])

@@ -67,6 +67,8 @@ class OptimizerConfig:
     f_rel_tol: float = field(default=1e-6, metadata={"help": "stop when the cost stalls (relative, 3 its)"})
     min_segment_duration: float = field(default=0.05, metadata={"help": "shortest initial segment, s"})
     window_segments: int = field(default=5, metadata={"help": "segments re-optimized by reoptimize_window"})
+    window_max_iterations: int = field(default=50, metadata={
+        "help": "iteration limit of reoptimize_window (it starts from the followed, already optimized trajectory)"})
     # dense check and repair
     check_dt: float = field(default=0.01, metadata={"help": "sampling step of the feasibility check, s"})
     check_tolerance: float = field(default=1e-3, metadata={"help": "relative tolerance on every limit"})
@@ -278,7 +280,8 @@ def reoptimize_window(trajectory: PiecewisePolynomial, t_now: float, edf, footpr
     head = np.stack([trajectory.evaluate([t_now], j)[0] for j in range(NSTATE)])
     tail = derivatives_at_end(trajectory.coeffs[end - 1:end], trajectory.durations[end - 1:end], NSTATE - 1)[0]
     q = trajectory.knot_states(0)[inner_knots]
-    res = solve_and_repair(head, tail, q, T, edf, footprint, cfg)
+    res = solve_and_repair(head, tail, q, T, edf, footprint,
+                           dataclasses.replace(cfg, max_iterations=cfg.window_max_iterations))
     res.stats.update(t_offset=t_now, window_segments=len(T))
     if res.trajectory is not None and end < trajectory.num_segments:
         rest = trajectory.coeffs[end:]

@@ -160,7 +160,6 @@ class KinodynamicSearch:
         heap = []
         counts = {"iterations": 0, "expanded": 0, "edges_generated": 0, "edges_checked": 0, "edges_in_collision": 0}
         nbr_table = self._nbr
-        zeros3 = np.zeros(3)
 
         def expand(n: int, g_n: float):
             idx = start_nbrs if n == START else nbr_table[n]
@@ -171,22 +170,9 @@ class KinodynamicSearch:
             k = len(idx)
             if k == 0:
                 return
-            p_n, v_n = state_p[n], state_v[n]
-            p1 = np.empty((k, 3))
-            p1[:, :2] = xy[idx]
-            d = p1[:, :2] - p_n[:2]
-            dist = np.sqrt(np.einsum("ij,ij->i", d, d))
-            # yaw of a roadmap state = direction from the parent (Alg. 1 l. 21); the goal keeps its own
-            dyaw = (np.arctan2(d[:, 1], d[:, 0]) - p_n[2] + np.pi) % (2 * np.pi) - np.pi
-            dyaw[dist < 1e-9] = 0.0
-            if to_goal and plan_yaw:
-                dyaw[-1] = wrap_angle(goal[2] - p_n[2])
-            p1[:, 2] = p_n[2] + dyaw
-            T = np.maximum(np.maximum(dist * inv_v, np.abs(dyaw) * inv_w), 1e-3)
-            coeffs = obvp.free_end_coeffs(p_n, v_n, p1, T)
-            if to_goal:  # the edge into the goal ends at rest
-                coeffs[-1] = obvp.fixed_end_coeffs(p_n, v_n, p1[-1], zeros3, T[-1])
-            g = g_n + lam * dyaw * dyaw + obvp.xy_arc_length(coeffs, T)
+            coeffs, T, dyaw, length = connect(state_p[n], state_v[n], xy[idx], inv_v, inv_w, last_is_goal=to_goal,
+                                              goal_yaw=goal[2] if plan_yaw else None)
+            g = g_n + lam * dyaw * dyaw + length
             f = g + h[idx]
             eid = len(expansions)
             expansions.append((n, coeffs, T))
@@ -243,9 +229,23 @@ class KinodynamicSearch:
 
     # ---- pieces ---------------------------------------------------------------------------------
     def _edge_free(self, coeffs, T: float, plan_yaw: bool) -> bool:
-        p, v = obvp.sample_edge(coeffs, T, self.cfg.search_collision_dt)
-        yaw = p[:, 2] if plan_yaw else travel_heading(v, fallback=p[-1, :2] - p[0, :2])
-        return self.footprint.all_free(self.edf, p[:, 0], p[:, 1], yaw)
+        # The xy curve lies in the hull of its Bezier control points: when the EDF at their centre clears
+        # that hull's radius (times the EDF's sqrt(2) Lipschitz bound) plus the footprint's outer radius,
+        # every pose on the edge is free at any yaw and the 0.01 s sampling can be skipped.
+        (x0, y0, _), (x1, y1, _), (x2, y2, _), (x3, y3, _) = coeffs.tolist()
+        t3 = T / 3.0
+        bx = (x0, x0 + x1 * t3, x0 + 2 * x1 * t3 + x2 * T * t3, x0 + T * (x1 + T * (x2 + T * x3)))
+        by = (y0, y0 + y1 * t3, y0 + 2 * y1 * t3 + y2 * T * t3, y0 + T * (y1 + T * (y2 + T * y3)))
+        cx, cy = 0.5 * (min(bx) + max(bx)), 0.5 * (min(by) + max(by))
+        spread = math.sqrt(max((px - cx) ** 2 + (py - cy) ** 2 for px, py in zip(bx, by)))
+        fp = self.footprint
+        if self.edf.lower_bound_at(cx, cy) >= 1.4142135623730951 * spread + fp.outer_radius + fp.margin:
+            return True
+        if not plan_yaw:  # check the yaw the output will have: the travel-direction cubic
+            coeffs = coeffs.copy()
+            coeffs[:, 2] = obvp.heading_cubic(coeffs[None], np.array([T]))[0]
+        p, _ = obvp.sample_edge(coeffs, T, self.cfg.search_collision_dt)
+        return self.footprint.all_free(self.edf, p[:, 0], p[:, 1], p[:, 2])
 
     def _build_result(self, goal_node, start_node, arrival, expansions, state_p, state_v, g_closed,
                       plan_yaw, reason, stats, t0, tree) -> SearchResult:
@@ -283,33 +283,61 @@ class KinodynamicSearch:
         return SearchResult(False, reason, np.zeros((0, 3)), np.zeros(0), np.zeros((0, 3)), None, stats)
 
 
-def travel_heading(v, fallback) -> np.ndarray:
-    """Direction of the xy velocity (S,), the fallback direction where the robot is (nearly) at rest."""
-    speed = np.hypot(v[:, 0], v[:, 1])
-    fb = math.atan2(fallback[1], fallback[0]) if np.hypot(*fallback) > 1e-9 else 0.0
-    return np.unwrap(np.where(speed > 1e-6, np.arctan2(v[:, 1], v[:, 0]), fb))
+def connect(p_n, v_n, targets_xy, inv_v: float, inv_w: float, last_is_goal: bool = False,
+            goal_yaw: float | None = None):
+    """OBVP edges from the state (p_n, v_n) to every target (K, 2): (coeffs (K, 4, 3), T (K,), wrapped yaw
+    change (K,), xy arc length (K,)). A target's yaw is the direction from p_n (Alg. 1 l. 21); with
+    last_is_goal the last target is the goal: it takes goal_yaw (if given) and its edge ends at rest."""
+    k = len(targets_xy)
+    p1 = np.empty((k, 3))
+    p1[:, :2] = targets_xy
+    d = p1[:, :2] - p_n[:2]
+    dist = np.sqrt(np.einsum("ij,ij->i", d, d))
+    dyaw = (np.arctan2(d[:, 1], d[:, 0]) - p_n[2] + np.pi) % (2 * np.pi) - np.pi
+    dyaw[dist < 1e-9] = 0.0  # a target on top of the parent keeps its yaw
+    if last_is_goal and goal_yaw is not None:
+        dyaw[-1] = wrap_angle(goal_yaw - p_n[2])
+    p1[:, 2] = p_n[2] + dyaw
+    T = np.maximum(np.maximum(dist * inv_v, np.abs(dyaw) * inv_w), 1e-3)
+    coeffs = obvp.free_end_coeffs(p_n, v_n, p1, T)
+    if last_is_goal:
+        coeffs[-1] = obvp.fixed_end_coeffs(p_n, v_n, p1[-1], np.zeros(3), T[-1])
+    return coeffs, T, dyaw, obvp.xy_arc_length(coeffs, T)
+
+
+def path_cost(start, via_xy, goal, cfg: SearchConfig | None = None, start_velocity=None) -> dict:
+    """Eq. (2) summed along start -> via points -> goal, with the edges the search would build:
+    {'total', 'yaw', 'length', 'trajectory'}."""
+    cfg = cfg or SearchConfig()
+    p = np.asarray(start, dtype=float).copy()
+    v = np.zeros(3) if start_velocity is None else np.asarray(start_velocity, dtype=float)
+    targets = [np.asarray(q, dtype=float)[:2] for q in via_xy] + [np.asarray(goal, dtype=float)[:2]]
+    yaw_cost = length = 0.0
+    segs, durs = [], []
+    for i, q in enumerate(targets):
+        last = i == len(targets) - 1
+        c, T, dyaw, ln = connect(p, v, q[None], 1 / cfg.search_v_ref, 1 / cfg.search_w_ref, last_is_goal=last,
+                                 goal_yaw=float(goal[2]) if last else None)
+        yaw_cost += cfg.search_lambda_yaw * float(dyaw[0] ** 2)
+        length += float(ln[0])
+        pe, ve = obvp.end_state(c, T)
+        p, v = pe[0], ve[0]
+        segs.append(c[0])
+        durs.append(T[0])
+    return {"total": yaw_cost + length, "yaw": yaw_cost, "length": length,
+            "trajectory": PiecewisePolynomial(durs, segs)}
 
 
 def heading_from_travel(traj: PiecewisePolynomial) -> PiecewisePolynomial:
-    """Replace the yaw axis by a C1 cubic through the travel direction and its rate at every knot
-    (KDY-T: yaw tied to the direction of travel)."""
-    t = traj.knot_times
-    _, v, a = traj.sample(t)
-    # at rest (start, goal) the direction is that of the neighbouring segment's chord
-    pos = traj.knot_states(0)
-    chords = np.diff(pos[:, :2], axis=0)
-    fallback = np.vstack([chords, chords[-1:]])
-    speed2 = v[:, 0] ** 2 + v[:, 1] ** 2
-    moving = speed2 > 1e-6
-    head = np.where(moving, np.arctan2(v[:, 1], v[:, 0]), np.arctan2(fallback[:, 1], fallback[:, 0]))
-    head = np.unwrap(head)
-    rate = np.where(moving, (v[:, 0] * a[:, 1] - v[:, 1] * a[:, 0]) / np.maximum(speed2, 1e-6), 0.0)
-    yaw_pp = PiecewisePolynomial.from_cubic_hermite(t, head[:, None], rate[:, None]) if np.all(traj.durations > 0) \
-        else None
+    """The trajectory with its yaw axis replaced by the travel-direction cubics of obvp.heading_cubic,
+    made continuous across segments (KDY-T: yaw tied to the direction of travel)."""
     coeffs = traj.coeffs.copy()
-    if traj.order < 3:
-        coeffs = np.concatenate([coeffs, np.zeros((traj.num_segments, 3 - traj.order, traj.dims))], axis=1)
+    yaw = obvp.heading_cubic(coeffs, traj.durations)
+    # shift each segment by 2 pi multiples so yaw is continuous at the knots
+    end = yaw[:, 0] + traj.durations * (yaw[:, 1] + traj.durations * (yaw[:, 2] + traj.durations * yaw[:, 3]))
+    for j in range(1, len(yaw)):
+        yaw[j, 0] += 2 * np.pi * np.round((end[j - 1] - yaw[j, 0]) / (2 * np.pi))
+        end[j] = yaw[j, 0] + traj.durations[j] * (yaw[j, 1] + traj.durations[j] * (yaw[j, 2] + traj.durations[j] * yaw[j, 3]))
     coeffs[:, :, 2] = 0.0
-    if yaw_pp is not None:
-        coeffs[:, :4, 2] = yaw_pp.coeffs[:, :, 0]
+    coeffs[:, :4, 2] = yaw
     return PiecewisePolynomial(traj.durations, coeffs)

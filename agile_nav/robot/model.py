@@ -22,6 +22,8 @@ BASE_BODY = "trunk"          # the body carrying the free joint; REP-105 `base_l
 FREE_JOINT = "floating_base"
 LIDAR_SITE = "lidar_link"
 IMU_SITE = "imu_link"
+LIDAR_OFFSET = (0.12, 0.0, 0.117)  # lidar_link in base_link (identity rotation), as in a1.xml
+IMU_OFFSET = (0.0, 0.0, 0.0)       # imu_link in base_link (identity rotation)
 ROBOT_GEOM_GROUP = 1         # every robot geom; the world is group 0 (the lidar sees only group 0)
 
 NUM_JOINTS = 12

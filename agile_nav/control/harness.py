@@ -1,0 +1,234 @@
+"""ROS-free closed loop: `Simulator` + `Controller`, driven by a command profile, writing metrics.
+
+    python -m agile_nav.control.harness --profile forward --out metrics.json [--duration 15] [--seed 0]
+        [--set safety_enabled=false ...]
+
+Metrics: velocity tracking RMSE after settling (of the gait-cycle mean of the body twist, which is what a
+velocity command asks for, and of the raw twist), falls, foot slip of feet in contact, MPC/WBC solve
+times (p50/p95), real-time factor. Tests, benchmarks and the safety demo all use `run()`.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from agile_nav.control.controller import Controller, ControllerConfig, config_from_dict
+from agile_nav.control.reference import limit_to_ellipse
+from agile_nav.control.state import GroundTruthSource
+from agile_nav.geometry import rpy_from_quat, world_to_body_xy
+from agile_nav.robot import model as robot
+
+
+@dataclass
+class Profile:
+    """Body twist command as a function of time (None = no command), plus optional events."""
+
+    name: str
+    duration: float
+    command: callable
+    gait_mode: str = "auto"
+    push: tuple | None = None          # (t_start, duration, force xyz world)
+    settle: float = 3.0                # s after each command change excluded from the RMSE
+    changes: list = field(default_factory=list)
+
+
+def _const(v):
+    return lambda t: v
+
+
+def random_commands(duration, seed, v_max_x, v_max_y, w_max, hold=(2.0, 5.0)):
+    """Piecewise-constant commands sampled uniformly inside the velocity ellipse (seeded)."""
+    rng = np.random.default_rng(seed)
+    times, cmds = [0.0], []
+    t = 0.0
+    while t < duration:
+        r = np.sqrt(rng.uniform()) * 0.95
+        a = rng.uniform(0, 2 * np.pi)
+        cmds.append((r * v_max_x * np.cos(a), r * v_max_y * np.sin(a), rng.uniform(-0.8, 0.8) * w_max))
+        t += rng.uniform(*hold)
+        times.append(t)
+    times = np.array(times)
+
+    def command(tt):
+        return cmds[min(int(np.searchsorted(times, tt, side="right") - 1), len(cmds) - 1)]
+
+    return command, list(times[1:-1])
+
+
+def make_profile(name: str, duration: float | None = None, seed: int = 0,
+                 cfg: ControllerConfig | None = None) -> Profile:
+    cfg = cfg or ControllerConfig()
+    d = duration
+    if name == "stand":
+        return Profile(name, d or 10.0, _const(None), settle=1.0)
+    if name == "trot_in_place":
+        return Profile(name, d or 30.0, _const((0.0, 0.0, 0.0)), gait_mode="walk", settle=1.0)
+    fixed = {"forward": (1.0, 0.0, 0.0), "lateral": (0.0, 0.5, 0.0), "yaw": (0.0, 0.0, 1.0),
+             "forward_yaw": (1.0, 0.0, 1.0), "fast": (1.5, 0.0, 0.0), "high_speed_yaw": (1.5, 0.0, 2.0)}
+    if name in fixed:
+        return Profile(name, d or 15.0, _const(fixed[name]))
+    if name == "push":
+        return Profile(name, d or 8.0, _const((0.5, 0.0, 0.0)), push=(4.0, 0.1, (0.0, 60.0, 0.0)))
+    if name == "random":
+        dur = d or 120.0
+        cmd, changes = random_commands(dur, seed, cfg.v_max_x, cfg.v_max_y, cfg.w_max)
+        return Profile(name, dur, cmd, settle=2.0, changes=changes)
+    if name == "ramp":
+        dur = d or 16.0
+        return Profile(name, dur, lambda t: (min(2.5, 0.25 * t), 0.0, 0.0), settle=1e9)
+    raise ValueError(f"unknown profile {name!r}; known: stand, trot_in_place, forward, lateral, yaw, "
+                     "forward_yaw, fast, high_speed_yaw, push, random, ramp")
+
+
+def _rmse(err, mask):
+    e = err[mask]
+    return float(np.sqrt(np.mean(e ** 2))) if len(e) else float("nan")
+
+
+def run(profile: Profile, cfg: ControllerConfig | None = None, seed: int = 0, world: str = "open",
+        sim_overrides: dict | None = None) -> dict:
+    from agile_nav.sim.simulator import SimConfig, Simulator
+    from agile_nav.sim.world import World
+
+    cfg = cfg or ControllerConfig()
+    sim_cfg = SimConfig(seed=seed, lidar_rays=10, **(sim_overrides or {}))
+    sim = Simulator(sim_cfg, World.load(world))
+    sim.reset((0.0, 0.0, 0.0))
+    ctl = Controller(cfg)
+    ctl.set_gait_mode(profile.gait_mode)
+    source = GroundTruthSource()
+    trunk = sim.model.body(robot.BASE_BODY).id
+    feet_ids = [sim.model.body(b).id for b in robot.FOOT_BODIES]
+    n_steps = int(round(profile.duration / cfg.control_dt))
+    log_t, log_h = np.zeros(n_steps), np.zeros(n_steps)
+    log_cmd, log_v = np.zeros((n_steps, 3)), np.zeros((n_steps, 3))
+    slip_dist = 0.0
+    slip_max = 0.0
+    prev_feet = sim.data.xpos[feet_ids].copy()
+    prev_contact = np.zeros(4, dtype=bool)
+    fell_at = None
+    wall0 = time.perf_counter()
+    last_cmd = None
+    k = 0
+    for k in range(n_steps):
+        t = sim.time
+        cmd = profile.command(t)
+        if cmd is not None:
+            ctl.reference.set_cmd_vel(t, *cmd)
+            if cmd != last_cmd:
+                last_cmd = cmd
+        if profile.push is not None:
+            t0, dur, force = profile.push
+            sim.data.xfrc_applied[trunk, :3] = force if t0 <= t < t0 + dur else 0.0
+        state = source.from_simulator(sim)
+        out = ctl.update(t, state)
+        sim.set_command(out.q_des, out.dq_des, out.tau_ff)
+        sim.step()
+        # log
+        pos, quat, v_world, w_body = sim.base_state()
+        yaw = rpy_from_quat(*quat)[2]
+        log_t[k] = t
+        c = cmd if cmd is not None else (0.0, 0.0, 0.0)
+        vx, vy = limit_to_ellipse(c[0], c[1], cfg.v_max_x, cfg.v_max_y)
+        log_cmd[k] = (vx, vy, np.clip(c[2], -cfg.w_max, cfg.w_max))
+        log_v[k] = (*world_to_body_xy(v_world[0], v_world[1], yaw), w_body[2])
+        log_h[k] = pos[2]
+        feet = sim.data.xpos[feet_ids]
+        contact = sim.foot_contacts()
+        both = contact & prev_contact
+        if np.any(both):
+            d = np.linalg.norm((feet - prev_feet)[both, :2], axis=1)
+            slip_dist += float(d.sum())
+            slip_max = max(slip_max, float(d.max()) / cfg.control_dt)
+        prev_feet, prev_contact = feet.copy(), contact
+        if sim.fallen or ctl.fallen:
+            fell_at = t
+            break
+    wall = time.perf_counter() - wall0
+    n = k + 1
+    log_t, log_cmd, log_v, log_h = log_t[:n], log_cmd[:n], log_v[:n], log_h[:n]
+    # settle mask: after the start and after every command change
+    mask = log_t >= profile.settle
+    for tc in profile.changes:
+        mask &= ~((log_t >= tc) & (log_t < tc + profile.settle))
+    window = max(1, int(round(ctl.gait.walk.period / cfg.control_dt)))
+    kernel = np.ones(window) / window
+    v_mean = np.column_stack([np.convolve(log_v[:, i], kernel, mode="same") for i in range(3)])
+    edge = np.zeros(n, dtype=bool)
+    edge[window // 2: n - window // 2] = True
+    m2 = mask & edge
+    err = v_mean - log_cmd
+    err_raw = log_v - log_cmd
+    status = ctl.status()
+    lin = np.hypot(err[:, 0], err[:, 1])
+    metrics = {
+        "profile": profile.name, "duration_s": float(log_t[-1] + cfg.control_dt), "seed": seed,
+        "fell": fell_at is not None, "fall_time": fell_at, "fall_reason": sim.fall_reason or ctl.fall_reason,
+        "rmse_lin": _rmse(lin, m2), "rmse_vx": _rmse(err[:, 0], m2), "rmse_vy": _rmse(err[:, 1], m2),
+        "rmse_wz": _rmse(err[:, 2], m2),
+        "rmse_lin_raw": _rmse(np.hypot(err_raw[:, 0], err_raw[:, 1]), mask), "rmse_wz_raw": _rmse(err_raw[:, 2], mask),
+        "mean_v": [float(x) for x in (v_mean[m2].mean(axis=0) if np.any(m2) else [np.nan] * 3)],
+        "max_forward_speed_1s": float(np.max(np.convolve(log_v[:, 0], np.ones(500) / 500, mode="valid")))
+        if n > 500 else float("nan"),
+        "min_height": float(log_h.min()), "mean_height": float(log_h[mask].mean()) if np.any(mask) else float("nan"),
+        "foot_slip_m": slip_dist, "foot_slip_max_speed": slip_max,
+        "mpc_ms_p50": status["mpc_ms_p50"], "mpc_ms_p95": status["mpc_ms_p95"],
+        "wbc_ms_p50": status["wbc_ms_p50"], "wbc_ms_p95": status["wbc_ms_p95"],
+        "mpc_failures": status["mpc_failures"], "wbc_failures": status["wbc_failures"],
+        "real_time_factor": float((log_t[-1] + cfg.control_dt) / wall),
+        "safety_enabled": cfg.safety_enabled,
+    }
+    return metrics
+
+
+def _parse_set(items):
+    out = {}
+    for item in items or []:
+        key, _, val = item.partition("=")
+        try:
+            out[key] = json.loads(val)
+        except json.JSONDecodeError:
+            out[key] = val
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--profile", required=True)
+    ap.add_argument("--duration", type=float, default=None)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--params", default=None, help="controller YAML (default config/controller.yaml)")
+    ap.add_argument("--set", nargs="*", help="controller overrides key=value (JSON values)")
+    ap.add_argument("--out", default=None, help="write metrics JSON here")
+    a = ap.parse_args(argv)
+    cfg = load_controller_config(a.params, _parse_set(a.set))
+    metrics = run(make_profile(a.profile, a.duration, a.seed, cfg), cfg, seed=a.seed)
+    text = json.dumps(metrics, indent=2)
+    if a.out:
+        with open(a.out, "w") as f:
+            f.write(text + "\n")
+    print(text)
+    return 1 if metrics["fell"] else 0
+
+
+def load_controller_config(path=None, overrides: dict | None = None) -> ControllerConfig:
+    from agile_nav.params import config_path, read_ros_params
+
+    p = path or config_path("controller")
+    values = {}
+    try:
+        values = read_ros_params(p, "controller")
+    except FileNotFoundError:
+        if path:
+            raise
+    values.update(overrides or {})
+    return config_from_dict(values)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,189 @@
+"""`report BAG [--world W] [--goal X Y YAW] [--out DIR]`: the paper's Table I metrics and Fig. 6-style
+figures from a recorded mission.
+
+Writes `report.json`, `report.md` and PNGs (`path.png`: map, driven path, references and yaw arrows;
+`velocities.png`: speed and yaw rate over time; `ellipse.png`: body-frame velocity against the
+ellipse). A bag that lacks a topic gives a clear message and whatever can still be computed.
+Exit 0 with a report, 2 on bad input (no such bag).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from agile_nav.eval.mission import MissionData, mission_metrics
+
+TABLE_COLUMNS = [("time_s", "time [s]"), ("v_ave_mps", "v_ave [m/s]"), ("w_ave_radps", "w_ave [rad/s]"),
+                 ("v_max_mps", "v_max [m/s]"), ("w_max_radps", "w_max [rad/s]")]
+
+
+def ellipse_limits(params_file: Path | None = None) -> tuple[float, float]:
+    """v_mx, v_my from config/planner.yaml (the optimizer's ellipse), Fig. 6 defaults otherwise."""
+    try:
+        from agile_nav.params import config_path, read_ros_params
+        p = read_ros_params(params_file or config_path("planner"), "planner")
+        for kx, ky in (("nto_v_mx", "nto_v_my"), ("v_mx", "v_my")):
+            if kx in p and ky in p:
+                return float(p[kx]), float(p[ky])
+    except Exception:
+        pass
+    return 2.4, 1.2
+
+
+def world_clearance_fn(world_name: str):
+    """Footprint clearance to the world's own obstacles (not the robot's map), for the report."""
+    from agile_nav.planning.footprint import Footprint
+    from agile_nav.planning.gridmap import DistanceField, GridMap
+    from agile_nav.sim.world import World
+    world = World.load(world_name)
+    occ, origin = world.rasterize(0.05)
+    edf = DistanceField.from_gridmap(GridMap(occ.astype(bool), 0.05, origin))
+    fp = Footprint.from_rectangle()
+
+    def clearance(pose: np.ndarray) -> np.ndarray:
+        return fp.clearance(edf, pose[:, 0], pose[:, 1], pose[:, 2])
+
+    return world, edf, clearance
+
+
+def markdown(m: dict, bag: str) -> str:
+    lines = [f"# agile_nav mission report", "", f"bag: `{bag}`", ""]
+    if m.get("missing_topics"):
+        lines += [f"**missing topics:** {', '.join(m['missing_topics'])} (metrics that need them are "
+                  "not computed)", ""]
+    lines += ["| " + " | ".join(c for _, c in TABLE_COLUMNS) + " |",
+              "|" + "---|" * len(TABLE_COLUMNS),
+              "| " + " | ".join(_f(m.get(k)) for k, _ in TABLE_COLUMNS) + " |", ""]
+    rows = [("success", m.get("success")), ("reached goal", m.get("reached")), ("falls", m.get("falls")),
+            ("collisions", m.get("collisions")), ("min clearance [m]", m.get("min_clearance_m")),
+            ("max body-frame ellipse value", m.get("max_ellipse")),
+            ("max lateral body velocity [m/s]", m.get("max_lateral_body_velocity_mps")),
+            ("path length [m]", m.get("path_length_m")),
+            ("final position error [m]", m.get("final_position_error_m")),
+            ("final yaw error [rad]", m.get("final_yaw_error_rad")),
+            ("planner final state", m.get("planner_final_state"))]
+    for group in ("controller", "planner", "odometry"):
+        for k, v in sorted((m.get(group) or {}).items()):
+            rows.append((f"{group} {k}", v))
+    lines += ["| figure | value |", "|---|---|"] + [f"| {k} | {_f(v)} |" for k, v in rows if v is not None]
+    if m.get("note"):
+        lines += ["", m["note"]]
+    return "\n".join(lines) + "\n"
+
+
+def _f(v) -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    return str(v)
+
+
+def figures(d: MissionData, m: dict, out: Path, v_mx: float, v_my: float, world=None, edf=None) -> list[Path]:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    written = []
+    if len(d.t) < 2:
+        return written
+    # map with driven path, references, yaw arrows (Fig. 6 a-c)
+    fig, ax = plt.subplots(figsize=(10, 5))
+    if edf is not None:
+        xmin, ymin, xmax, ymax = world.bounds
+        occ, _ = world.rasterize(0.05)
+        ax.imshow(occ, origin="lower", extent=(xmin, xmax, ymin, ymax), cmap="Greys", vmin=0, vmax=1.5)
+    for i, (_, p, _) in enumerate(d.references[::10]):
+        ax.plot(p[:, 0], p[:, 1], color="tab:orange", lw=0.8, alpha=0.5,
+                label="references (every 10th)" if i == 0 else None)
+    for _, plan in d.plans[-1:]:
+        ax.plot(plan[:, 0], plan[:, 1], "o--", color="tab:green", ms=3, lw=0.8, label="last search plan")
+    ax.plot(d.pose[:, 0], d.pose[:, 1], color="tab:blue", lw=1.5, label="driven (ground truth)")
+    step = max(1, len(d.t) // 40)
+    ax.quiver(d.pose[::step, 0], d.pose[::step, 1], np.cos(d.pose[::step, 2]), np.sin(d.pose[::step, 2]),
+              color="tab:blue", scale=30, width=0.003)
+    if m.get("goal"):
+        gx, gy, gyaw = m["goal"]
+        ax.plot(gx, gy, "r*", ms=12, label="goal")
+        ax.quiver([gx], [gy], [np.cos(gyaw)], [np.sin(gyaw)], color="r", scale=20)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.legend(loc="upper right", fontsize=8)
+    ax.set_title(f"driven path: {_f(m.get('time_s'))} s, v_max {_f(m.get('v_max_mps'))} m/s")
+    fig.tight_layout()
+    written.append(out / "path.png")
+    fig.savefig(written[-1], dpi=120)
+    plt.close(fig)
+    # velocities over time
+    fig, axs = plt.subplots(3, 1, figsize=(10, 6), sharex=True)
+    for ax, k, lab in zip(axs, range(3), ["v_Bx [m/s]", "v_By [m/s]", "w_z [rad/s]"]):
+        ax.plot(d.t, d.twist[:, k], lw=1, label="ground truth")
+        ax.set_ylabel(lab)
+        ax.grid(alpha=0.3)
+    axs[-1].set_xlabel("sim time [s]")
+    fig.tight_layout()
+    written.append(out / "velocities.png")
+    fig.savefig(written[-1], dpi=120)
+    plt.close(fig)
+    # body-frame velocity against the ellipse
+    fig, ax = plt.subplots(figsize=(5, 5))
+    th = np.linspace(0, 2 * np.pi, 200)
+    ax.plot(v_mx * np.cos(th), v_my * np.sin(th), "k--", label=f"ellipse {v_mx:g} x {v_my:g} m/s")
+    ax.plot(d.twist[:, 0], d.twist[:, 1], ".", ms=1.5, alpha=0.5, label="driven (body frame)")
+    ax.set_xlabel("v_Bx [m/s]")
+    ax.set_ylabel("v_By [m/s]")
+    ax.set_aspect("equal")
+    ax.legend(fontsize=8)
+    ax.set_title(f"max ellipse value {_f(m.get('max_ellipse'))}")
+    fig.tight_layout()
+    written.append(out / "ellipse.png")
+    fig.savefig(written[-1], dpi=120)
+    plt.close(fig)
+    return written
+
+
+def make_report(bag: Path, out: Path, world: str | None = None, goal=None) -> dict:
+    out.mkdir(parents=True, exist_ok=True)
+    d = MissionData.from_bag(bag)
+    v_mx, v_my = ellipse_limits()
+    w = edf = clearance = None
+    if world:
+        w, edf, clearance = world_clearance_fn(world)
+        if goal is None and not d.goals:
+            goal = w.goal
+    m = mission_metrics(d, goal, v_mx, v_my, clearance_fn=clearance)
+    m["bag"] = str(bag)
+    m["world"] = world
+    m["figures"] = [str(p) for p in figures(d, m, out, v_mx, v_my, w, edf)]
+    (out / "report.json").write_text(json.dumps(m, indent=2, default=str))
+    (out / "report.md").write_text(markdown(m, str(bag)))
+    return m
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="report", description=__doc__.split("\n\n")[0])
+    p.add_argument("bag", type=Path)
+    p.add_argument("--world", help="world name or YAML, for clearance to its obstacles and the map")
+    p.add_argument("--goal", nargs=3, type=float, metavar=("X", "Y", "YAW"))
+    p.add_argument("--out", type=Path, help="output directory (default: <bag>_report)")
+    a = p.parse_args(argv)
+    if not (a.bag / "metadata.yaml").exists():
+        print(f"report: {a.bag} is not a rosbag2 bag (no metadata.yaml)", file=sys.stderr)
+        return 2
+    out = a.out or a.bag.with_name(a.bag.name + "_report")
+    m = make_report(a.bag, out, a.world, a.goal)
+    for t in m.get("missing_topics", []):
+        print(f"report: the bag has no {t}; metrics that need it are not computed", file=sys.stderr)
+    print((out / "report.md").read_text())
+    print(f"report: {out / 'report.json'}, {out / 'report.md'}, figures: {', '.join(m['figures']) or 'none'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,216 @@
+"""`mapping` node: log-odds occupancy grid + signed EDF (`agile_nav.perception.occupancy.LocalMapper`).
+
+Subscribes  `points_topic` (sensor_msgs/PointCloud2 in `lidar_frame`, sensor-data QoS) and
+            `odom_topic` (nav_msgs/Odometry: `/odom` from the odometry node or `/ground_truth/odom`);
+            each scan is integrated with the base pose interpolated at its stamp (scans wait briefly
+            for the odometry of their stamp, which lidar odometry publishes after the scan).
+Publishes   at `update_rate` (2 Hz, node clock: sim time under `use_sim_time`), when scans came in:
+  `map_topic`     nav_msgs/OccupancyGrid, RELIABLE + TRANSIENT_LOCAL depth 1, frame `map_frame`,
+                  -1 unknown, else the cell's occupancy probability in percent; stamp = newest scan.
+  `edf_topic`     sensor_msgs/Image, same QoS, same header (stamp and frame) as the /map it goes with:
+                  encoding "32FC1", little-endian, height x width = the /map grid, row 0 = the /map's
+                  row 0 (lowest y, i.e. NOT image top-down order), step = 4 * width; each pixel is the
+                  signed distance in metres from that cell's centre to the nearest obstacle boundary
+                  (negative inside obstacles; obstacle = probability > occupied_threshold; unknown cells
+                  free unless unknown_is_occupied; beyond the grid edge is obstacle). Resolution and
+                  origin are those of the /map with the same stamp. `edf_to_msg` / `edf_from_msg` below.
+  `markers_topic` visualization_msgs/MarkerArray: the local window (LINE_STRIP) and its occupied cells
+                  (CUBE_LIST).
+  `/diagnostics`  integration and EDF ms, scans integrated / skipped, points outside the grid.
+Points outside the grid are ignored and counted (throttled warning); the grid never grows.
+"""
+from __future__ import annotations
+
+import time
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+from geometry_msgs.msg import Point
+from nav_msgs.msg import OccupancyGrid, Odometry
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from sensor_msgs.msg import Image, PointCloud2
+from std_msgs.msg import ColorRGBA
+from visualization_msgs.msg import Marker, MarkerArray
+
+from agile_nav.conversions import Grid, cloud_from_msg, grid_to_msg, make_header, odometry_from_msg, stamp_to_sec
+from agile_nav.geometry import rot_from_quat
+from agile_nav.nodes.common import OK, WARN, DiagnosticsPublisher, RateStats, declare_config, run_node
+from agile_nav.perception.occupancy import LocalMapper, MappingConfig, edf_on_grid
+from agile_nav.perception.pose_buffer import WAIT, PoseBuffer
+
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+@dataclass
+class MappingNodeConfig:
+    points_topic: str = field(default="/points", metadata={"help": "input point cloud topic"})
+    odom_topic: str = field(default="/odom", metadata={"help": "odometry giving the base pose: /odom or /ground_truth/odom"})
+    map_topic: str = field(default="/map", metadata={"help": "occupancy grid output"})
+    edf_topic: str = field(default="/edf", metadata={"help": "signed distance field output (32FC1 Image on the /map grid)"})
+    markers_topic: str = field(default="/mapping/markers", metadata={"help": "local window markers"})
+    lidar_frame: str = field(default="lidar_link", metadata={"help": "frame the clouds must be in"})
+    map_frame: str = field(default="map", metadata={
+        "help": "frame_id of /map and /edf (the odometry frame, aligned with the map by its initial pose)"})
+    update_rate: float = field(default=2.0, metadata={"help": "map + EDF publication rate (Hz)"})
+    max_pending_scans: int = field(default=5, metadata={"help": "scans kept while waiting for their odometry"})
+    warn_period: float = field(default=2.0, metadata={"help": "at most one warning of each kind per this many seconds"})
+
+
+def edf_to_msg(values: np.ndarray, frame_id: str, t: float) -> Image:
+    """Signed distances (H, W) metres, row 0 = lowest y -> sensor_msgs/Image 32FC1."""
+    v = np.ascontiguousarray(values, dtype="<f4")
+    msg = Image(header=make_header(frame_id, t), height=v.shape[0], width=v.shape[1], encoding="32FC1",
+                is_bigendian=0, step=4 * v.shape[1])
+    msg.data = v.tobytes()
+    return msg
+
+
+def edf_from_msg(msg: Image) -> np.ndarray:
+    """sensor_msgs/Image 32FC1 from the mapping node -> (H, W) float32 metres, row 0 = lowest y."""
+    if msg.encoding != "32FC1":
+        raise ValueError(f"EDF image encoding is {msg.encoding!r}, expected '32FC1'")
+    if msg.step != 4 * msg.width or len(msg.data) != msg.step * msg.height:
+        raise ValueError(f"EDF image is {len(msg.data)} bytes, expected {msg.height} x {4 * msg.width}")
+    data = np.frombuffer(bytes(msg.data), dtype=">f4" if msg.is_bigendian else "<f4")
+    return data.reshape(msg.height, msg.width).astype(np.float32)
+
+
+def pose_from_odometry(msg: Odometry) -> tuple[float, np.ndarray]:
+    s = odometry_from_msg(msg)
+    T = np.eye(4)
+    T[:3, :3] = rot_from_quat(*s.quat)
+    T[:3, 3] = s.pos
+    return s.t, T
+
+
+class MappingNode(Node):
+    def __init__(self, **kwargs):
+        super().__init__("mapping", **kwargs)
+        self.ncfg = declare_config(self, MappingNodeConfig)
+        self.cfg = declare_config(self, MappingConfig)
+        self.mapper = LocalMapper(self.cfg)
+        self.poses = PoseBuffer()
+        self.pending: deque[tuple[float, np.ndarray]] = deque()
+        self.map_pub = self.create_publisher(OccupancyGrid, self.ncfg.map_topic, LATCHED)
+        self.edf_pub = self.create_publisher(Image, self.ncfg.edf_topic, LATCHED)
+        self.marker_pub = self.create_publisher(MarkerArray, self.ncfg.markers_topic, 1)
+        self.create_subscription(PointCloud2, self.ncfg.points_topic, self._on_points, qos_profile_sensor_data)
+        self.create_subscription(Odometry, self.ncfg.odom_topic, self._on_odom, 50)
+        self.timer = self.create_timer(1.0 / max(self.ncfg.update_rate, 1e-3), self._publish)
+        self.diag = DiagnosticsPublisher(self)
+        self.integrate_ms, self.edf_ms = RateStats(), RateStats()
+        self.integrated = 0
+        self.skipped = 0
+        self.last_scan_time: float | None = None
+        self.last_base: np.ndarray | None = None
+        self.dirty = False
+        self.published = 0
+        self.diag.set(OK, "waiting for scans and odometry", integrated=0, skipped=0)
+
+    # ---- inputs ---------------------------------------------------------------------------------
+    def _warn(self, reason: str) -> None:
+        self.skipped += 1
+        self.get_logger().warning(reason, throttle_duration_sec=self.ncfg.warn_period)
+        self.diag.set(WARN, reason, skipped=self.skipped)
+
+    def _on_odom(self, msg: Odometry) -> None:
+        try:
+            t, T = pose_from_odometry(msg)
+        except ValueError as e:
+            self.get_logger().warning(f"odometry ignored: {e}", throttle_duration_sec=self.ncfg.warn_period)
+            return
+        self.poses.add(t, T)
+        self._drain()
+
+    def _on_points(self, msg: PointCloud2) -> None:
+        if msg.header.frame_id != self.ncfg.lidar_frame:
+            self._warn(f"scan skipped: cloud in frame '{msg.header.frame_id}', expected '{self.ncfg.lidar_frame}'")
+            return
+        try:
+            cloud = cloud_from_msg(msg)
+        except ValueError as e:
+            self._warn(f"scan skipped: malformed cloud: {e}")
+            return
+        self.pending.append((stamp_to_sec(msg.header.stamp), cloud.xyz))
+        while len(self.pending) > self.ncfg.max_pending_scans:
+            t, _ = self.pending.popleft()
+            self._warn(f"scan at {t:.3f} s skipped: no odometry for it on {self.ncfg.odom_topic}")
+        self._drain()
+
+    def _drain(self) -> None:
+        while self.pending:
+            t, xyz = self.pending[0]
+            found = self.poses.lookup(t)
+            if found.status == WAIT:
+                return
+            self.pending.popleft()
+            if found.pose is None:
+                self._warn(f"scan skipped: {found.status}")
+                continue
+            self._integrate(t, xyz, found.pose)
+
+    def _integrate(self, t: float, xyz: np.ndarray, T: np.ndarray) -> None:
+        t0 = time.perf_counter()
+        st = self.mapper.integrate(xyz, T)
+        self.integrate_ms.add(time.perf_counter() - t0)
+        self.integrated += 1
+        self.last_scan_time, self.last_base, self.dirty = t, T, True
+        if st.outside_grid:
+            self.get_logger().warning(
+                f"{st.outside_grid} points outside the grid {list(self.cfg.bounds)} ignored "
+                f"({self.mapper.outside_grid_total} so far)", throttle_duration_sec=self.ncfg.warn_period)
+
+    # ---- outputs --------------------------------------------------------------------------------
+    def _publish(self) -> None:
+        if not self.dirty:
+            return
+        self.dirty = False
+        g = self.mapper.grid
+        t = self.last_scan_time
+        origin = (g.origin_xy[0], g.origin_xy[1], 0.0)
+        self.map_pub.publish(grid_to_msg(Grid(g.ros_values(), g.resolution, origin), self.ncfg.map_frame, t))
+        t0 = time.perf_counter()
+        values = edf_on_grid(self.mapper.distance_field(), g)
+        self.edf_ms.add(time.perf_counter() - t0)
+        self.edf_pub.publish(edf_to_msg(values, self.ncfg.map_frame, t))
+        self.marker_pub.publish(self._markers(t))
+        self.published += 1
+        level = OK if self.mapper.outside_grid_total == 0 else WARN
+        self.diag.set(level, "mapping" if level == OK else "mapping; points outside the grid ignored",
+                      integrated=self.integrated, skipped=self.skipped, published=self.published,
+                      outside_grid_points=self.mapper.outside_grid_total, pending=len(self.pending),
+                      **self.integrate_ms.summary("integrate"), **self.edf_ms.summary("edf"))
+
+    def _markers(self, t: float) -> MarkerArray:
+        header = make_header(self.ncfg.map_frame, t)
+        x0, y0, x1, y1 = self.mapper.window(self.last_base[:2, 3])
+        box = Marker(header=header, ns="local_window", id=0, type=Marker.LINE_STRIP, action=Marker.ADD)
+        box.pose.orientation.w = 1.0
+        box.scale.x = 0.05
+        box.color = ColorRGBA(r=0.1, g=0.6, b=1.0, a=1.0)
+        box.points = [Point(x=float(x), y=float(y), z=0.05) for x, y in
+                      ((x0, y0), (x1, y0), (x1, y1), (x0, y1), (x0, y0))]
+        g = self.mapper.grid
+        cells = Marker(header=header, ns="local_occupied", id=1, type=Marker.CUBE_LIST, action=Marker.ADD)
+        cells.pose.orientation.w = 1.0
+        cells.scale.x = cells.scale.y = g.resolution
+        cells.scale.z = 0.1
+        cells.color = ColorRGBA(r=1.0, g=0.3, b=0.1, a=0.8)
+        c0, r0 = int((x0 - g.origin_xy[0]) / g.resolution), int((y0 - g.origin_xy[1]) / g.resolution)
+        c1, r1 = int((x1 - g.origin_xy[0]) / g.resolution), int((y1 - g.origin_xy[1]) / g.resolution)
+        r0, c0 = max(r0, 0), max(c0, 0)
+        rows, cols = np.nonzero(g.occupied()[r0:max(r1, r0), c0:max(c1, c0)])
+        xs = g.origin_xy[0] + (cols + c0 + 0.5) * g.resolution
+        ys = g.origin_xy[1] + (rows + r0 + 0.5) * g.resolution
+        cells.points = [Point(x=float(x), y=float(y), z=0.05) for x, y in zip(xs[:20000], ys[:20000])]
+        return MarkerArray(markers=[box, cells])
+
+
+def main(args=None) -> int:
+    return run_node(MappingNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,340 @@
+"""The closed-loop mission behind `scripts/demo.sh`: start every node with `ros2 run`, wait until each
+reports on /diagnostics, send the goal, watch, stop cleanly, record, report.
+
+    python -m agile_nav.nodes.mission [--world corridor] [--goal X Y YAW]
+        [--state-source ground_truth|odometry] [--planner full|search-only|no-yaw]
+        [--timeout SIM_SECONDS] [--wall-timeout SECONDS] [--out DIR]
+
+Stops on: goal reached, fall, collision, planner failure, timeout. The recorder is stopped with
+SIGINT first so its bag closes; every node is stopped (SIGINT, then SIGKILL) also on Ctrl-C or an
+error. Exit 0 only when the goal was reached without fall or collision.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+NODES = ("sim", "controller", "odometry", "mapping", "planner", "recorder")
+PLANNER_MODES = {"full": (True, True), "search-only": (False, True), "no-yaw": (True, False)}
+
+
+@dataclass
+class Status:
+    sim_time: float = 0.0
+    rtf: float = float("nan")
+    pose: tuple | None = None
+    planner_state: str = "-"
+    planner_reason: str = ""
+    fallen: bool = False
+    collisions: int = 0
+    seen: dict = field(default_factory=dict)  # node -> level of its latest diagnostic
+
+
+def ros2run_cmd(exe: str, *args: str, params: list[str] = (), param_file: str | None = None) -> list[str]:
+    cmd = [str(ROOT / "scripts/ros2run"), "agile_nav", exe, *args]
+    ros = []
+    if param_file:
+        ros += ["--params-file", param_file]
+    for p in params:
+        ros += ["-p", p]
+    return cmd + (["--ros-args", *ros] if ros else [])
+
+
+def config_file(name: str) -> str | None:
+    from agile_nav.params import config_path
+    p = config_path(name)
+    return str(p) if p.exists() else None
+
+
+def node_commands(a, world, out: Path) -> dict[str, list[str]]:
+    optimize, plan_yaw = PLANNER_MODES[a.planner]
+    sx, sy, syaw = world.start
+    odom_topic = "/ground_truth/odom" if a.state_source == "ground_truth" else "/odom"
+    return {
+        "sim": ros2run_cmd("sim", param_file=config_file("sim"), params=[
+            f"world:={a.world}", "lockstep:=true"]),
+        "controller": ros2run_cmd("controller", param_file=config_file("controller"), params=[
+            f"state_source:={a.state_source}"]),
+        "odometry": ros2run_cmd("odometry", param_file=config_file("odometry"), params=[
+            f"initial_pose:=[{sx}, {sy}, {syaw}]"]),
+        "mapping": ros2run_cmd("mapping", param_file=config_file("mapping"), params=[
+            f"odom_topic:={odom_topic}"]),
+        "planner": ros2run_cmd("planner", param_file=config_file("planner"), params=[
+            f"odom_topic:={odom_topic}", f"optimize:={str(optimize).lower()}",
+            f"plan_yaw:={str(plan_yaw).lower()}"]),
+        "recorder": ros2run_cmd("recorder", param_file=config_file("recorder"), params=[
+            f"output:={out / 'bag'}", "use_sim_time:=true"]),
+    }
+
+
+class Mission:
+    def __init__(self, a):
+        from agile_nav.sim.world import World
+        self.a = a
+        self.world = World.load(a.world)
+        self.goal = tuple(a.goal) if a.goal else tuple(self.world.goal)
+        self.out = Path(a.out or ROOT / "runs" / f"{self.world.name}_{time.strftime('%Y%m%d_%H%M%S')}")
+        self.procs: dict[str, subprocess.Popen] = {}
+        self.status = Status()
+
+    # ------------------------------------------------------------ processes
+    def start_nodes(self):
+        (self.out / "logs").mkdir(parents=True, exist_ok=True)
+        for name, cmd in node_commands(self.a, self.world, self.out).items():
+            log = open(self.out / "logs" / f"{name}.log", "w")
+            log.write(" ".join(cmd) + "\n")
+            log.flush()
+            self.procs[name] = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT,
+                                                start_new_session=True)
+
+    def stop_nodes(self):
+        rec = self.procs.get("recorder")
+        if rec is not None and rec.poll() is None:
+            os.killpg(rec.pid, signal.SIGINT)  # first, so the bag closes with everything in it
+            try:
+                rec.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                os.killpg(rec.pid, signal.SIGKILL)
+        for p in self.procs.values():
+            if p.poll() is None:
+                try:
+                    os.killpg(p.pid, signal.SIGINT)
+                except ProcessLookupError:
+                    pass
+        end = time.monotonic() + 10
+        for name, p in self.procs.items():
+            try:
+                p.wait(timeout=max(0.1, end - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                os.killpg(p.pid, signal.SIGKILL)
+                p.wait()
+
+    def dead_nodes(self) -> list[str]:
+        return [n for n, p in self.procs.items() if p.poll() is not None]
+
+    # ------------------------------------------------------------ ROS side
+    def attach(self):
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray
+        from nav_msgs.msg import Odometry
+        from rosgraph_msgs.msg import Clock
+
+        from agile_nav.conversions import odometry_from_msg, stamp_to_sec
+        rclpy.init(args=[])
+        self.node = rclpy.create_node("mission_monitor")
+        st = self.status
+
+        def on_diag(msg):
+            for s in msg.status:
+                vals = {kv.key: kv.value for kv in s.values}
+                name = s.name.split(":")[0].strip().lstrip("/")
+                st.seen[name] = s.level[0] if isinstance(s.level, bytes) else int(s.level)
+                if name == "sim":
+                    st.rtf = _num(vals.get("real_time_factor"), st.rtf)
+                    st.fallen = st.fallen or vals.get("fallen", "").lower() == "true"
+                    st.collisions = max(st.collisions, int(_num(vals.get("collisions"), 0)))
+                elif name == "planner":
+                    st.planner_state = vals.get("state", st.planner_state)
+                    st.planner_reason = vals.get("reason", s.message)
+
+        def on_clock(msg):
+            st.sim_time = stamp_to_sec(msg.clock)
+
+        def on_odom(msg):
+            o = odometry_from_msg(msg)
+            st.pose = (o.pos[0], o.pos[1], o.yaw)
+
+        self.node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 50)
+        self.node.create_subscription(Clock, "/clock", on_clock, 10)
+        self.node.create_subscription(Odometry, "/ground_truth/odom", on_odom, 10)
+
+    def spin(self, seconds: float):
+        import rclpy
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            rclpy.spin_once(self.node, timeout_sec=0.05)
+
+    def wait_ready(self, timeout: float) -> list[str]:
+        """Nodes that have not said anything but 'starting' (STALE) on /diagnostics by the timeout."""
+        end = time.monotonic() + timeout
+        pending = [n for n in NODES]
+        while time.monotonic() < end and pending:
+            self.spin(0.2)
+            pending = [n for n in NODES if self.status.seen.get(n, 3) == 3]
+            if self.dead_nodes():
+                return pending
+        return pending
+
+    def progress(self) -> str:
+        st, (gx, gy, gyaw) = self.status, self.goal
+        if st.pose:
+            d = math.hypot(st.pose[0] - gx, st.pose[1] - gy)
+            dyaw = abs((st.pose[2] - gyaw + math.pi) % (2 * math.pi) - math.pi)
+            where = f"to goal {d:6.2f} m {dyaw:5.2f} rad"
+        else:
+            where = "to goal   -"
+        return (f"t_sim {st.sim_time:7.2f} s | RTF {st.rtf:4.2f} | {where} | planner {st.planner_state}"
+                f"{' (' + st.planner_reason + ')' if st.planner_state == 'failed' else ''}")
+
+    def run(self) -> tuple[str, bool]:
+        a = self.a
+        tty = sys.stdout.isatty()
+        self.start_nodes()
+        self.attach()
+        pending = self.wait_ready(a.ready_timeout)
+        dead = self.dead_nodes()
+        if dead:
+            return f"node(s) exited during start-up: {', '.join(dead)} (see {self.out / 'logs'})", False
+        if pending:
+            return f"node(s) not ready within {a.ready_timeout:g} s: {', '.join(pending)}", False
+        print(f"[mission] all nodes ready; goal {self.goal} in world '{self.world.name}'", flush=True)
+        gx, gy, gyaw = self.goal
+        r = subprocess.run([str(ROOT / "scripts/ros2run"), "agile_nav", "send_goal", f"{gx}", f"{gy}",
+                            f"{gyaw}", "--timeout", "30"], capture_output=True, text=True)
+        if r.returncode != 0:
+            return f"send_goal failed: {r.stderr.strip()}", False
+        t_goal = self.status.sim_time
+        wall_end = time.monotonic() + a.wall_timeout
+        last_print = 0.0
+        failed_since = None
+        while True:
+            self.spin(0.1)
+            st = self.status
+            now = time.monotonic()
+            if now - last_print > (0.5 if tty else 10.0):
+                line = self.progress()
+                print(("\r" + line.ljust(100)) if tty else "[mission] " + line, end="" if tty else "\n",
+                      flush=True)
+                last_print = now
+            if st.fallen:
+                outcome = ("the robot fell", False)
+                break
+            if st.collisions > 0:
+                outcome = (f"collision with an obstacle ({st.collisions})", False)
+                break
+            if st.planner_state == "reached" and st.pose is not None:
+                outcome = ("goal reached", True)
+                break
+            if st.planner_state == "failed":
+                failed_since = failed_since or st.sim_time
+                if st.sim_time - failed_since > a.fail_grace:
+                    outcome = (f"planner failed: {st.planner_reason}", False)
+                    break
+            else:
+                failed_since = None
+            if st.sim_time - t_goal > a.timeout:
+                outcome = (f"timeout: {a.timeout:g} s of sim time", False)
+                break
+            if now > wall_end:
+                outcome = (f"wall-clock timeout: {a.wall_timeout:g} s", False)
+                break
+            dead = self.dead_nodes()
+            if dead:
+                outcome = (f"node(s) died: {', '.join(dead)} (see {self.out / 'logs'})", False)
+                break
+        if tty:
+            print()
+        print("[mission] " + self.progress(), flush=True)
+        return outcome
+
+
+def _num(v, default):
+    try:
+        return float(v)
+    except (TypeError, ValueError):
+        return default
+
+
+def parse_args(argv):
+    p = argparse.ArgumentParser(prog="demo.sh", description="agile_nav closed-loop navigation mission")
+    p.add_argument("--world", default="corridor", help="world name in config/worlds or a YAML path")
+    p.add_argument("--goal", nargs=3, type=float, metavar=("X", "Y", "YAW"),
+                   help="goal pose (default: the world's goal)")
+    p.add_argument("--state-source", choices=["ground_truth", "odometry"], default="ground_truth")
+    p.add_argument("--planner", choices=list(PLANNER_MODES), default="full",
+                   help="full (NO-T), search-only (KD-T) or no-yaw (NOY-T)")
+    p.add_argument("--timeout", type=float, default=120.0, help="sim seconds from the goal (default 120)")
+    p.add_argument("--wall-timeout", type=float, default=3600.0, help="wall-clock seconds (default 3600)")
+    p.add_argument("--ready-timeout", type=float, default=90.0, help="wall seconds for nodes to come up")
+    p.add_argument("--fail-grace", type=float, default=3.0,
+                   help="sim seconds the planner may stay failed before the mission stops")
+    p.add_argument("--out", help="output directory (default runs/<world>_<time>)")
+    a = p.parse_args(argv)
+    if a.goal and not all(math.isfinite(v) for v in a.goal):
+        p.error("--goal needs finite numbers")
+    return a
+
+
+def main(argv=None) -> int:
+    a = parse_args(sys.argv[1:] if argv is None else argv)
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    domain_cm = None
+    if "ROS_DOMAIN_ID" not in os.environ:  # a free domain, so two demos on one machine do not mix
+        try:
+            from domain_coordinator import domain_id
+            domain_cm = domain_id()
+            os.environ["ROS_DOMAIN_ID"] = str(domain_cm.__enter__())
+        except Exception:
+            os.environ["ROS_DOMAIN_ID"] = str(1 + os.getpid() % 100)
+    try:
+        m = Mission(a)
+    except Exception as e:
+        print(f"[mission] {e}", file=sys.stderr)
+        return 2
+    print(f"[mission] world {m.world.name}, planner {a.planner}, state from {a.state_source}; "
+          f"output in {m.out} (ROS_DOMAIN_ID={os.environ['ROS_DOMAIN_ID']})", flush=True)
+    interrupted = {"sig": None}
+
+    def on_signal(signum, frame):
+        interrupted["sig"] = signum
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, on_signal)
+    outcome, ok = "not started", False
+    try:
+        outcome, ok = m.run()
+    except KeyboardInterrupt:
+        outcome, ok = "interrupted", False
+    except Exception as e:
+        outcome, ok = f"error: {type(e).__name__}: {e}", False
+    finally:
+        print(f"[mission] stopping: {outcome}", flush=True)
+        m.stop_nodes()
+        try:
+            import rclpy
+            if rclpy.ok():
+                rclpy.shutdown()
+        except Exception:
+            pass
+        if domain_cm is not None:
+            domain_cm.__exit__(None, None, None)
+    bag = m.out / "bag"
+    if (bag / "metadata.yaml").exists():
+        gx, gy, gyaw = m.goal
+        r = subprocess.run([str(ROOT / "scripts/ros2run"), "agile_nav", "report", str(bag), "--world",
+                            a.world, "--goal", str(gx), str(gy), str(gyaw), "--out",
+                            str(m.out / "report")], text=True)
+        if r.returncode != 0:
+            print("[mission] report failed", file=sys.stderr)
+            ok = False
+        else:
+            import json
+            rep = json.loads((m.out / "report/report.json").read_text())
+            ok = ok and bool(rep.get("success"))
+    else:
+        print(f"[mission] no bag was written at {bag}", file=sys.stderr)
+        ok = False
+    print(f"[mission] {'SUCCESS' if ok else 'FAILED'}: {outcome}; bag {bag}, report {m.out / 'report'}")
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

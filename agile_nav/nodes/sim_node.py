@@ -1,0 +1,264 @@
+"""`sim` node: the MuJoCo simulator in place of the robot (see agile_nav/sim/simulator.py).
+
+Publishes /clock (every control period), /joint_states (control rate), /imu, /points (10 Hz,
+lidar_link, fields x y z t), /ground_truth/odom (world -> base_link, twist in base_link), /diagnostics
+and `~/status` (std_msgs/String JSON, transient local: fallen, fall_reason, collisions, misses, ...).
+Subscribes /joint_commands (sensor_msgs/JointState, matched by name: position = q_des, velocity =
+dq_des, effort = feed-forward torque; an empty array drops that term). Service `~/reset`
+(std_srvs/Trigger): robot standing at the start pose again; sim time keeps running forward.
+
+Time. `lockstep: false`: the sim paces itself to `real_time_factor` (<= 0: as fast as it can).
+`lockstep: true`, while some node publishes /joint_commands: after publishing the state of time t
+(/clock, /joint_states stamped t) the sim waits for a command with header.stamp >= t, applies it and
+steps one control period; with no such command within `lockstep_timeout` (wall s) it steps with the
+last command and counts a miss. With nobody publishing commands it runs as if not in lockstep.
+"""
+from __future__ import annotations
+
+import json
+import time
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import Imu, JointState, PointCloud2
+from std_msgs.msg import String
+from std_srvs.srv import Trigger
+
+from agile_nav import conversions as conv
+from agile_nav.geometry import rot_from_quat
+from agile_nav.nodes.common import ERROR, OK, WARN, DiagnosticsPublisher, declare_config, run_node
+from agile_nav.robot import model as robot
+from agile_nav.sim.simulator import SimConfig, Simulator
+from agile_nav.sim.world import World
+
+
+@dataclass
+class SimNodeConfig:
+    world: str = field(default="corridor", metadata={"help": "world name (config/worlds) or YAML / nav2 map path"})
+    world_seed: int = field(default=-1, metadata={"help": "seed of the world's random obstacles; -1 = the file's"})
+    use_world_start: bool = field(default=True, metadata={"help": "start at the world's start pose (else `start`)"})
+    start: list = field(default_factory=lambda: [0.0, 0.0, 0.0], metadata={"help": "[x, y, yaw] start pose"})
+    lockstep: bool = field(default=False, metadata={"help": "step only once the controller's command for the period arrived"})
+    lockstep_timeout: float = field(default=0.1, metadata={"help": "wall seconds to wait for a command in lockstep"})
+    real_time_factor: float = field(default=1.0, metadata={"help": "target sim/wall speed when not in lockstep; <= 0 = flat out"})
+    imu_rate: float = field(default=250.0, metadata={"help": "IMU messages per sim second"})
+    odom_rate: float = field(default=500.0, metadata={"help": "ground-truth odometry messages per sim second"})
+    joint_state_rate: float = field(default=500.0, metadata={"help": "joint states per sim second (lockstep: every period)"})
+    world_frame: str = field(default="world", metadata={"help": "frame of the ground-truth pose"})
+    max_steps_per_tick: int = field(default=50, metadata={"help": "control periods per timer tick, at most"})
+
+
+class SimNode(Node):
+    def __init__(self, **node_kwargs):
+        super().__init__("sim", **node_kwargs)
+        self.cfg = declare_config(self, SimNodeConfig)
+        sim_cfg = declare_config(self, SimConfig)
+        seed = None if self.cfg.world_seed < 0 else self.cfg.world_seed
+        world = World.load(self.cfg.world, seed=seed)
+        self.start = self._start_pose(world)
+        self.sim = Simulator(sim_cfg, world)
+        self.sim.reset(self.start)
+        dt = sim_cfg.control_dt
+        self._every = {name: max(1, int(round(1.0 / (rate * dt)))) if rate > 0 else 0
+                       for name, rate in (("imu", self.cfg.imu_rate), ("odom", self.cfg.odom_rate),
+                                          ("joints", self.cfg.joint_state_rate))}
+        if self.cfg.lockstep:
+            self._every["joints"] = 1  # the controller answers every state
+        self._instant_lidar_every = int(round(1.0 / (sim_cfg.lidar_rate * dt)))
+
+        self.pub_clock = self.create_publisher(Clock, "/clock", 10)
+        self.pub_joints = self.create_publisher(JointState, "/joint_states", 10)
+        self.pub_imu = self.create_publisher(Imu, "/imu", 10)
+        self.pub_points = self.create_publisher(PointCloud2, "/points", 5)
+        self.pub_odom = self.create_publisher(conv.Odometry, "/ground_truth/odom", 10)
+        latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self.pub_status = self.create_publisher(String, "~/status", latched)
+        self.create_subscription(JointState, "/joint_commands", self._on_command, 10)
+        self.create_service(Trigger, "~/reset", self._on_reset)
+        self.diag = DiagnosticsPublisher(self, "sim")
+
+        self.steps = 0
+        self.misses = 0
+        self.rejected = 0
+        self.commands = 0
+        self._last_reject = ""
+        self._waiting_since: float | None = None  # wall time the lockstep wait began
+        self._controller_present = False
+        self._next_presence_check = 0.0
+        self._reported_collisions = 0
+        self._reported_fall = False
+        self._rate_window: deque = deque(maxlen=200)  # (wall, sim) samples for the achieved RTF
+        self._anchor = (time.monotonic(), self.sim.time)
+        self._publish_state()
+        self._publish_status()
+        self.create_timer(0.002, self._tick)
+        self.create_timer(1.0, self._publish_status)
+        self.get_logger().info(
+            f"world '{world.name}' ({len(world.obstacles)} obstacles), start {self.start}, "
+            f"lockstep {self.cfg.lockstep}, rtf target {self.cfg.real_time_factor}, "
+            f"lidar {sim_cfg.lidar_rays} rays at {sim_cfg.lidar_rate:g} Hz")
+
+    def _start_pose(self, world: World) -> tuple[float, float, float]:
+        s = self.cfg.start
+        if self.cfg.use_world_start:
+            return world.start
+        if len(s) != 3 or not all(np.isfinite(float(v)) for v in s):
+            self.get_logger().error(f"parameter start must be [x, y, yaw], got {s!r}; using the world's start")
+            return world.start
+        return float(s[0]), float(s[1]), float(s[2])
+
+    # ------------------------------------------------------------------ stepping
+    def _tick(self) -> None:
+        """Wall timer: advance the sim as pacing / lockstep allow."""
+        now = time.monotonic()
+        if self.cfg.lockstep and now >= self._next_presence_check:
+            self._controller_present = self.count_publishers("/joint_commands") > 0
+            self._next_presence_check = now + 0.5
+        if self.cfg.lockstep and self._controller_present:
+            if self._waiting_since is None:  # the state of this time is out: wait for its command
+                self._waiting_since = now
+            elif now - self._waiting_since > self.cfg.lockstep_timeout:
+                self.misses += 1
+                self._advance()
+            return
+        rtf = self.cfg.real_time_factor
+        for _ in range(self.cfg.max_steps_per_tick):
+            if rtf > 0:
+                t_wall, t_sim = self._anchor
+                behind = t_sim + rtf * (time.monotonic() - t_wall) - self.sim.time
+                if behind < self.sim.cfg.control_dt:
+                    break
+                if behind > 0.25 * rtf:  # fell far behind: do not try to catch up in a burst
+                    self._anchor = (time.monotonic(), self.sim.time)
+            self._advance(wait=False)
+
+    def _advance(self, wait: bool = True) -> None:
+        """One control period, then publish; in lockstep, start waiting for the next command."""
+        self.sim.step()
+        self.steps += 1
+        self._publish_state()
+        self._waiting_since = time.monotonic() if (wait and self.cfg.lockstep) else None
+        self._rate_window.append((time.monotonic(), self.sim.time))
+        self._check_events()
+
+    def _publish_state(self) -> None:
+        sim, t, k = self.sim, self.sim.time, self.steps
+        self.pub_clock.publish(Clock(clock=conv.sec_to_stamp(t)))
+        if self._every["joints"] and k % self._every["joints"] == 0:
+            q, dq, tau = sim.joint_state()
+            self.pub_joints.publish(conv.joint_state_to_msg(robot.JOINT_NAMES, t, q, dq, tau))
+        if self._every["odom"] and k % self._every["odom"] == 0:
+            pos, quat, v_world, w_body = sim.base_state()
+            v_body = rot_from_quat(*quat).T @ v_world
+            self.pub_odom.publish(conv.odometry_to_msg(conv.OdomState(
+                t, pos, quat, v_body, w_body, self.cfg.world_frame, "base_link")))
+        if self._every["imu"] and k % self._every["imu"] == 0:
+            self.pub_imu.publish(self._imu_msg(t))
+        if sim.cfg.lidar_stream:
+            scan = sim.pop_scan()
+            while scan is not None:
+                self.pub_points.publish(conv.cloud_to_msg(scan.points, "lidar_link", scan.stamp, time=scan.times))
+                scan = sim.pop_scan()
+        elif k % self._instant_lidar_every == 0:
+            points, times = sim.lidar_scan()
+            self.pub_points.publish(conv.cloud_to_msg(points, "lidar_link", t, time=times))
+
+    def _imu_msg(self, t: float) -> Imu:
+        s, c = self.sim.imu(), self.sim.cfg
+        msg = Imu(header=conv.make_header("imu_link", t))
+        msg.orientation = conv.wxyz_to_quat_msg(s.orientation)
+        av, la = msg.angular_velocity, msg.linear_acceleration
+        av.x, av.y, av.z = (float(v) for v in s.angular_velocity)
+        la.x, la.y, la.z = (float(v) for v in s.linear_acceleration)
+        for cov, std in ((msg.orientation_covariance, c.imu_orientation_noise),
+                         (msg.angular_velocity_covariance, np.hypot(c.imu_gyro_noise, c.imu_gyro_bias)),
+                         (msg.linear_acceleration_covariance, np.hypot(c.imu_accel_noise, c.imu_accel_bias))):
+            cov[0] = cov[4] = cov[8] = float(std) ** 2
+        return msg
+
+    # ------------------------------------------------------------------ commands
+    def _on_command(self, msg: JointState) -> None:
+        try:
+            q_des, dq_des, tau_ff = conv.joint_state_from_msg(msg, robot.JOINT_NAMES)
+            self.sim.set_command(q_des, dq_des, tau_ff)
+        except ValueError as e:
+            self.rejected += 1
+            self._last_reject = str(e)
+            self.get_logger().warn(f"rejected /joint_commands (previous command kept): {e}",
+                                   throttle_duration_sec=1.0)
+            return
+        self.commands += 1
+        if self.cfg.lockstep and self._waiting_since is not None:
+            if conv.stamp_to_sec(msg.header.stamp) >= self.sim.time - 1e-6:
+                self._controller_present = True
+                self._advance()
+
+    def _on_reset(self, request, response):
+        self.sim.reset(self.start, keep_time=True)
+        self._waiting_since = None
+        self._reported_collisions = 0
+        self._reported_fall = False
+        self._publish_state()
+        self._publish_status()
+        self.diag.event(OK, "reset", fallen=False, sim_time=self.sim.time)
+        response.success = True
+        response.message = f"robot standing at {self.start} at sim time {self.sim.time:.3f} s"
+        return response
+
+    # ------------------------------------------------------------------ status
+    def real_time_factor(self) -> float:
+        if len(self._rate_window) < 2:
+            return 0.0
+        (w0, s0), (w1, s1) = self._rate_window[0], self._rate_window[-1]
+        return (s1 - s0) / (w1 - w0) if w1 > w0 else 0.0
+
+    def _check_events(self) -> None:
+        sim = self.sim
+        if sim.fallen and not self._reported_fall:
+            self._reported_fall = True
+            self.get_logger().warn(f"robot fell at sim time {sim.fall_time:.3f} s: {sim.fall_reason}")
+            self.diag.event(ERROR, f"fallen: {sim.fall_reason}", fallen=True, fall_reason=sim.fall_reason,
+                            fall_time=sim.fall_time, sim_time=sim.time)
+            self._publish_status()
+        while self._reported_collisions < len(sim.collisions):
+            e = sim.collisions[self._reported_collisions]
+            self._reported_collisions += 1
+            text = f"collision at sim time {e.time:.3f} s: {e.robot_geom} hit {e.obstacle_geom}"
+            self.get_logger().warn(text)
+            self.diag.event(WARN if not sim.fallen else ERROR, text, collisions=len(sim.collisions),
+                            last_collision=text, sim_time=sim.time)
+            self._publish_status()
+
+    def status(self) -> dict:
+        sim = self.sim
+        return {
+            "sim_time": round(sim.time, 6), "steps": self.steps, "real_time_factor": round(self.real_time_factor(), 4),
+            "lockstep": self.cfg.lockstep, "controller_present": self._controller_present,
+            "commands": self.commands, "command_misses": self.misses, "commands_rejected": self.rejected,
+            "last_reject": self._last_reject, "damping_mode": sim.damping_mode,
+            "fallen": sim.fallen, "fall_reason": sim.fall_reason, "fall_time": sim.fall_time,
+            "collisions": [{"time": round(e.time, 4), "robot_geom": e.robot_geom, "obstacle_geom": e.obstacle_geom}
+                           for e in sim.collisions[-20:]],
+            "collision_count": len(sim.collisions),
+        }
+
+    def _publish_status(self) -> None:
+        st = self.status()
+        self.pub_status.publish(String(data=json.dumps(st)))
+        level = ERROR if st["fallen"] else (WARN if st["collision_count"] or st["damping_mode"] else OK)
+        message = ("fallen: " + st["fall_reason"]) if st["fallen"] else ("damping mode (no command)"
+                                                                        if st["damping_mode"] else "running")
+        self.diag.set(level, message, **{k: v for k, v in st.items() if k != "collisions"})
+
+
+def main(args=None) -> int:
+    return run_node(SimNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,32 @@
+# odometry node (KISS-ICP lidar odometry); also read offline with agile_nav.params.load_config.
+# The demo sets initial_pose to the sim's start pose, e.g. [1.0, 0.0, 0.0] in the corridor.
+odometry:
+  ros__parameters:
+    # OdometryNodeConfig
+    points_topic: "/points"  # input point cloud topic
+    odom_topic: "/odom"  # output odometry topic
+    lidar_frame: "lidar_link"  # frame the clouds must be in (the extrinsic's child)
+    odom_frame: "odom"  # header.frame_id of the odometry
+    base_frame: "base_link"  # child_frame_id of the odometry
+    warn_period: 2.0  # at most one warning of each kind per this many seconds
+    # OdometryConfig
+    voxel_size: 0.2  # KISS-ICP voxel size (m); the library default (max_range/100) drifts badly on these scans
+    max_range: 40.0  # points farther than this from base_link are dropped (m)
+    min_range: 0.3  # points closer than this to base_link are dropped (m)
+    max_points_per_voxel: 20  # KISS-ICP local map points per voxel
+    deskew: false  # motion-compensate with the per-point time offsets (constant-velocity model)
+    initial_threshold: 2.0  # KISS-ICP initial correspondence threshold (m)
+    min_motion_th: 0.1  # KISS-ICP motion below which the threshold is not adapted (m)
+    max_num_iterations: 500  # ICP iterations per scan at most
+    convergence_criterion: 0.0001  # ICP stops when the update is smaller
+    max_num_threads: 1  # KISS-ICP threads (0 = all cores; more did not help on 2 cores)
+    lidar_extrinsic: [0.12, 0.0, 0.117, 0.0, 0.0, 0.0]  # pose of lidar_link in base_link [x, y, z, roll, pitch, yaw] (m, rad); default: the a1.xml site
+    initial_pose: [0.0, 0.0, 0.0]  # base_link pose in odom at the first scan: [x, y, yaw] or [x, y, z, roll, pitch, yaw]
+    min_points: 200  # scans with fewer valid points are skipped
+    translation_drift: 0.01  # position standard deviation gained per metre travelled (fraction of distance)
+    yaw_drift_per_m: 0.0017  # yaw standard deviation gained per metre travelled (rad/m)
+    yaw_drift_per_rad: 0.01  # yaw standard deviation gained per radian turned
+    position_sigma_min: 0.02  # floor of the position standard deviation (m)
+    angle_sigma_min: 0.005  # floor of the roll/pitch/yaw standard deviation (rad)
+    scan_position_sigma: 0.01  # registration error of one scan (m), sets the twist covariance with the scan period
+    scan_angle_sigma: 0.002  # registration error of one scan (rad)

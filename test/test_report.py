@@ -1,0 +1,122 @@
+"""report / mission metrics on synthetic bags whose figures are known in closed form."""
+import json
+import math
+import subprocess
+
+import numpy as np
+import pytest
+from rosbags.typesys.stores.ros2_jazzy import (builtin_interfaces__msg__Time as Time,
+                                               diagnostic_msgs__msg__DiagnosticArray as DiagArray,
+                                               diagnostic_msgs__msg__DiagnosticStatus as DiagStatus,
+                                               diagnostic_msgs__msg__KeyValue as KeyValue,
+                                               geometry_msgs__msg__Point as Point,
+                                               geometry_msgs__msg__Pose as Pose,
+                                               geometry_msgs__msg__PoseStamped as PoseStamped,
+                                               geometry_msgs__msg__PoseWithCovariance as PoseCov,
+                                               geometry_msgs__msg__Quaternion as Quat,
+                                               geometry_msgs__msg__Twist as Twist,
+                                               geometry_msgs__msg__TwistWithCovariance as TwistCov,
+                                               geometry_msgs__msg__Vector3 as Vec3,
+                                               nav_msgs__msg__Odometry as Odometry,
+                                               std_msgs__msg__Header as Header)
+
+from agile_nav.bagio import TYPESTORE, BagWriter
+from agile_nav.eval.report import make_report
+from conftest import ROS2RUN
+
+
+def _hdr(t, frame):
+    return Header(stamp=Time(sec=int(t), nanosec=int(round((t % 1) * 1e9))), frame_id=frame)
+
+
+def _odom(t, x, y, yaw, vx, vy, wz):
+    q = Quat(x=0.0, y=0.0, z=math.sin(yaw / 2), w=math.cos(yaw / 2))
+    return Odometry(header=_hdr(t, "world"), child_frame_id="base_link",
+                    pose=PoseCov(pose=Pose(position=Point(x=x, y=y, z=0.3), orientation=q),
+                                 covariance=np.zeros(36)),
+                    twist=TwistCov(twist=Twist(linear=Vec3(x=vx, y=vy, z=0.0),
+                                               angular=Vec3(x=0.0, y=0.0, z=wz)),
+                                   covariance=np.zeros(36)))
+
+
+def _diag(name, **values):
+    return DiagArray(header=_hdr(0, ""), status=[DiagStatus(
+        level=0, name=name, message="", hardware_id="agile_nav",
+        values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])])
+
+
+def write_mission_bag(path, with_gt=True, fall=False):
+    """Robot goes 1 m/s along +x from (1, 0) to (9, 0) in 8 s after a goal at t = 1 s, turning at
+    0.5 rad/s between t = 3 and 4 s in place of nothing else (yaw comes back by t = 5 s)."""
+    w = BagWriter(path)
+    w.add_topic("/goal_pose", "geometry_msgs/msg/PoseStamped")
+    w.add_topic("/diagnostics", "diagnostic_msgs/msg/DiagnosticArray")
+    if with_gt:
+        w.add_topic("/ground_truth/odom", "nav_msgs/msg/Odometry")
+    ser = TYPESTORE.serialize_cdr
+    goal = PoseStamped(header=_hdr(1.0, "map"),
+                       pose=Pose(position=Point(x=9.0, y=0.0, z=0.0), orientation=Quat(x=0., y=0., z=0., w=1.)))
+    w.write("/goal_pose", int(1e9), ser(goal, "geometry_msgs/msg/PoseStamped"))
+    dt = 0.01
+    yaw = 0.0
+    for i in range(int(12 / dt) + 1):
+        t = i * dt
+        moving = 1.0 <= t < 9.0
+        x = 1.0 + min(max(t - 1.0, 0.0), 8.0)
+        wz = 0.5 if 3.0 <= t < 4.0 else (-0.5 if 4.0 <= t < 5.0 else 0.0)
+        if with_gt:
+            w.write("/ground_truth/odom", int(round(t * 1e9)),
+                    ser(_odom(t, x, 0.0, yaw, 1.0 if moving else 0.0, 0.0, wz), "nav_msgs/msg/Odometry"))
+        yaw += wz * dt
+        if i % 100 == 0:
+            w.write("/diagnostics", int(round(t * 1e9)),
+                    ser(_diag("sim", fallen=str(fall and t > 6).lower(), collisions=0,
+                              real_time_factor=1.0), "diagnostic_msgs/msg/DiagnosticArray"))
+            w.write("/diagnostics", int(round(t * 1e9)),
+                    ser(_diag("controller", mpc_p50_ms=3.5, wbc_p50_ms=0.6),
+                        "diagnostic_msgs/msg/DiagnosticArray"))
+    w.close()
+
+
+def test_table_metrics_from_known_motion(tmp_path):
+    write_mission_bag(tmp_path / "bag")
+    m = make_report(tmp_path / "bag", tmp_path / "out", world=None)
+    assert m["reached"] and m["success"] and m["falls"] == 0
+    # from the goal (t = 1 s) until within 0.2 m and 0.1 rad of (9, 0, 0): x = 8.8 at t = 8.8 s
+    assert m["time_s"] == pytest.approx(7.8, abs=0.02)
+    assert m["v_ave_mps"] == pytest.approx(1.0, abs=0.01)
+    assert m["v_max_mps"] == pytest.approx(1.0)
+    assert m["w_max_radps"] == pytest.approx(0.5)
+    assert m["w_ave_radps"] == pytest.approx(1.0 / 7.8, abs=0.01)  # 2 s at 0.5 rad/s
+    assert m["max_ellipse"] == pytest.approx(1.0 / 2.4 ** 2, rel=1e-3)
+    assert m["path_length_m"] == pytest.approx(7.8, abs=0.02)
+    assert m["controller"]["mpc_p50_ms"] == pytest.approx(3.5)
+    saved = json.loads((tmp_path / "out/report.json").read_text())
+    assert saved["time_s"] == pytest.approx(m["time_s"])
+    md = (tmp_path / "out/report.md").read_text()
+    assert "| time [s] | v_ave [m/s]" in md
+    for fig in ("path.png", "velocities.png", "ellipse.png"):
+        assert (tmp_path / "out" / fig).stat().st_size > 1000
+
+
+def test_fall_is_not_success(tmp_path):
+    write_mission_bag(tmp_path / "bag", fall=True)
+    m = make_report(tmp_path / "bag", tmp_path / "out")
+    assert m["falls"] == 1 and not m["success"]
+
+
+def test_missing_topic_gives_a_message_and_what_it_can(tmp_path, installed):
+    write_mission_bag(tmp_path / "bag", with_gt=False)
+    r = subprocess.run([str(ROS2RUN), "agile_nav", "report", str(tmp_path / "bag"), "--out",
+                        str(tmp_path / "out")], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert "no /ground_truth/odom" in r.stderr
+    m = json.loads((tmp_path / "out/report.json").read_text())
+    assert m["missing_topics"] == ["/ground_truth/odom", "/trajectory"]
+    assert not m["success"] and m["goal"] == [9.0, 0.0, 0.0]
+
+
+def test_not_a_bag_is_exit_2(tmp_path, installed):
+    r = subprocess.run([str(ROS2RUN), "agile_nav", "report", str(tmp_path / "nothing")],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "not a rosbag2 bag" in r.stderr

@@ -1,0 +1,178 @@
+"""The sim node as other nodes see it: topics, types, frames and rates in sim time; lockstep with a PD
+stand controller; collapse, fall status and reset; lidar ranges on /points; bad commands rejected."""
+import json
+
+import numpy as np
+import pytest
+import yaml
+from diagnostic_msgs.msg import DiagnosticArray
+from nav_msgs.msg import Odometry
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import Imu, JointState, PointCloud2
+from std_msgs.msg import String
+from std_srvs.srv import Trigger
+
+from agile_nav import conversions as conv
+from agile_nav.nodes.sim_node import SimNode
+from agile_nav.robot import model as rm
+from conftest import collect, make_node, spin_until
+
+DEEP = QoSProfile(depth=2000)
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+@pytest.fixture
+def box_world(tmp_path):
+    """A 1 m deep box whose near face is 2.5 m ahead of the start, 4 m wide, 2 m tall."""
+    path = tmp_path / "box.yaml"
+    path.write_text(yaml.safe_dump({
+        "name": "box", "bounds": [-5, -5, 5, 5], "start": [0, 0, 0], "goal": [4, 0, 0],
+        "obstacles": [{"type": "box", "center": [3.0, 0.0], "size": [1.0, 4.0], "height": 2.0}]}))
+    return str(path)
+
+
+def start_sim(ctx, executor, **params):
+    defaults = {"world": "open", "lidar_rays": 2000, "lidar_stream": True, "real_time_factor": 1.0}
+    defaults.update(params)
+    node = SimNode(context=ctx, parameter_overrides=[Parameter(k, value=v) for k, v in defaults.items()])
+    executor.add_node(node)
+    return node
+
+
+def sim_time(clocks):
+    return conv.stamp_to_sec(clocks[-1].clock) if clocks else 0.0
+
+
+class StandController:
+    """Answers every /joint_states with a command stamped with that state's time (lockstep handshake)."""
+
+    def __init__(self, node, mode="stand"):
+        self.mode = mode
+        self.bad: list[JointState] = []
+        self.pub = node.create_publisher(JointState, "/joint_commands", 10)
+        node.create_subscription(JointState, "/joint_states", self._on_state, 10)
+
+    def _on_state(self, msg):
+        while self.bad:
+            self.pub.publish(self.bad.pop(0))
+        t = conv.stamp_to_sec(msg.header.stamp)
+        if self.mode == "stand":
+            # names in reverse order: the sim must match by name
+            names = list(reversed(rm.JOINT_NAMES))
+            cmd = conv.joint_state_to_msg(names, t, rm.STANDING_Q[::-1], np.zeros(12), np.zeros(12))
+        else:  # zero torque, pure torque mode (empty position and velocity)
+            cmd = conv.joint_state_to_msg(rm.JOINT_NAMES, t, None, None, np.zeros(12))
+        self.pub.publish(cmd)
+
+
+def status_of(statuses):
+    return json.loads(statuses[-1].data) if statuses else {}
+
+
+def test_topics_types_frames_and_rates_in_sim_time(ros_context, executor):
+    # lockstep with nobody publishing commands must not hang: it runs paced like free mode
+    sim = start_sim(ros_context, executor, lockstep=True)
+    node = make_node(ros_context, executor, "probe")
+    clocks = collect(node, Clock, "/clock", DEEP)
+    joints = collect(node, JointState, "/joint_states", DEEP)
+    imus = collect(node, Imu, "/imu", DEEP)
+    clouds = collect(node, PointCloud2, "/points", DEEP)
+    odoms = collect(node, Odometry, "/ground_truth/odom", DEEP)
+    diags = collect(node, DiagnosticArray, "/diagnostics", DEEP)
+    statuses = collect(node, String, "/sim/status", LATCHED)
+    assert spin_until(executor, lambda: len(clouds) >= 8 and diags and sim_time(clocks) > 1.0, 20.0)
+
+    def period(msgs, stamp=lambda m: m.header.stamp):
+        return float(np.median(np.diff([conv.stamp_to_sec(stamp(m)) for m in msgs])))
+
+    assert period(clocks, lambda m: m.clock) == pytest.approx(0.002, abs=1e-6)
+    assert period(joints) == pytest.approx(0.002, abs=1e-6)
+    assert period(odoms) == pytest.approx(0.002, abs=1e-6)
+    assert period(imus) == pytest.approx(0.004, abs=1e-6)  # 250 Hz >= 200 Hz
+    assert period(clouds) == pytest.approx(0.1, abs=1e-6)
+    js = joints[-1]
+    assert list(js.name) == list(rm.JOINT_NAMES)
+    assert len(js.position) == len(js.velocity) == len(js.effort) == 12
+    assert imus[-1].header.frame_id == "imu_link"
+    assert abs(imus[0].linear_acceleration.z - 9.81) < 1.0
+    od = odoms[-1]
+    assert od.header.frame_id == "world" and od.child_frame_id == "base_link"
+    cloud = conv.cloud_from_msg(clouds[-1])
+    assert clouds[-1].header.frame_id == "lidar_link" and len(cloud) > 300
+    assert cloud.time is not None and 0.0 <= cloud.time.min() and cloud.time.max() <= 0.1 + 1e-6
+    assert {f.name for f in clouds[-1].fields} >= {"x", "y", "z", "t"}
+    st = [s for d in diags for s in d.status if s.name == "sim"]
+    assert st and "real_time_factor" in {kv.key for kv in st[-1].values}
+    status = status_of(statuses)
+    assert status["lockstep"] and not status["controller_present"] and status["sim_time"] > 0
+    # no controller: the driver's timeout put the joints into damping mode and the robot sat down
+    assert sim.sim.damping_mode and sim.sim.fallen
+
+
+def test_lockstep_pd_stand_holds_for_10s_and_bad_commands_are_rejected(ros_context, executor):
+    sim = start_sim(ros_context, executor, lockstep=True, lockstep_timeout=0.5)
+    node = make_node(ros_context, executor, "controller")
+    controller = StandController(node)
+    odoms = collect(node, Odometry, "/ground_truth/odom", DEEP)
+    statuses = collect(node, String, "/sim/status", LATCHED)
+    assert spin_until(executor, lambda: sim.sim.time >= 1.0, 30.0)
+    misses_before = sim.misses
+    unknown = conv.joint_state_to_msg(list(rm.JOINT_NAMES[:11]) + ["tail_joint"], 0.0, rm.STANDING_Q)
+    short = conv.joint_state_to_msg(rm.JOINT_NAMES[:11], 0.0, rm.STANDING_Q[:11])
+    nan = conv.joint_state_to_msg(rm.JOINT_NAMES, 0.0, np.r_[rm.STANDING_Q[:11], np.nan])
+    wrong_len = conv.joint_state_to_msg(rm.JOINT_NAMES, 0.0, rm.STANDING_Q, np.zeros(5))
+    controller.bad += [unknown, short, nan, wrong_len]
+    assert spin_until(executor, lambda: sim.sim.time >= 10.0, 60.0), f"sim time {sim.sim.time}"
+    assert sim.rejected == 4 and sim.sim.time >= 10.0
+    assert sim.misses == misses_before, "every period got its command in time"
+    assert sim.misses <= 2  # at most the very first states, sent before discovery completed
+    assert not sim.sim.fallen and not sim.sim.damping_mode
+    z = [o.pose.pose.position.z for o in odoms if conv.stamp_to_sec(o.header.stamp) > 1.0]
+    assert min(z) > rm.STANDING_HEIGHT - 0.03 and max(z) < rm.STANDING_HEIGHT + 0.01
+    assert spin_until(executor, lambda: status_of(statuses).get("commands_rejected") == 4, 5.0)
+    status = status_of(statuses)
+    assert not status["fallen"] and status["controller_present"]
+    assert "tail_joint" in status["last_reject"] or "values" in status["last_reject"]
+
+
+def test_zero_command_collapses_fall_is_reported_and_reset_stands_again(ros_context, executor):
+    sim = start_sim(ros_context, executor, lockstep=True, lockstep_timeout=0.5)
+    node = make_node(ros_context, executor, "controller")
+    controller = StandController(node, mode="zero")
+    statuses = collect(node, String, "/sim/status", LATCHED)
+    diags = collect(node, DiagnosticArray, "/diagnostics", DEEP)
+    assert spin_until(executor, lambda: status_of(statuses).get("fallen"), 30.0)
+    status = status_of(statuses)
+    assert "height" in status["fall_reason"] and 0.0 < status["fall_time"] < 1.5
+    assert not status["damping_mode"]  # it fell under the zero-torque command, not the timeout
+    fall_diag = [s for d in diags for s in d.status if s.name == "sim" and s.level == s.ERROR]
+    assert fall_diag and any(kv.key == "fall_time" for kv in fall_diag[-1].values)
+    controller.mode = "stand"
+    client = node.create_client(Trigger, "/sim/reset")
+    assert client.wait_for_service(timeout_sec=5.0)
+    t_before = sim.sim.time
+    future = client.call_async(Trigger.Request())
+    assert spin_until(executor, future.done, 10.0) and future.result().success
+    assert not status_of(statuses).get("fallen") or spin_until(
+        executor, lambda: not status_of(statuses)["fallen"], 5.0)
+    assert spin_until(executor, lambda: sim.sim.time > t_before + 1.0, 30.0)
+    assert sim.sim.time > t_before  # sim time kept running forward over the reset
+    assert not sim.sim.fallen
+    assert sim.sim.base_state().pos[2] > rm.STANDING_HEIGHT - 0.03
+
+
+def test_points_range_to_a_box_at_known_distance(ros_context, executor, box_world):
+    start_sim(ros_context, executor, world=box_world, lidar_rays=10000, real_time_factor=0.0)
+    node = make_node(ros_context, executor, "probe")
+    clouds = collect(node, PointCloud2, "/points", DEEP)
+    assert spin_until(executor, lambda: len(clouds) >= 2, 20.0)
+    cloud = conv.cloud_from_msg(clouds[0])  # the first scan: the robot still stands at the start
+    p = cloud.xyz
+    expected_x = 2.5 - rm.LIDAR_OFFSET[0]
+    face = p[(np.abs(p[:, 0] - expected_x) < 0.2) & (p[:, 2] > -0.25) & (np.abs(p[:, 1]) < 1.9)]
+    assert len(face) > 200
+    err = face[:, 0] - expected_x
+    assert abs(err.mean()) < 0.01 and err.std() < 0.03
+    assert np.linalg.norm(p, axis=1).min() > 0.5  # the robot's own body is not in the cloud
