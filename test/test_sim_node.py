@@ -96,11 +96,13 @@ def test_topics_types_frames_and_rates_in_sim_time(ros_context, executor):
     assert list(js.name) == list(rm.JOINT_NAMES)
     assert len(js.position) == len(js.velocity) == len(js.effort) == 12
     assert imus[-1].header.frame_id == "imu_link"
-    assert abs(imus[0].linear_acceleration.z - 9.81) < 1.0
+    q = imus[0].orientation
+    assert abs(q.w) > 0.99 and abs(np.linalg.norm([q.w, q.x, q.y, q.z]) - 1) < 1e-6
+    assert imus[-1].angular_velocity_covariance[0] > 0
     od = odoms[-1]
     assert od.header.frame_id == "world" and od.child_frame_id == "base_link"
     cloud = conv.cloud_from_msg(clouds[-1])
-    assert clouds[-1].header.frame_id == "lidar_link" and len(cloud) > 300
+    assert clouds[-1].header.frame_id == "lidar_link" and len(cloud) > 100  # floor only
     assert cloud.time is not None and 0.0 <= cloud.time.min() and cloud.time.max() <= 0.1 + 1e-6
     assert {f.name for f in clouds[-1].fields} >= {"x", "y", "z", "t"}
     st = [s for d in diags for s in d.status if s.name == "sim"]

@@ -69,7 +69,7 @@ def node_commands(a, world, out: Path) -> dict[str, list[str]]:
             f"odom_topic:={odom_topic}"]),
         "planner": ros2run_cmd("planner", param_file=config_file("planner"), params=[
             f"odom_topic:={odom_topic}", f"optimize:={str(optimize).lower()}",
-            f"plan_yaw:={str(plan_yaw).lower()}"]),
+            f"plan_yaw:={str(plan_yaw).lower()}", *a.planner_param]),
         "recorder": ros2run_cmd("recorder", param_file=config_file("recorder"), params=[
             f"output:={out / 'bag'}", "use_sim_time:=true"]),
     }
@@ -267,6 +267,8 @@ def parse_args(argv):
     p.add_argument("--fail-grace", type=float, default=3.0,
                    help="sim seconds the planner may stay failed before the mission stops")
     p.add_argument("--out", help="output directory (default runs/<world>_<time>)")
+    p.add_argument("--planner-param", nargs="*", default=[], metavar="NAME:=VALUE",
+                   help="extra planner parameters, e.g. search_v_ref:=1.5")
     a = p.parse_args(argv)
     if a.goal and not all(math.isfinite(v) for v in a.goal):
         p.error("--goal needs finite numbers")
