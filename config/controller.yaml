@@ -8,6 +8,8 @@ controller:
     control_dt: 0.002
     # MPC re-solve period [s] (0.01 = 100 Hz)
     mpc_period: 0.01
+    # MPC re-solve period while standing [s] (4 feet = twice the QP size; 0.04 oscillated)
+    mpc_period_stand: 0.02
     # MPC steps
     mpc_horizon: 10
     # MPC step length [s]
@@ -56,8 +58,6 @@ controller:
     wbc_w_base: 0.0
     # WBC weight: swing-foot acceleration
     wbc_w_swing: 5.0
-    # extra PD on base pose in the WBC base task (lin, ang)
-    base_kp: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
     # velocity ellipse semi-axis, body x [m/s]
     v_max_x: 1.5
     # velocity ellipse semi-axis, body y [m/s]
@@ -88,3 +88,5 @@ controller:
     damping_kd: 1.0
     # robot MJCF (empty: agile_nav/robot/a1.xml)
     mjcf_path: ''
+    # run numpy's OpenBLAS on one thread (small matrices; 3-6x faster here)
+    blas_single_thread: true

@@ -37,6 +37,7 @@ sim:
     lidar_max_range: 40.0
     lidar_range_noise: 0.02
     lidar_stream: true         # rays fired at their own times during the scan (motion-true scans)
+    lidar_stream_slices: 10    # in 10 bursts of 10 ms
     # IMU
     imu_gyro_noise: 0.005
     imu_gyro_bias: 0.002

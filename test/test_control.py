@@ -51,7 +51,7 @@ def test_pinocchio_matches_mujoco_kinematics_and_mass_matrix(rm):
     np.testing.assert_allclose(kin.feet_vel[2], jac @ d.qvel, atol=1e-9)
     # joint block of M is frame-independent (armature included on both sides)
     M = np.zeros((18, 18))
-    mujoco.mj_fullM(m, M, d.qM if hasattr(d, "qM") else d.M)
+    mujoco.mj_fullM(m, d, M)
     np.testing.assert_allclose(kin.M[6:, 6:], M[6:, 6:], atol=1e-8)
     assert abs(rm.mass - robot.TOTAL_MASS) < 1e-6
 
@@ -207,12 +207,8 @@ def test_mpc_safety_constraint_limits_combined_speed_and_yaw_rate(rm):
     h_on = [safety_value(x[9:11], x[8], 1.0, 0.3, 0.5) for x in on.states[1:]]
     assert max(h_off) > 0.2          # the tracking cost alone would go well beyond the safe set
     assert on.safety_active
-    # the tangent half-space is an outer bound: a second RTI iteration tightens it to h_s ~ 0
-    x0 = on.states[0]
-    again = mpc_on.solve(0.0, x0, np.tile(np.concatenate([x0[:8], [1.5, 1.0, 0.0, 0.0]]), (10, 1)),
-                         np.ones((10, 4), dtype=bool), np.tile(np.zeros((4, 3)) + [[0.18, 0.13, -0.29]], (10, 1, 1)))
-    del again
     assert max(h_on) < max(h_off) - 0.2
+    # a tangent half-space is an outer bound of the ellipsoid, so one solve may end slightly outside
     assert max(h_on) < 0.15
 
 
@@ -265,15 +261,15 @@ def test_ellipse_and_safe_set_limits():
 
 def test_reference_cmd_vel_ramp_stale_and_nan():
     ref = ReferenceManager(ReferenceSettings(accel_lin=2.0, cmd_timeout=0.5))
-    assert ref.set_cmd_vel(0.0, 1.0, 0.0, 0.0) is None
     for k in range(100):
+        assert ref.set_cmd_vel(0.01 * k, 1.0, 0.0, 0.0) is None
         ref.update(0.01 * k, 0.0, 0.0, 0.0)
     assert ref.twist[0] == pytest.approx(1.0)
     assert ref.reason == "following cmd_vel"
     pos, vel = ref.sample(0.99 + np.array([0.0, 0.1, 0.2]), 0.0)
     np.testing.assert_allclose(vel[:, 0], 1.0)
     np.testing.assert_allclose(np.diff(pos[:, 0]), 0.1)
-    ref.update(1.6, 0.0, 0.0, 0.0)  # no cmd_vel since t = 0: stale
+    ref.update(1.6, 0.0, 0.0, 0.0)  # no cmd_vel since t = 0.99: stale
     assert "stale" in ref.reason and ref.twist[0] < 1.0
     for k in range(100):
         ref.update(1.6 + 0.01 * k, 0.0, 0.0, 0.0)

@@ -136,3 +136,19 @@ def test_piecewise_polynomial_hermite_and_derivatives():
     assert tu[0] == 0 and tu[-1] == pytest.approx(2.5) and np.all(np.diff(tu) > 0) and len(pu) == len(tu)
     back = PiecewisePolynomial.from_dict(pp.to_dict())
     np.testing.assert_allclose(back.evaluate(t), pp.evaluate(t))
+
+
+def test_resampled_keeps_every_obstacle():
+    rng = np.random.default_rng(4)
+    occ = rng.random((37, 53)) < 0.05
+    gm = GridMap(occ, 0.05, (1.0, -2.0))
+    coarse = gm.resampled(0.12)
+    assert coarse.resolution == 0.12 and coarse.origin_xy == gm.origin_xy
+    assert coarse.size_xy[0] >= gm.size_xy[0] and coarse.size_xy[1] >= gm.size_xy[1]
+    xs, ys = gm.cell_centers()
+    centres = np.column_stack([np.tile(xs, len(ys)), np.repeat(ys, len(xs))])[occ.ravel()]
+    rc = coarse.world_to_cell(centres)
+    assert coarse.occupied[rc[:, 0], rc[:, 1]].all()  # every occupied source cell stays covered
+    fine = gm.resampled(0.025)
+    np.testing.assert_array_equal(fine.occupied, np.repeat(np.repeat(occ, 2, axis=0), 2, axis=1))
+    assert gm.resampled(0.05) is gm

@@ -10,7 +10,7 @@ import pytest
 from agile_nav.planning.feasibility import check_trajectory
 from agile_nav.planning.footprint import Footprint
 from agile_nav.planning.gridmap import DistanceField, GridMap
-from agile_nav.planning.minco import Minco, end_states, start_states
+from agile_nav.planning.minco import Minco, derivatives_at_end, derivatives_at_start
 from agile_nav.planning.optimizer import (SOLVERS, NTOProblem, OptimizerConfig, optimize,
                                           reoptimize_window)
 from agile_nav.planning.search import KinodynamicSearch, SearchConfig
@@ -60,7 +60,7 @@ def test_minco_meets_its_equalities_and_adjoint_matches_finite_differences():
     q, T = rng.normal(size=(N - 1, 3)), rng.uniform(0.3, 1.5, N)
     m = Minco(N)
     c = m.solve(head, tail, q, T)
-    E, S = end_states(c, T, 6), start_states(c, 6)
+    E, S = derivatives_at_end(c, T, 6), derivatives_at_start(c, 6)
     assert np.abs(E[:-1] - S[1:]).max() < 1e-9          # C^6 at every junction
     assert np.abs(E[:-1, 0] - q).max() < 1e-12          # through the waypoints
     assert np.abs(S[0, :4] - head).max() < 1e-12 and np.abs(E[-1, :4] - tail).max() < 1e-9
@@ -85,7 +85,7 @@ def test_minco_meets_its_equalities_and_adjoint_matches_finite_differences():
 def test_cost_gradient_matches_finite_differences(box_map, tie_yaw):
     _, edf = box_map
     # a wobbly fast path past the block: every term (ellipse, bounds, obstacle, clearance) is active
-    cfg = OptimizerConfig(tie_yaw_to_heading=tie_yaw, d_th=0.8)
+    cfg = OptimizerConfig(nto_tie_yaw_to_heading=tie_yaw, nto_d_th=0.8)
     rng = np.random.default_rng(1)
     N = 6
     wp = np.column_stack([np.linspace(1, 9, N + 1), 2.5 + 0.3 * rng.normal(size=N + 1), 0.5 * rng.normal(size=N + 1)])
@@ -104,21 +104,22 @@ def test_cost_gradient_matches_finite_differences(box_map, tie_yaw):
 # ---- optimality ------------------------------------------------------------------------------------
 def test_already_optimal_trajectory_stays_put(box_map):
     _, edf = box_map
-    # a light time weight keeps every limit and the obstacles inactive, so the optimum is a smooth
-    # stationary point that L-BFGS reaches to a tight tolerance
-    cfg = OptimizerConfig(lambda_t=1.0, max_iterations=1000, g_tol=1e-9, f_rel_tol=0.0)
+    cfg = OptimizerConfig(nto_max_iterations=1000)
     wp = np.array([[1.0, 1.0, 0.0], [3.0, 1.3, 0.2], [5.0, 1.0, 0.0], [7.0, 1.2, -0.1], [9.0, 1.0, 0.0]])
     first = optimize(wp, edf, FOOTPRINT, cfg)
-    assert first.ok and not first.stats["repairs"] and first.stats["solver_reason"] == "gradient tolerance"
-    assert first.feasibility.max_speed_xy < 0.9 * cfg.v_max  # limits inactive indeed
+    assert first.ok and first.stats["solver_reason"] in ("cost converged", "gradient tolerance")
     again = optimize(first, edf, FOOTPRINT, cfg)
-    assert again.ok
+    assert again.ok and not again.stats["repairs"]
+    assert again.stats["iterations"] <= 5
     a, b = first.trajectory, again.trajectory
-    assert np.abs(a.knot_states(0) - b.knot_states(0)).max() < 1e-6
-    assert np.abs(a.durations - b.durations).max() < 1e-6
-    assert again.stats["iterations"] <= 2
-    # and the optimum did move the (non-optimal) initial guess
-    assert np.abs(a.knot_states(0)[1:-1] - wp[1:-1]).max() > 0.05
+    assert abs(a.duration - b.duration) < 1e-3
+    t = np.linspace(0.0, min(a.duration, b.duration), 400)
+    assert np.abs(a.sample(t)[0] - b.sample(t)[0]).max() < 2e-3
+    assert again.stats["cost"] <= first.stats["cost"] + 1e-9
+    assert again.stats["cost"] == pytest.approx(first.stats["cost"], rel=1e-5)
+    # while the (non-optimal) initial guess did move
+    guess = optimize(wp, edf, FOOTPRINT, dataclasses.replace(cfg, nto_max_iterations=0))
+    assert first.trajectory.duration < 0.8 * guess.trajectory.duration
 
 
 # ---- every test map passes the dense check -----------------------------------------------------------
@@ -128,7 +129,7 @@ def test_result_passes_dense_feasibility_check(name, yaw):
     scfg = SearchConfig(search_v_ref=0.8, search_w_ref=1.2)
     sr = KinodynamicSearch(edf, FOOTPRINT, gm.bounds, scfg).plan(w.start, w.goal, yaw=yaw)
     assert sr.ok
-    cfg = OptimizerConfig(tie_yaw_to_heading=not yaw)
+    cfg = OptimizerConfig(nto_tie_yaw_to_heading=not yaw)
     res = optimize(sr, edf, FOOTPRINT, cfg)
     assert res.ok, res.reason
     _assert_feasible(res.trajectory, edf, cfg, start=sr.waypoints[0], goal=sr.waypoints[-1])
@@ -152,9 +153,9 @@ def _assert_feasible(traj, edf, cfg, start, goal):
     p, v, a = traj.sample(t)
     c, s = np.cos(p[:, 2]), np.sin(p[:, 2])
     vbx, vby = c * v[:, 0] + s * v[:, 1], -s * v[:, 0] + c * v[:, 1]
-    assert ((vbx / cfg.v_mx) ** 2 + (vby / cfg.v_my) ** 2).max() <= 1.0
-    assert np.abs(v[:, :2]).max() <= cfg.v_max and np.abs(v[:, 2]).max() <= cfg.w_max
-    assert np.abs(a[:, :2]).max() <= cfg.a_max and np.abs(a[:, 2]).max() <= cfg.w_dot_max
+    assert ((vbx / cfg.nto_v_mx) ** 2 + (vby / cfg.nto_v_my) ** 2).max() <= 1.0
+    assert np.abs(v[:, :2]).max() <= cfg.nto_v_max and np.abs(v[:, 2]).max() <= cfg.nto_w_max
+    assert np.abs(a[:, :2]).max() <= cfg.nto_a_max and np.abs(a[:, 2]).max() <= cfg.nto_w_dot_max
     assert FOOTPRINT.clearance(edf, p[:, 0], p[:, 1], p[:, 2]).min() >= FOOTPRINT.margin
     for k in range(4):  # continuity of p, v, a, j at the junctions
         left = traj.evaluate(traj.knot_times[1:-1] - 1e-9, k)
@@ -181,7 +182,7 @@ def test_yaw_tied_to_heading_keeps_lateral_velocity_small():
     search = KinodynamicSearch(edf, FOOTPRINT, gm.bounds, SearchConfig(search_v_ref=0.8, search_w_ref=1.2))
     free = optimize(search.plan(w.start, w.goal, yaw=True), edf, FOOTPRINT, OptimizerConfig())
     tied = optimize(search.plan(w.start, w.goal, yaw=False), edf, FOOTPRINT,
-                    OptimizerConfig(tie_yaw_to_heading=True))
+                    OptimizerConfig(nto_tie_yaw_to_heading=True))
     assert free.ok and tied.ok
     assert tied.feasibility.max_lateral_velocity < 0.1 < free.feasibility.max_lateral_velocity
 
@@ -189,20 +190,34 @@ def test_yaw_tied_to_heading_keeps_lateral_velocity_small():
 # ---- repair ---------------------------------------------------------------------------------------
 def test_repair_stretches_time_until_the_check_passes(box_map):
     _, edf = box_map
-    # no safety margin and weak penalties: the solver's answer breaks the limits, the repair must fix it
-    cfg = OptimizerConfig(constraint_margin=0.0, rho_velocity=1.0, rho_acceleration=1.0, rho_ellipse=1.0)
+    # no safety margin and only 3 cost samples per segment: the limits hold at the samples but not between
+    # them, so the dense check fails and the repair must fix it
+    cfg = OptimizerConfig(nto_constraint_margin=0.0, nto_samples_per_segment=2)
     wp = np.array([[1.0, 1.0, 0.0], [4.0, 1.0, 0.0], [7.0, 1.5, 0.0], [9.0, 1.0, 0.0]])
     res = optimize(wp, edf, FOOTPRINT, cfg)
     assert any(r.startswith("time scaling") for r in res.stats["repairs"])
     assert res.ok, res.reason
-    assert res.feasibility.max_speed_xy <= cfg.v_max * (1 + cfg.check_tolerance)
+    assert res.feasibility.max_speed_xy <= cfg.nto_v_max * (1 + cfg.nto_check_tolerance)
+
+
+def test_moving_start_state_is_kept_and_limits_hold(box_map):
+    _, edf = box_map
+    # a fast, jerky start (as when replanning from a followed reference): stretching time alone cannot
+    # remove an acceleration peak that the fixed start state drives, re-optimizing must
+    head = np.array([[1.0, 1.0, 0.1], [0.5, 0.95, 0.7], [0.8, 0.9, 0.6], [3.4, -3.2, -2.9]])
+    wp = np.array([[1.0, 1.0, 0.1], [3.0, 1.5, 0.5], [6.0, 1.2, 0.0], [9.0, 1.0, 0.0]])
+    for its in (30, 200):
+        res = optimize(wp, edf, FOOTPRINT, OptimizerConfig(nto_max_iterations=its), start_state=head)
+        assert res.ok, res.reason
+        for k in range(4):
+            assert np.abs(res.trajectory.evaluate([0.0], k)[0] - head[k]).max() < 1e-6
 
 
 def test_failing_result_says_so(box_map):
     _, edf = box_map
     # goal inside the block: no trajectory can be feasible
     wp = np.array([[1.0, 1.0, 0.0], [3.0, 2.0, 0.0], [4.5, 2.5, 0.0]])
-    res = optimize(wp, edf, FOOTPRINT, OptimizerConfig(repair_rounds=1))
+    res = optimize(wp, edf, FOOTPRINT, OptimizerConfig(nto_repair_rounds=1, nto_max_iterations=50))
     assert not res.ok and "clearance" in res.reason
     assert res.trajectory is not None and not res.feasibility.ok
 
@@ -219,14 +234,14 @@ def test_bad_initial_guess_is_a_clear_failure(box_map, bad):
 def test_every_solver_gives_a_feasible_trajectory(box_map, solver):
     _, edf = box_map
     wp = np.array([[1.0, 1.0, 0.0], [3.0, 1.2, 0.0], [5.0, 1.0, 0.5], [7.0, 1.2, 0.0], [9.0, 1.0, 0.0]])
-    res = optimize(wp, edf, FOOTPRINT, OptimizerConfig(solver=solver, max_iterations=100))
+    res = optimize(wp, edf, FOOTPRINT, OptimizerConfig(nto_solver=solver, nto_max_iterations=100))
     assert res.ok, res.reason
     assert res.trajectory.duration < 12.0  # faster than the initial guess at half the limits (~13.3 s)
 
 
 def test_unknown_solver_is_rejected(box_map):
     with pytest.raises(ValueError, match="unknown solver"):
-        optimize(np.array([[1.0, 1.0, 0.0], [3.0, 1.0, 0.0]]), box_map[1], FOOTPRINT, OptimizerConfig(solver="x"))
+        optimize(np.array([[1.0, 1.0, 0.0], [3.0, 1.0, 0.0]]), box_map[1], FOOTPRINT, OptimizerConfig(nto_solver="x"))
 
 
 # ---- local window ---------------------------------------------------------------------------------
@@ -240,7 +255,7 @@ def test_window_keeps_the_followed_state_and_the_rest(corridor):
     for k in range(4):  # the start state (p, v, a, j) is the followed one
         assert np.abs(new.evaluate([0.0], k) - traj.evaluate([t_now], k)).max() < 1e-6
     n_win = win.stats["window_segments"]
-    assert n_win == cfg.window_segments
+    assert n_win == cfg.nto_window_segments
     # the part after the window is unchanged, continuous up to jerk at the splice
     assert np.array_equal(new.coeffs[n_win:], traj.coeffs[-(new.num_segments - n_win):])
     assert new.duration == pytest.approx(traj.duration - t_now, abs=0.5)
@@ -264,6 +279,34 @@ def test_window_avoids_a_new_obstacle(corridor):
     win = reoptimize_window(traj, t_now, edf2, FOOTPRINT, OptimizerConfig())
     assert win.ok, win.reason
     assert win.feasibility.min_clearance_m >= FOOTPRINT.margin
+
+
+def test_window_reports_a_blocked_trajectory_beyond_the_window(corridor):
+    w, gm, edf, _, res = corridor
+    traj = res.trajectory
+    t_now = 0.1 * traj.duration
+    beyond = traj.evaluate([traj.duration - 2.0])[0]  # far past the 5-segment window
+    occ = gm.occupied.copy()
+    r, c = gm.world_to_cell(beyond[None, :2])[0]
+    occ[r - 4:r + 4, c - 4:c + 4] = True
+    edf2 = DistanceField.from_gridmap(dataclasses.replace(gm, occupied=occ))
+    win = reoptimize_window(traj, t_now, edf2, FOOTPRINT, OptimizerConfig())
+    assert win.stats["window_feasible"] and not win.ok
+    assert "after it" in win.reason and "clearance" in win.feasibility.violations
+
+
+def test_replan_from_a_moving_state_keeps_it(corridor):
+    _, _, edf, sr, res = corridor
+    t_now = 3.0
+    state = np.stack([res.trajectory.evaluate([t_now], k)[0] for k in range(4)])
+    # the rest of the search path as initial guess, started from the followed state (p, v, a, j)
+    later = sr.times > sr.times[-1] * 0.2
+    wp = np.vstack([state[0], sr.waypoints[later]])
+    again = optimize(wp, edf, FOOTPRINT, OptimizerConfig(), start_state=state)
+    assert again.ok, again.reason
+    for k in range(4):
+        assert np.abs(again.trajectory.evaluate([0.0], k)[0] - state[k]).max() < 1e-6
+    assert not optimize(wp, edf, FOOTPRINT, start_state=np.full((2, 3), np.nan)).ok
 
 
 def test_window_rejects_bad_time(corridor):

@@ -257,3 +257,97 @@ def test_bad_config_rejected():
         LidarOdometry(OdometryConfig(voxel_size=0.0))
     with pytest.raises(ValueError):
         LidarOdometry(OdometryConfig(initial_pose=[0.0, 1.0]))
+
+
+# ---------------------------------------------------------------- the simulator's lidar in the corridor world
+# Scans of the `sim` lidar (10k rays, 2 cm range noise) carried along a clear 20 m path through the
+# `corridor` world, generated here (about 2 s) instead of a stored bag.
+@pytest.fixture(scope="module")
+def corridor():
+    from agile_nav.perception.evaluation import KinematicLidar, clear_path
+    from agile_nav.sim.world import World
+    world = World.load("corridor")
+    path = clear_path(world, x_range=(1.0, 21.0))
+    lidar = KinematicLidar(world, rays=10000)
+    scans = [lidar.scan(*p) for p in path]
+    return world, path, lidar, scans
+
+
+def test_corridor_odometry_drift_under_targets_and_bad_scans_survived(corridor):
+    world, path, lidar, scans = corridor
+    x0, y0, yaw0 = path[0]
+    odo = LidarOdometry(OdometryConfig(initial_pose=[x0, y0, lidar.height, 0.0, 0.0, yaw0]))
+    rng = np.random.default_rng(9)
+    bad = {50: np.zeros((0, 3), np.float32),
+           80: np.vstack([np.full((5000, 3), np.nan, np.float32), scans[80][:100]]),
+           120: scans[120][:50]}
+    skipped = []
+    for k, scan in enumerate(scans):
+        if k in bad:
+            r = odo.register(bad[k], 0.1 * k - 0.05)
+            assert not r.ok
+            skipped.append(r.reason)
+        level = rng.normal(0.0, 0.001, 2)  # an IMU's roll/pitch (truth: level) with its noise
+        r = odo.register(scan, 0.1 * k, None, level)
+        assert r.ok, r.reason
+        if k == 150:
+            assert not odo.register(scan, 0.1 * k, None, level).ok  # the same stamp again
+    assert len(skipped) == 3
+    est = r.estimate
+    truth = lidar.base_pose(*path[-1])
+    travelled = float(np.sum(np.hypot(*np.diff(path[:, :2], axis=0).T)))
+    err_xy = float(np.linalg.norm(est.pose[:2, 3] - truth[:2, 3]))
+    err_yaw = abs(float(np.rad2deg(np.arctan2(np.sin(est.yaw - path[-1, 2]), np.cos(est.yaw - path[-1, 2])))))
+    print(f"\ncorridor odometry over {travelled:.2f} m: {err_xy:.3f} m ({100 * err_xy / travelled:.2f} %), "
+          f"yaw {err_yaw:.3f} deg ({10 * err_yaw / travelled:.3f} deg per 10 m), z {est.pose[2, 3] - truth[2, 3]:+.3f} m")
+    assert travelled > 19.0
+    assert err_xy < 0.01 * travelled
+    assert err_yaw < travelled / 10.0
+    # the twist is the path's: 0.1 m per 0.1 s scan, in base_link
+    assert est.linear_velocity[0] == pytest.approx(1.0, abs=0.2)
+
+
+def test_corridor_map_matches_world_map(corridor):
+    from agile_nav.perception.evaluation import map_scores
+    world, path, lidar, scans = corridor
+    mapper = LocalMapper(MappingConfig(bounds=list(world.bounds)))
+    for p, scan in zip(path, scans):
+        mapper.integrate(scan, lidar.base_pose(*p))
+    truth, origin = world.rasterize(mapper.grid.resolution)
+    assert truth.shape == mapper.grid.log_odds.shape and tuple(origin) == mapper.grid.origin_xy
+    s = map_scores(mapper.grid.occupied(), mapper.grid.observed, truth)
+    print(f"\ncorridor map vs world map: precision {s.precision:.3f} recall {s.recall:.3f} F1 {s.f1:.3f} "
+          f"(1-cell tolerance; strict F1 {s.strict_f1:.3f}), {s.map_cells} occupied, {s.truth_cells} true in reach")
+    assert s.f1 >= 0.9 and s.truth_cells > 2000
+    # the EDF agrees with the world's own EDF in the free space the robot saw
+    from agile_nav.planning.gridmap import DistanceField, GridMap
+    mine = edf_on_grid(mapper.distance_field(), mapper.grid)
+    ref = edf_on_grid(DistanceField.from_gridmap(GridMap(truth.astype(bool), 0.05, origin)), mapper.grid)
+    seen = mapper.grid.observed & (ref > 0.2) & (ref < 1.0)
+    assert np.median(np.abs(mine[seen] - ref[seen])) < 0.05
+
+
+def test_removed_obstacle_cleared_within_few_updates(corridor):
+    world, path, lidar, _ = corridor
+    mapper = LocalMapper(MappingConfig(bounds=list(world.bounds)))
+    x, y, yaw = 9.0, 0.3, 0.0  # looking at the cylinder at (11.93, -0.17)
+    geom = lidar.obstacle_geom((11.925, -0.165))
+    T = lidar.base_pose(x, y, yaw)
+    for _ in range(10):
+        mapper.integrate(lidar.scan(x, y, yaw), T)
+    g = mapper.grid
+    cx, cy = lidar.sim.data.geom_xpos[geom][:2]
+    rows, cols = np.mgrid[0:g.height, 0:g.width]
+    near = np.hypot(g.origin_xy[0] + (cols + 0.5) * g.resolution - cx,
+                    g.origin_xy[1] + (rows + 0.5) * g.resolution - cy) < 0.267 + 0.1
+    assert g.occupied()[near].sum() > 10
+    lidar.remove_geom(geom)
+    scans_per_update = 5  # 10 Hz scans, 2 Hz map
+    for k in range(1, 31):
+        mapper.integrate(lidar.scan(x, y, yaw), T)
+        if not g.occupied()[near].any():
+            break
+    updates = int(np.ceil(k / scans_per_update))
+    print(f"\nremoved obstacle cleared after {k} scans = {updates} map updates at 2 Hz")
+    assert not g.occupied()[near].any() and updates <= 3
+    assert g.observed[near].mean() > 0.5  # seen free, not just forgotten

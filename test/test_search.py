@@ -5,7 +5,8 @@ import pytest
 from agile_nav.geometry import angle_diff
 from agile_nav.planning import obvp
 from agile_nav.planning.footprint import Footprint
-from agile_nav.planning.gridmap import DistanceField, GridMap
+from agile_nav.planning.gridmap import GridMap
+from agile_nav.planning.roadmap import Roadmap, neighbour_offsets
 from agile_nav.planning.search import KinodynamicSearch, Reason, SearchConfig, path_cost
 
 RES = 0.05
@@ -76,6 +77,10 @@ def test_obvp_free_end_is_the_minimum_over_final_velocities():
     for dv in rng.normal(scale=0.5, size=(20, 3)):
         c = obvp.fixed_end_coeffs(p0, v0, p1, v_free + dv, T)
         assert obvp.energy(c[None], np.array([T]))[0] > best
+    # the search's single-edge builder is the same OBVP
+    from agile_nav.planning.search import edge_coeffs
+    np.testing.assert_allclose(edge_coeffs(p0, v0, p1, T), obvp.free_end_coeffs(p0[None], v0[None], p1[None], np.array([T]))[0])
+    np.testing.assert_allclose(edge_coeffs(p0, v0, p1, T, at_rest=True), obvp.fixed_end_coeffs(p0, v0, p1, np.zeros(3), T))
     # the fixed-end (Hermite) edge meets its end velocity
     c = obvp.fixed_end_coeffs(p0, v0, p1, np.zeros(3), T)
     pe, ve = obvp.end_state(c[None], np.array([T]))
@@ -91,9 +96,14 @@ def test_reference_duration_and_arc_length():
     np.testing.assert_allclose(obvp.xy_arc_length(c, np.array([2.0])), 5.0, rtol=1e-9)
     # a curved edge is longer than its chord and matches a dense polyline
     c = obvp.free_end_coeffs(np.zeros(3), np.array([0.0, 2.0, 0.0]), np.array([[2.0, 0.0, 0.0]]), np.array([1.5]))
-    p, _ = obvp.sample_edge(c[0], 1.5, 1e-4)
+    p = obvp.sample_edge(c[0], 1.5, 1e-4)
     poly = np.hypot(*np.diff(p[:, :2], axis=0).T).sum()
     np.testing.assert_allclose(obvp.xy_arc_length(c, np.array([1.5]))[0], poly, rtol=1e-3)
+    # the coefficient-free form used by the search agrees
+    rng = np.random.default_rng(2)
+    dp, v0, T = rng.normal(size=(30, 2)), rng.normal(size=2), rng.uniform(0.3, 2.0, 30)
+    c = obvp.free_end_coeffs(np.zeros(3), np.append(v0, 0.0), np.column_stack([dp, np.zeros(30)]), T)
+    np.testing.assert_allclose(obvp.free_end_xy_arc_length(dp, v0, T), obvp.xy_arc_length(c, T), rtol=1e-12)
 
 
 # ---- Eq. 2 / Fig. 3 ---------------------------------------------------------------------------------
@@ -124,8 +134,24 @@ def test_fig3_yaw_cost_ordering():
     assert costs["a"]["length"] > costs["b"]["length"]
 
 
+# ---- roadmap ----------------------------------------------------------------------------------------
+def test_roadmap_perturbed_grid_seeded_and_window_stable():
+    rm = Roadmap((0.0, 0.0, 12.0, 8.0), 0.4, 0.2, seed=1)
+    assert (rm.nx, rm.ny) == (30, 20)
+    centres = np.stack(np.meshgrid((np.arange(30) + 0.5) * 0.4, (np.arange(20) + 0.5) * 0.4), axis=-1)
+    jitter = rm.xy - centres
+    assert np.abs(jitter).max() <= 0.2 + 1e-12 and jitter.std() > 0.08  # uniform in [-0.2, 0.2]
+    np.testing.assert_array_equal(rm.xy, Roadmap((0.0, 0.0, 12.0, 8.0), 0.4, 0.2, seed=1).xy)
+    assert not np.allclose(rm.xy, Roadmap((0.0, 0.0, 12.0, 8.0), 0.4, 0.2, seed=2).xy)
+    # a window shifted by whole cells sees the same states where it overlaps the first
+    moved = Roadmap((2.0, 1.2, 14.0, 9.2), 0.4, 0.2, seed=1)
+    np.testing.assert_allclose(moved.xy[:-3, :-5], rm.xy[3:, 5:])
+    off = neighbour_offsets(3)
+    assert len(off) == 28 and np.all((off ** 2).sum(axis=1) <= 9) and not np.any(np.all(off == 0, axis=1))
+
+
 # ---- search -----------------------------------------------------------------------------------------
-@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+@pytest.mark.parametrize("seed", range(8))
 def test_search_paths_are_collision_free_and_consistent(seed):
     gm, start, goal = random_map(seed)
     ks = searcher(gm)
@@ -228,3 +254,11 @@ def test_goal_in_margin_moves_to_a_safe_state():
     assert ks.footprint.is_free(ks.edf, end[0], end[1], end[2])[0]
     assert abs(angle_diff(end[2], goal[2])) < 1e-9
     assert "moved" in res.stats["message"]
+
+
+def test_bad_configuration_is_rejected():
+    gm = open_map()
+    for bad in ({"search_v_ref": 0.0}, {"search_neighbor_radius": 0}, {"search_lambda_yaw": -1.0},
+                {"search_grid_size": float("nan")}, {"search_collision_dt": -0.01}):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            searcher(gm, **bad)

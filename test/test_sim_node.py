@@ -114,7 +114,9 @@ def test_topics_types_frames_and_rates_in_sim_time(ros_context, executor):
 
 
 def test_lockstep_pd_stand_holds_for_10s_and_bad_commands_are_rejected(ros_context, executor):
-    sim = start_sim(ros_context, executor, lockstep=True, lockstep_timeout=0.5)
+    # fewer odometry / IMU messages than the defaults: this test runs 5000 lockstep round trips
+    sim = start_sim(ros_context, executor, lockstep=True, lockstep_timeout=0.5, odom_rate=50.0, imu_rate=50.0,
+                    lidar_rays=500)
     node = make_node(ros_context, executor, "controller")
     controller = StandController(node)
     odoms = collect(node, Odometry, "/ground_truth/odom", DEEP)
@@ -149,8 +151,10 @@ def test_zero_command_collapses_fall_is_reported_and_reset_stands_again(ros_cont
     status = status_of(statuses)
     assert "height" in status["fall_reason"] and 0.0 < status["fall_time"] < 1.5
     assert not status["damping_mode"]  # it fell under the zero-torque command, not the timeout
-    fall_diag = [s for d in diags for s in d.status if s.name == "sim" and s.level == s.ERROR]
-    assert fall_diag and any(kv.key == "fall_time" for kv in fall_diag[-1].values)
+    def fall_diag():  # the fall event may precede discovery; the 1 Hz diagnostics repeat it
+        return [s for d in diags for s in d.status if s.name == "sim" and s.level == s.ERROR]
+    assert spin_until(executor, lambda: bool(fall_diag()), 5.0)
+    assert any(kv.key == "fall_time" for kv in fall_diag()[-1].values)
     controller.mode = "stand"
     client = node.create_client(Trigger, "/sim/reset")
     assert client.wait_for_service(timeout_sec=5.0)
@@ -178,3 +182,23 @@ def test_points_range_to_a_box_at_known_distance(ros_context, executor, box_worl
     err = face[:, 0] - expected_x
     assert abs(err.mean()) < 0.01 and err.std() < 0.03
     assert np.linalg.norm(p, axis=1).min() > 0.5  # the robot's own body is not in the cloud
+
+
+def test_lockstep_steps_on_after_the_timeout_and_counts_misses(ros_context, executor):
+    sim = start_sim(ros_context, executor, lockstep=True, lockstep_timeout=0.02)
+    node = make_node(ros_context, executor, "silent_controller")
+    node.create_publisher(JointState, "/joint_commands", 10)  # present, but never answers
+    statuses = collect(node, String, "/sim/status", LATCHED)
+    assert spin_until(executor, lambda: status_of(statuses).get("controller_present"), 10.0)
+    t0, misses0 = sim.sim.time, sim.misses
+    assert spin_until(executor, lambda: sim.misses >= misses0 + 10, 10.0)
+    steps = round((sim.sim.time - t0) / sim.sim.cfg.control_dt)
+    assert steps >= 10 and abs(steps - (sim.misses - misses0)) <= 1  # one miss per period stepped
+
+
+def test_bad_parameters_are_reported_and_the_node_runs_on(ros_context, executor):
+    sim = start_sim(ros_context, executor, world="no_such_world", kp=[1.0, 2.0], real_time_factor=0.0)
+    assert sim.sim.world.name == "open" and list(sim.sim.kp) == list(np.tile([60.0, 60.0, 60.0], 4))
+    assert len(sim.startup_errors) == 2
+    assert "no_such_world" in sim.startup_errors[0] and "kp" in sim.startup_errors[1]
+    assert spin_until(executor, lambda: sim.sim.time > 0.2, 10.0)

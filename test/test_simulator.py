@@ -112,6 +112,9 @@ def test_lidar_field_of_view_noise_free_floor_and_non_repetition():
     sim = Simulator(cfg, World.load("open"))
     p1, t1 = sim.lidar_scan()
     p2, _ = sim.lidar_scan()
+    pos, quat = sim.lidar_pose()  # world = lidar pose * points
+    np.testing.assert_allclose(pos, sim.base_state().pos + rm.LIDAR_OFFSET, atol=1e-9)
+    np.testing.assert_allclose(quat, [1, 0, 0, 0], atol=1e-9)
     h = sim.data.site(rm.LIDAR_SITE).xpos[2]
     # open floor: only rays pointing down hit, at z = -h, out to max range
     np.testing.assert_allclose(p1[:, 2], -h, atol=1e-4)
@@ -143,7 +146,8 @@ def test_streamed_scans_follow_sim_time():
         assert done_at == pytest.approx(scan.stamp + 0.1)
         assert len(scan.points) == len(scan.times) > 500 and scan.points.dtype == np.float32
         assert scan.times.min() >= 0.0 and scan.times.max() <= 0.1 + 1e-6
-        assert len(np.unique(scan.times)) > 40  # fired over the period, not at once
+        # fired in bursts over the period (10 by default), not at once
+        np.testing.assert_allclose(np.unique(scan.times), np.arange(1, 11) * 0.01, atol=1e-6)
     assert scans[0][1].index == 0 and scans[1][1].index == 1
 
 

@@ -12,6 +12,7 @@ from dataclasses import dataclass, field, fields
 
 import numpy as np
 
+from agile_nav.control.blas import limit_blas_threads
 from agile_nav.control.gait import STAND, GaitScheduler, trot
 from agile_nav.control.reference import ReferenceManager, ReferenceSettings
 from agile_nav.control.robot_model import RobotModel
@@ -36,6 +37,7 @@ class ControllerConfig:
     state_source: str = _f("ground_truth", "where the state comes from: ground_truth (an estimator later)")
     control_dt: float = _f(0.002, "control period [s] (the WBC runs every period)")
     mpc_period: float = _f(0.01, "MPC re-solve period [s] (0.01 = 100 Hz)")
+    mpc_period_stand: float = _f(0.02, "MPC re-solve period while standing [s] (4 feet = twice the QP size; 0.04 oscillated)")
     mpc_horizon: int = _f(10, "MPC steps")
     mpc_dt: float = _f(0.04, "MPC step length [s]")
     mpc_weights: list = _f([20.0, 20.0, 10.0, 2.0, 2.0, 50.0, 0.5, 0.5, 0.5, 1.0, 1.0, 1.0],
@@ -61,7 +63,6 @@ class ControllerConfig:
     wbc_w_force: float = _f(1.0, "WBC weight: contact forces vs MPC")
     wbc_w_base: float = _f(0.0, "WBC weight: base acceleration vs MPC plan")
     wbc_w_swing: float = _f(5.0, "WBC weight: swing-foot acceleration")
-    base_kp: list = _f([0.0, 0.0, 0.0, 0.0, 0.0, 0.0], "extra PD on base pose in the WBC base task (lin, ang)")
     v_max_x: float = _f(1.5, "velocity ellipse semi-axis, body x [m/s]")
     v_max_y: float = _f(0.6, "velocity ellipse semi-axis, body y [m/s]")
     w_max: float = _f(2.0, "max yaw rate command [rad/s]")
@@ -77,6 +78,7 @@ class ControllerConfig:
     fall_tilt: float = _f(0.9, "roll or pitch beyond this = fallen [rad]")
     damping_kd: float = _f(1.0, "joint damping [N m s/rad] after a fall")
     mjcf_path: str = _f("", "robot MJCF (empty: agile_nav/robot/a1.xml)")
+    blas_single_thread: bool = _f(True, "run numpy's OpenBLAS on one thread (small matrices; 3-6x faster here)")
 
     def mpc_settings(self) -> MpcSettings:
         return MpcSettings(horizon=self.mpc_horizon, dt=self.mpc_dt, weights=tuple(self.mpc_weights),
@@ -107,6 +109,8 @@ class JointCommand:
 class Controller:
     def __init__(self, cfg: ControllerConfig | None = None):
         self.cfg = cfg = cfg or ControllerConfig()
+        if cfg.blas_single_thread:
+            limit_blas_threads(1)
         self.model = RobotModel(cfg.mjcf_path or None)
         self.mpc = SrbMpc(self.model.mass, self.model.nominal_inertia, cfg.mpc_settings())
         self.wbc = WholeBodyController(cfg.wbc_settings(), self.model.joint_damping)
@@ -160,7 +164,8 @@ class Controller:
         kin = self.model.update(state.pos, state.quat, state.lin_vel, state.ang_vel, state.q, state.dq)
         if t >= self.next_mpc - 1e-9:
             self._run_mpc(t, state, kin, rpy)
-            self.next_mpc = t + self.cfg.mpc_period
+            period = self.cfg.mpc_period_stand if self.gait.standing else self.cfg.mpc_period
+            self.next_mpc = t + period
 
         t0 = time.perf_counter()
         contacts = self.gait.contact()

@@ -85,6 +85,15 @@ def make_profile(name: str, duration: float | None = None, seed: int = 0,
                      "forward_yaw, fast, high_speed_yaw, push, random, ramp")
 
 
+def safety_value_array(v, cfg):
+    """h_s of each row (vx, vy, wz) of v with the controller's weights (negative = safe)."""
+    return cfg.safety_l1 * (v[:, 0] ** 2 + v[:, 1] ** 2) + cfg.safety_ltheta * v[:, 2] ** 2 - cfg.safety_threshold
+
+
+def _max_window_mean(x, n):
+    return float(np.max(np.convolve(x, np.ones(n) / n, mode="valid"))) if len(x) > n else float("nan")
+
+
 def _rmse(err, mask):
     e = err[mask]
     return float(np.sqrt(np.mean(e ** 2))) if len(e) else float("nan")
@@ -165,6 +174,7 @@ def run(profile: Profile, cfg: ControllerConfig | None = None, seed: int = 0, wo
     err = v_mean - log_cmd
     err_raw = log_v - log_cmd
     status = ctl.status()
+    h_s = safety_value_array(v_mean, cfg)[edge] if np.any(edge) else np.array([np.nan])
     lin = np.hypot(err[:, 0], err[:, 1])
     metrics = {
         "profile": profile.name, "duration_s": float(log_t[-1] + cfg.control_dt), "seed": seed,
@@ -173,8 +183,10 @@ def run(profile: Profile, cfg: ControllerConfig | None = None, seed: int = 0, wo
         "rmse_wz": _rmse(err[:, 2], m2),
         "rmse_lin_raw": _rmse(np.hypot(err_raw[:, 0], err_raw[:, 1]), mask), "rmse_wz_raw": _rmse(err_raw[:, 2], mask),
         "mean_v": [float(x) for x in (v_mean[m2].mean(axis=0) if np.any(m2) else [np.nan] * 3)],
-        "max_forward_speed_1s": float(np.max(np.convolve(log_v[:, 0], np.ones(500) / 500, mode="valid")))
-        if n > 500 else float("nan"),
+        "max_forward_speed_1s": _max_window_mean(log_v[:, 0], 500),
+        "max_forward_speed_2s": _max_window_mean(log_v[:, 0], 1000),
+        "max_yaw_rate_1s": max(_max_window_mean(log_v[:, 2], 500), _max_window_mean(-log_v[:, 2], 500)),
+        "max_h_s": float(np.max(h_s)),
         "min_height": float(log_h.min()), "mean_height": float(log_h[mask].mean()) if np.any(mask) else float("nan"),
         "foot_slip_m": slip_dist, "foot_slip_max_speed": slip_max,
         "mpc_ms_p50": status["mpc_ms_p50"], "mpc_ms_p95": status["mpc_ms_p95"],

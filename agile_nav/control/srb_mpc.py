@@ -171,6 +171,11 @@ class SrbMpc:
             rows_C.append(sf)
             lo.append(slo)
             hi.append(shi)
+            slack_rows = np.zeros((n_sl, n))
+            slack_rows[:, n_f:] = np.eye(n_sl)
+            rows_C.append(slack_rows)       # slack >= 0
+            lo.append(np.zeros(n_sl))
+            hi.append(np.full(n_sl, 1e20))
             H[n_f:, n_f:] = s.safety_slack_weight * np.eye(n_sl)
             g[n_f:] = s.safety_slack_weight
         Cm = np.vstack(rows_C)

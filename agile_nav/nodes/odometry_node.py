@@ -1,6 +1,8 @@
 """`odometry` node: KISS-ICP lidar odometry (`agile_nav.perception.odometry.LidarOdometry`).
 
-Subscribes  `points_topic` (sensor_msgs/PointCloud2 in `lidar_frame`, sensor-data QoS).
+Subscribes  `points_topic` (sensor_msgs/PointCloud2 in `lidar_frame`, sensor-data QoS) and
+            `imu_topic` (sensor_msgs/Imu, optional: "" disables): its roll and pitch at each scan level
+            the registered pose against gravity (see LidarOdometry.register).
 Publishes   `odom_topic` (nav_msgs/Odometry): `odom_frame` -> `base_frame`, pose with a drift-model
             covariance, twist in `base_frame`, stamped with the scan time; `/diagnostics` (processing
             ms per scan, scans registered/skipped and the last reason).
@@ -15,21 +17,28 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass, field
 
+import numpy as np
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
-from sensor_msgs.msg import PointCloud2
+from sensor_msgs.msg import Imu, PointCloud2
 from std_srvs.srv import Trigger
 
-from agile_nav.conversions import OdomState, cloud_from_msg, odometry_to_msg, stamp_to_sec
+from agile_nav.conversions import OdomState, cloud_from_msg, odometry_to_msg, quat_msg_to_wxyz, stamp_to_sec
+from agile_nav.geometry import rot_from_quat
 from agile_nav.nodes.common import ERROR, OK, WARN, DiagnosticsPublisher, RateStats, declare_config, run_node
-from agile_nav.perception.odometry import LidarOdometry, OdometryConfig, pose_matrix
+from agile_nav.perception.odometry import LidarOdometry, OdometryConfig, level_from_imu, pose_matrix
+from agile_nav.perception.pose_buffer import PoseBuffer
 
 
 @dataclass
 class OdometryNodeConfig:
     points_topic: str = field(default="/points", metadata={"help": "input point cloud topic"})
     odom_topic: str = field(default="/odom", metadata={"help": "output odometry topic"})
+    imu_topic: str = field(default="/imu", metadata={"help": "IMU whose roll/pitch level the pose; empty: lidar only"})
+    imu_rotation: list = field(default_factory=lambda: [0.0, 0.0, 0.0], metadata={
+        "help": "rotation of imu_link in base_link [roll, pitch, yaw] (rad)"})
+    imu_max_age: float = field(default=0.05, metadata={"help": "an IMU sample farther than this from the scan time is not used (s)"})
     lidar_frame: str = field(default="lidar_link", metadata={"help": "frame the clouds must be in (the extrinsic's child)"})
     odom_frame: str = field(default="odom", metadata={"help": "header.frame_id of the odometry"})
     base_frame: str = field(default="base_link", metadata={"help": "child_frame_id of the odometry"})
@@ -45,12 +54,17 @@ class OdometryNode(Node):
         self.pub = self.create_publisher(Odometry, self.ncfg.odom_topic, 10)
         self.sub = self.create_subscription(PointCloud2, self.ncfg.points_topic, self._on_points,
                                             qos_profile_sensor_data)
+        self.imu = PoseBuffer(horizon=1.0, max_gap=0.1)
+        if self.ncfg.imu_topic:
+            self.create_subscription(Imu, self.ncfg.imu_topic, self._on_imu, qos_profile_sensor_data)
+        self.unlevelled = 0
         self.srv = self.create_service(Trigger, "~/reset", self._on_reset)
         self.diag = DiagnosticsPublisher(self)
         self.timing = RateStats()
         self.registered = 0
         self.skipped = 0
         self.last_reason = ""
+        self.skipped_at = -100
         self.diag.set(OK, "waiting for scans", registered=0, skipped=0)
 
     def _on_param_change(self, new: OdometryConfig) -> None:
@@ -69,9 +83,27 @@ class OdometryNode(Node):
         self.diag.event(OK, "reset", registered=self.registered, skipped=self.skipped)
         return response
 
+    def _on_imu(self, msg: Imu) -> None:
+        q = quat_msg_to_wxyz(msg.orientation)
+        if not (np.all(np.isfinite(q)) and abs(np.linalg.norm(q) - 1.0) < 0.1):
+            return  # covariance[0] = -1 or garbage: no orientation to use
+        T = np.eye(4)
+        T[:3, :3] = rot_from_quat(*(q / np.linalg.norm(q)))
+        self.imu.add(stamp_to_sec(msg.header.stamp), T)
+
+    def _level_at(self, t: float):
+        if not self.ncfg.imu_topic:
+            return None
+        R = self.imu.nearest(t, self.ncfg.imu_max_age)
+        if R is None:
+            self.unlevelled += 1
+            return None
+        return level_from_imu(R[:3, :3], self.ncfg.imu_rotation)
+
     def _skip(self, reason: str) -> None:
         self.skipped += 1
         self.last_reason = reason
+        self.skipped_at = self.registered
         self.get_logger().warning(f"scan skipped: {reason}", throttle_duration_sec=self.ncfg.warn_period)
         self.diag.set(WARN, f"scan skipped: {reason}", skipped=self.skipped, last_skip_reason=reason)
 
@@ -85,7 +117,11 @@ class OdometryNode(Node):
             self._skip(f"malformed cloud: {e}")
             return
         try:
-            result = self.odometry.register(cloud.xyz, stamp_to_sec(msg.header.stamp), cloud.time)
+            stamp = stamp_to_sec(msg.header.stamp)
+            end = 0.0
+            if self.cfg.deskew and cloud.time is not None and len(cloud.time):
+                end = float(np.nanmax(cloud.time)) if np.isfinite(cloud.time).any() else 0.0
+            result = self.odometry.register(cloud.xyz, stamp, cloud.time, self._level_at(stamp + end))
         except Exception as e:  # a library failure must not take the node down
             self.get_logger().error(f"registration failed: {type(e).__name__}: {e}")
             self.diag.event(ERROR, f"registration failed: {e}")
@@ -99,9 +135,10 @@ class OdometryNode(Node):
         self.pub.publish(odometry_to_msg(state, est.pose_covariance, est.twist_covariance))
         self.registered += 1
         self.timing.add(est.process_ms * 1e-3)
-        level = OK if self.skipped == 0 or self.last_reason == "" else WARN
+        level = OK if self.registered - self.skipped_at > 10 else WARN  # a skip in the last 10 scans
         self.diag.set(level, "tracking" if level == OK else f"tracking; last skip: {self.last_reason}",
                       registered=self.registered, skipped=self.skipped, points=est.num_points,
+                      scans_without_imu=self.unlevelled,
                       distance_m=self.odometry.distance, **self.timing.summary("process"))
 
 

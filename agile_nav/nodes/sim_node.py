@@ -58,9 +58,18 @@ class SimNode(Node):
         self.cfg = declare_config(self, SimNodeConfig)
         sim_cfg = declare_config(self, SimConfig)
         seed = None if self.cfg.world_seed < 0 else self.cfg.world_seed
-        world = World.load(self.cfg.world, seed=seed)
+        self.startup_errors: list[str] = []
+        try:
+            world = World.load(self.cfg.world, seed=seed)
+        except (OSError, ValueError, TypeError) as e:  # a bad world must not kill the node
+            self._startup_error(f"world {self.cfg.world!r} not loaded ({e}); running the 'open' world")
+            world = World.load("open")
         self.start = self._start_pose(world)
-        self.sim = Simulator(sim_cfg, world)
+        try:
+            self.sim = Simulator(sim_cfg, world)
+        except ValueError as e:
+            self._startup_error(f"simulator parameters rejected ({e}); using the defaults")
+            self.sim = Simulator(SimConfig(lidar_stream=True), world)
         self.sim.reset(self.start)
         dt = sim_cfg.control_dt
         self._every = {name: max(1, int(round(1.0 / (rate * dt)))) if rate > 0 else 0
@@ -102,6 +111,10 @@ class SimNode(Node):
             f"world '{world.name}' ({len(world.obstacles)} obstacles), start {self.start}, "
             f"lockstep {self.cfg.lockstep}, rtf target {self.cfg.real_time_factor}, "
             f"lidar {sim_cfg.lidar_rays} rays at {sim_cfg.lidar_rate:g} Hz")
+
+    def _startup_error(self, text: str) -> None:
+        self.startup_errors.append(text)
+        self.get_logger().error(text)
 
     def _start_pose(self, world: World) -> tuple[float, float, float]:
         s = self.cfg.start
@@ -148,10 +161,11 @@ class SimNode(Node):
 
     def _publish_state(self) -> None:
         sim, t, k = self.sim, self.sim.time, self.steps
-        self.pub_clock.publish(Clock(clock=conv.sec_to_stamp(t)))
+        # joint states first: in lockstep the controller can start on them while the rest goes out
         if self._every["joints"] and k % self._every["joints"] == 0:
             q, dq, tau = sim.joint_state()
             self.pub_joints.publish(conv.joint_state_to_msg(robot.JOINT_NAMES, t, q, dq, tau))
+        self.pub_clock.publish(Clock(clock=conv.sec_to_stamp(t)))
         if self._every["odom"] and k % self._every["odom"] == 0:
             pos, quat, v_world, w_body = sim.base_state()
             v_body = rot_from_quat(*quat).T @ v_world
@@ -194,9 +208,15 @@ class SimNode(Node):
             return
         self.commands += 1
         if self.cfg.lockstep and self._waiting_since is not None:
-            if conv.stamp_to_sec(msg.header.stamp) >= self.sim.time - 1e-6:
+            stamp = conv.stamp_to_sec(msg.header.stamp)
+            if stamp >= self.sim.time - 1e-6:
                 self._controller_present = True
                 self._advance()
+            elif stamp < self.sim.time - 2 * self.sim.cfg.control_dt - self.cfg.lockstep_timeout:
+                self.get_logger().warn(
+                    f"lockstep: /joint_commands stamped {stamp:.3f} s answers no recent state (sim time "
+                    f"{self.sim.time:.3f} s); stamp commands with the /joint_states stamp they answer",
+                    throttle_duration_sec=5.0)
 
     def _on_reset(self, request, response):
         self.sim.reset(self.start, keep_time=True)
@@ -245,14 +265,18 @@ class SimNode(Node):
             "collisions": [{"time": round(e.time, 4), "robot_geom": e.robot_geom, "obstacle_geom": e.obstacle_geom}
                            for e in sim.collisions[-20:]],
             "collision_count": len(sim.collisions),
+            "startup_errors": self.startup_errors,
         }
 
     def _publish_status(self) -> None:
         st = self.status()
         self.pub_status.publish(String(data=json.dumps(st)))
-        level = ERROR if st["fallen"] else (WARN if st["collision_count"] or st["damping_mode"] else OK)
+        level = ERROR if st["fallen"] or self.startup_errors else (
+            WARN if st["collision_count"] or st["damping_mode"] else OK)
         message = ("fallen: " + st["fall_reason"]) if st["fallen"] else ("damping mode (no command)"
                                                                         if st["damping_mode"] else "running")
+        if self.startup_errors:
+            message = "; ".join(self.startup_errors) + "; " + message
         self.diag.set(level, message, **{k: v for k, v in st.items() if k != "collisions"})
 
 

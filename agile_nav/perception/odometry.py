@@ -5,6 +5,8 @@ lidar extrinsic, registers it with KISS-ICP and returns the base pose in the odo
 the map by `initial_pose`), the body-frame twist and covariances. KISS-ICP itself gives no covariance;
 ours follows a drift model (error grows with distance travelled and rotation turned, rates set from
 the drift measured on simulated corridor scans), which is what a consumer fusing this odometry needs.
+Given the IMU's roll and pitch, the registered pose is levelled against gravity before it enters the
+local map (lidar-only ICP drifted 1-2 deg in roll/pitch and 0.3 m in z over 20 m of corridor).
 """
 from __future__ import annotations
 
@@ -26,8 +28,9 @@ class OdometryConfig:
     max_range: float = field(default=40.0, metadata={"help": "points farther than this from base_link are dropped (m)"})
     min_range: float = field(default=0.3, metadata={"help": "points closer than this to base_link are dropped (m)"})
     max_points_per_voxel: int = field(default=20, metadata={"help": "KISS-ICP local map points per voxel"})
-    deskew: bool = field(default=False, metadata={
-        "help": "motion-compensate with the per-point time offsets (constant-velocity model)"})
+    deskew: bool = field(default=True, metadata={
+        "help": "motion-compensate with the per-point time offsets (constant-velocity model); the pose is "
+                "then the scan's end. Off: the pose of a moving scan is about its middle"})
     initial_threshold: float = field(default=2.0, metadata={"help": "KISS-ICP initial correspondence threshold (m)"})
     min_motion_th: float = field(default=0.1, metadata={"help": "KISS-ICP motion below which the threshold is not adapted (m)"})
     max_num_iterations: int = field(default=500, metadata={"help": "ICP iterations per scan at most"})
@@ -98,6 +101,13 @@ def pose_matrix(values) -> np.ndarray:
     return T
 
 
+def level_from_imu(R_world_imu: np.ndarray, imu_rpy_in_base=(0.0, 0.0, 0.0)) -> tuple[float, float]:
+    """(roll, pitch) of base_link against gravity from the IMU's orientation (3x3) and its mounting."""
+    R_base_imu = rot_from_quat(*quat_from_rpy(*imu_rpy_in_base))
+    _, pitch, roll = Rotation.from_matrix(np.asarray(R_world_imu) @ R_base_imu.T).as_euler("ZYX")
+    return float(roll), float(pitch)
+
+
 def kiss_config(cfg: OdometryConfig) -> KISSConfig:
     kc = KISSConfig()
     kc.data.max_range = cfg.max_range
@@ -136,8 +146,12 @@ class LidarOdometry:
         self.rotation = 0.0  # radians turned since reset
         self.scans = 0
 
-    def register(self, points, stamp: float, times=None) -> ScanResult:
-        """Register one scan (N, 3) in lidar_link taken at `stamp` (s); `times` are per-point offsets (s)."""
+    def register(self, points, stamp: float, times=None, level_rp=None) -> ScanResult:
+        """Register one scan (N, 3) in lidar_link taken at `stamp` (s); `times` are per-point offsets (s).
+
+        `level_rp` (roll, pitch) of base_link against gravity at the scan (from an IMU), when given,
+        replaces the registered roll and pitch: lidar-only ICP drifts 1-2 deg in them over 20 m of
+        corridor, which tilts every point height the mapping's height band relies on."""
         t0 = time.perf_counter()
         if self.last_stamp is not None and not stamp > self.last_stamp:
             return ScanResult(False, f"out-of-order scan: stamp {stamp:.3f} s is not after {self.last_stamp:.3f} s")
@@ -156,7 +170,7 @@ class LidarOdometry:
         pts = np.ascontiguousarray(pts[keep])
         stamps, end_offset = self._timestamps(times, keep)
 
-        self._icp.register_frame(pts, stamps)
+        self._register_frame(pts, stamps, level_rp)
         start_from_base = self._icp.last_pose
         delta = self._icp.last_delta  # previous base -> this base
         stamp_end = stamp + end_offset  # with deskew, KISS-ICP's pose is the scan's end
@@ -174,6 +188,35 @@ class LidarOdometry:
         self.last_stamp, self.last = stamp, est
         self.scans += 1
         return ScanResult(True, "", est, dropped)
+
+    def _register_frame(self, frame: np.ndarray, timestamps: np.ndarray, level_rp) -> None:
+        """`KissICP.register_frame`'s steps, with the gravity levelling between the ICP and the map update
+        (KissICP has no hook for it)."""
+        icp = self._icp
+        frame = icp.preprocessor.preprocess(frame, timestamps, icp.last_delta)
+        source, frame_downsample = icp.voxelize(frame)
+        sigma = icp.adaptive_threshold.get_threshold()
+        initial_guess = icp.last_pose @ icp.last_delta
+        new_pose = icp.registration.align_points_to_map(
+            points=source, voxel_map=icp.local_map, initial_guess=initial_guess,
+            max_correspondance_distance=3 * sigma, kernel=sigma)
+        if level_rp is not None:
+            new_pose = self._levelled(new_pose, level_rp)
+        icp.adaptive_threshold.update_model_deviation(np.linalg.inv(initial_guess) @ new_pose)
+        icp.local_map.update(frame_downsample, new_pose)
+        icp.last_delta = np.linalg.inv(icp.last_pose) @ new_pose
+        icp.last_pose = new_pose
+
+    def _levelled(self, start_from_base: np.ndarray, level_rp) -> np.ndarray:
+        """The pose with its roll and pitch in the (gravity-aligned) odom frame set to `level_rp`."""
+        roll, pitch = (float(v) for v in level_rp)
+        if not (np.isfinite(roll) and np.isfinite(pitch)):
+            return start_from_base
+        odom_from_base = self.odom_from_start @ start_from_base
+        R = odom_from_base[:3, :3]
+        yaw = np.arctan2(R[1, 0], R[0, 0])
+        odom_from_base[:3, :3] = rot_from_quat(*quat_from_rpy(roll, pitch, yaw))
+        return np.linalg.inv(self.odom_from_start) @ odom_from_base
 
     def _timestamps(self, times, keep) -> tuple[np.ndarray, float]:
         """Per-point times for KISS-ICP (empty when not deskewing: KISS-ICP then leaves the scan as is)."""

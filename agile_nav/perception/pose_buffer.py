@@ -79,3 +79,14 @@ class PoseBuffer:
         rots = Rotation.from_matrix(np.stack([T0[:3, :3], T1[:3, :3]]))
         out[:3, :3] = Slerp([0.0, 1.0], rots)(a).as_matrix()
         return Lookup(out)
+
+    def nearest(self, t: float, max_dt: float) -> np.ndarray | None:
+        """Interpolated pose at t when t lies inside the history, else the closest one within max_dt."""
+        found = self.lookup(t)
+        if found.pose is not None:
+            return found.pose
+        if not self._t:
+            return None
+        k = bisect_left(self._t, t)
+        i = min((j for j in (k - 1, k) if 0 <= j < len(self._t)), key=lambda j: abs(self._t[j] - t))
+        return self._T[i].copy() if abs(self._t[i] - t) <= max_dt else None

@@ -111,8 +111,8 @@ def _optimize_hook(found, edf, footprint, params, yaw, stats):
         return found.trajectory, None, "search", f"optimizer not available ({e}); search trajectory returned"
     try:
         cfg = from_dict(nto.OptimizerConfig, params, strict=False)
-        if not yaw and hasattr(cfg, "tie_yaw_to_heading"):
-            cfg = dataclasses.replace(cfg, tie_yaw_to_heading=True)
+        if not yaw and hasattr(cfg, "nto_tie_yaw_to_heading"):  # NOY-T
+            cfg = dataclasses.replace(cfg, nto_tie_yaw_to_heading=True)
         res = nto.optimize(found, edf, footprint, cfg)
     except Exception as e:  # keep the search plan rather than lose everything
         return found.trajectory, None, "search", f"optimizer raised {type(e).__name__}: {e}; search trajectory returned"
@@ -127,7 +127,7 @@ def _dense_metrics(traj, edf, footprint, params, dt: float = 0.01) -> dict:
     """duration, max ellipse value (Eq. 7) and min footprint clearance, sampled every dt."""
     t = traj.uniform_times(dt)
     p, v, _ = traj.sample(t)
-    v_mx, v_my = float(params.get("v_mx", 2.4)), float(params.get("v_my", 1.2))
+    v_mx, v_my = float(params.get("nto_v_mx", 2.4)), float(params.get("nto_v_my", 1.2))  # Eq. 7 semi-axes
     vbx, vby = world_to_body_xy(v[:, 0], v[:, 1], p[:, 2])
     clear = footprint.clearance(edf, p[:, 0], p[:, 1], p[:, 2])
     return {"duration_s": traj.duration, "max_ellipse": float(np.max((vbx / v_mx) ** 2 + (vby / v_my) ** 2)),
@@ -135,8 +135,10 @@ def _dense_metrics(traj, edf, footprint, params, dt: float = 0.01) -> dict:
 
 
 def _search_json(found) -> dict:
-    return {"waypoints": found.waypoints.tolist(), "times": found.times.tolist(),
-            "velocities": found.velocities.tolist()}
+    """Search waypoints [x, y, yaw] (yaw wrapped like the trajectory's), their times and velocities."""
+    wp = found.waypoints.copy()
+    wp[:, 2] = wrap_angle(wp[:, 2])
+    return {"waypoints": wp.tolist(), "times": found.times.tolist(), "velocities": found.velocities.tolist()}
 
 
 def sample_json(traj, dt: float) -> dict:

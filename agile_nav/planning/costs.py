@@ -30,7 +30,7 @@ class TrajectoryCost:
         self.cfg = cfg
         self.edf = edf
         self.footprint = footprint
-        K = int(cfg.samples_per_segment)
+        K = int(cfg.nto_samples_per_segment)
         if K < 2:
             raise ValueError("samples_per_segment must be >= 2")
         alpha = np.arange(K + 1) / K
@@ -47,17 +47,17 @@ class TrajectoryCost:
         self._neg_d = -np.arange(4.0)
         self._d3 = np.arange(3.0)
         # energy Gram matrix pattern for u = p^(r)
-        r = int(cfg.energy_derivative)
+        r = int(cfg.nto_energy_derivative)
         f = FALL[r]
         self._eF = np.outer(f, f)
         expo = k[:, None] + k[None, :] - 2 * r + 1
         self._eExp = np.maximum(expo, 1)
         self._eF = np.where(expo >= 1, self._eF, 0.0)
         self._eFn = self._eF / self._eExp
-        self.R = np.array([1.0, 1.0, float(cfg.energy_yaw_weight)])
-        self._inv_v2 = 1.0 / np.square([cfg.v_max, cfg.v_max, cfg.w_max])
-        self._inv_a2 = 1.0 / np.square([cfg.a_max, cfg.a_max, cfg.w_dot_max])
-        self.clear_required = footprint.margin + cfg.clearance_extra
+        self.R = np.array([1.0, 1.0, float(cfg.nto_energy_yaw_weight)])
+        self._inv_v2 = 1.0 / np.square([cfg.nto_v_max, cfg.nto_v_max, cfg.nto_w_max])
+        self._inv_a2 = 1.0 / np.square([cfg.nto_a_max, cfg.nto_a_max, cfg.nto_w_dot_max])
+        self.clear_required = footprint.margin + cfg.nto_clearance_extra
 
     # ---- sampling -------------------------------------------------------------------------------
     def sample(self, coeffs: np.ndarray, T: np.ndarray) -> np.ndarray:
@@ -80,10 +80,10 @@ class TrajectoryCost:
         Rc = coeffs * self.R
         e_seg = np.einsum("nkd,nkd->n", Rc, Qc)
         de_dT = np.einsum("nkd,nkd->n", Rc, (self._eF * (TQ / Tk)) @ coeffs)
-        J_energy = cfg.lambda_s * e_seg.sum()
-        gc = (2.0 * cfg.lambda_s) * Qc * self.R
-        gT = cfg.lambda_s * de_dT + cfg.lambda_t
-        J_time = cfg.lambda_t * T.sum()
+        J_energy = cfg.nto_lambda_s * e_seg.sum()
+        gc = (2.0 * cfg.nto_lambda_s) * Qc * self.R
+        gT = cfg.nto_lambda_s * de_dT + cfg.nto_lambda_t
+        J_time = cfg.nto_lambda_t * T.sum()
 
         # sampled terms: L(p, v, a) integrated with weights w_i * T_j
         D = self.sample(coeffs, T)
@@ -111,7 +111,7 @@ class TrajectoryCost:
     def _integrand(self, p, v, a):
         """Per-sample cost L (N, S), its gradient G (N, 3, S, 3) w.r.t. (p, v, a), and the parts of L."""
         cfg = self.cfg
-        s2 = (1.0 - cfg.constraint_margin) ** 2
+        s2 = (1.0 - cfg.nto_constraint_margin) ** 2
         G = np.zeros((p.shape[0], 3) + p.shape[1:])
         Gp, Gv = G[:, 0], G[:, 1]
         parts = {}
@@ -121,24 +121,24 @@ class TrajectoryCost:
         vby = c * vy - s * vx
 
         # ellipse (Eq. 7): e = vbx^2/vmx^2 + vby^2/vmy^2 <= 1; d vbx/d th = vby, d vby/d th = -vbx
-        ix, iy = 1.0 / cfg.v_mx ** 2, 1.0 / cfg.v_my ** 2
+        ix, iy = 1.0 / cfg.nto_v_mx ** 2, 1.0 / cfg.nto_v_my ** 2
         pen, dpen = hinge_sq(vbx * vbx * ix + vby * vby * iy - s2)
-        L = parts["ellipse"] = cfg.rho_ellipse * pen
-        gx = (2.0 * cfg.rho_ellipse * ix) * dpen * vbx          # dL/d vbx
-        gy = (2.0 * cfg.rho_ellipse * iy) * dpen * vby          # dL/d vby
+        L = parts["ellipse"] = cfg.nto_rho_ellipse * pen
+        gx = (2.0 * cfg.nto_rho_ellipse * ix) * dpen * vbx          # dL/d vbx
+        gy = (2.0 * cfg.nto_rho_ellipse * iy) * dpen * vby          # dL/d vby
 
         # lateral body velocity when yaw follows the direction of travel (NOY-T)
-        if cfg.tie_yaw_to_heading:
-            parts["heading"] = cfg.rho_heading * iy * vby * vby
+        if cfg.nto_tie_yaw_to_heading:
+            parts["heading"] = cfg.nto_rho_heading * iy * vby * vby
             L = L + parts["heading"]
-            gy = gy + (2.0 * cfg.rho_heading * iy) * vby
+            gy = gy + (2.0 * cfg.nto_rho_heading * iy) * vby
         Gv[..., 0] = gx * c - gy * s
         Gv[..., 1] = gx * s + gy * c
         Gp[..., 2] = gx * vby - gy * vbx
 
         # box bounds per axis: |v_xy| <= v_max, |w| <= w_max, |a_xy| <= a_max, |w_dot| <= w_dot_max
-        for name, i, X, inv, rho in (("velocity", 1, v, self._inv_v2, cfg.rho_velocity),
-                                     ("acceleration", 2, a, self._inv_a2, cfg.rho_acceleration)):
+        for name, i, X, inv, rho in (("velocity", 1, v, self._inv_v2, cfg.nto_rho_velocity),
+                                     ("acceleration", 2, a, self._inv_a2, cfg.nto_rho_acceleration)):
             pen, dpen = hinge_sq(X * X * inv - s2)
             parts[name] = rho * pen.sum(axis=-1)
             L = L + parts[name]
@@ -148,19 +148,19 @@ class TrajectoryCost:
         shp = p.shape[:-1]
         clear, cgrad = self.footprint.circle_clearance(self.edf, p[..., 0].ravel(), p[..., 1].ravel(),
                                                        th.ravel(), with_grad=True)
-        dth = cfg.d_th
+        dth = cfg.nto_d_th
         h = np.maximum(dth - clear, 0.0) * (1.0 / dth)
-        speed = np.sqrt(vx * vx + vy * vy + cfg.obstacle_speed_floor ** 2).reshape(-1)
+        speed = np.sqrt(vx * vx + vy * vy + cfg.nto_obstacle_speed_floor ** 2).reshape(-1)
         fsum = (h * h * h).sum(axis=1)
-        parts["obstacle"] = (cfg.lambda_c * fsum * speed).reshape(shp)
+        parts["obstacle"] = (cfg.nto_lambda_c * fsum * speed).reshape(shp)
         L = L + parts["obstacle"]
-        g_speed = (cfg.lambda_c * fsum / speed).reshape(shp)
+        g_speed = (cfg.nto_lambda_c * fsum / speed).reshape(shp)
         Gv[..., 0] += g_speed * vx
         Gv[..., 1] += g_speed * vy
         pen, dpen = hinge_sq((self.clear_required - clear) * (1.0 / dth))
-        parts["clearance"] = (cfg.rho_clearance * pen.sum(axis=1)).reshape(shp)
+        parts["clearance"] = (cfg.nto_rho_clearance * pen.sum(axis=1)).reshape(shp)
         L = L + parts["clearance"]
         # d/d clearance of both terms
-        g_clear = (-3.0 * cfg.lambda_c / dth) * h * h * speed[:, None] - (cfg.rho_clearance / dth) * dpen
+        g_clear = (-3.0 * cfg.nto_lambda_c / dth) * h * h * speed[:, None] - (cfg.nto_rho_clearance / dth) * dpen
         Gp += np.einsum("mk,mkd->md", g_clear, cgrad).reshape(Gp.shape)
         return L, G, parts

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from agile_nav.geometry import angle_diff, world_to_body_xy
+from agile_nav.planning.minco import derivatives_at_end, derivatives_at_start
 
 CONTINUITY_ORDERS = 4  # position, velocity, acceleration, jerk
 
@@ -54,35 +55,16 @@ class FeasibilityReport:
         return d
 
 
-def derivatives_at_end(coeffs: np.ndarray, durations: np.ndarray, kmax: int) -> np.ndarray:
-    """(N, kmax+1, dims) derivatives at the end of every segment, for any polynomial order."""
-    n = coeffs.shape[1]
-    out = np.zeros((coeffs.shape[0], kmax + 1, coeffs.shape[2]))
-    for k in range(min(kmax, n - 1) + 1):
-        i = np.arange(k, n)
-        f = np.array([math.perm(ii, k) for ii in i], float)
-        out[:, k] = np.einsum("ni,nid->nd", f[None] * durations[:, None] ** (i - k)[None], coeffs[:, k:])
-    return out
-
-
-def derivatives_at_start(coeffs: np.ndarray, kmax: int) -> np.ndarray:
-    n = coeffs.shape[1]
-    out = np.zeros((coeffs.shape[0], kmax + 1, coeffs.shape[2]))
-    for k in range(min(kmax, n - 1) + 1):
-        out[:, k] = coeffs[:, k] * math.factorial(k)
-    return out
-
-
 def check_trajectory(traj, edf, footprint, cfg, start_state: np.ndarray | None = None,
                      goal_state: np.ndarray | None = None, dt: float | None = None) -> FeasibilityReport:
     """Check `traj` (PiecewisePolynomial over x, y, yaw) against the limits in `cfg` (OptimizerConfig).
 
     start_state / goal_state: (k, 3) rows p, v, a, (j) that the ends must match exactly (yaw compared
-    wrapped). Limits pass with a relative tolerance cfg.check_tolerance; clearance must be >= margin -
-    cfg.check_clearance_tolerance.
+    wrapped). Limits pass with a relative tolerance cfg.nto_check_tolerance; clearance must be >= margin -
+    cfg.nto_check_clearance_tolerance.
     """
-    dt = cfg.check_dt if dt is None else dt
-    tol = cfg.check_tolerance
+    dt = cfg.nto_check_dt if dt is None else dt
+    tol = cfg.nto_check_tolerance
     t = np.union1d(traj.uniform_times(dt), traj.knot_times)
     p, v, a = traj.sample(t)
     seg = traj.segment_index(t)
@@ -90,13 +72,13 @@ def check_trajectory(traj, edf, footprint, cfg, start_state: np.ndarray | None =
     viol = rep.violations
 
     vbx, vby = world_to_body_xy(v[:, 0], v[:, 1], p[:, 2])
-    ell = (vbx / cfg.v_mx) ** 2 + (vby / cfg.v_my) ** 2
+    ell = (vbx / cfg.nto_v_mx) ** 2 + (vby / cfg.nto_v_my) ** 2
     ratios = {
         "ellipse": np.sqrt(ell),
-        "velocity": np.max(np.abs(v[:, :2]), axis=1) / cfg.v_max,
-        "omega": np.abs(v[:, 2]) / cfg.w_max,
-        "acceleration": np.sqrt(np.max(np.abs(a[:, :2]), axis=1) / cfg.a_max),
-        "omega_dot": np.sqrt(np.abs(a[:, 2]) / cfg.w_dot_max),
+        "velocity": np.max(np.abs(v[:, :2]), axis=1) / cfg.nto_v_max,
+        "omega": np.abs(v[:, 2]) / cfg.nto_w_max,
+        "acceleration": np.sqrt(np.max(np.abs(a[:, :2]), axis=1) / cfg.nto_a_max),
+        "omega_dot": np.sqrt(np.abs(a[:, 2]) / cfg.nto_w_dot_max),
     }
     rep.max_ellipse = float(ell.max())
     rep.max_lateral_velocity = float(np.abs(vby).max())
@@ -118,7 +100,7 @@ def check_trajectory(traj, edf, footprint, cfg, start_state: np.ndarray | None =
     clear = footprint.clearance(edf, p[:, 0], p[:, 1], p[:, 2])
     rep.min_clearance_m = float(clear.min())
     short = footprint.margin - clear
-    if short.max() > cfg.check_clearance_tolerance:
+    if short.max() > cfg.nto_check_clearance_tolerance:
         viol["clearance"] = float(short.max())
     cv = np.zeros(traj.num_segments)
     np.maximum.at(cv, seg, short)
@@ -129,7 +111,7 @@ def check_trajectory(traj, edf, footprint, cfg, start_state: np.ndarray | None =
         right = derivatives_at_start(traj.coeffs[1:], CONTINUITY_ORDERS - 1)
         scale = 1.0 + np.abs(left)
         rep.continuity_error = float((np.abs(left - right) / scale).max())
-        if rep.continuity_error > cfg.check_state_tolerance:
+        if rep.continuity_error > cfg.nto_check_state_tolerance:
             viol["continuity"] = rep.continuity_error
 
     def state_error(actual, want):
@@ -142,12 +124,12 @@ def check_trajectory(traj, edf, footprint, cfg, start_state: np.ndarray | None =
     if start_state is not None:
         act = derivatives_at_start(traj.coeffs[:1], 3)[0]
         rep.start_error = state_error(act, start_state)
-        if rep.start_error > cfg.check_state_tolerance:
+        if rep.start_error > cfg.nto_check_state_tolerance:
             viol["start_state"] = rep.start_error
     if goal_state is not None:
         act = derivatives_at_end(traj.coeffs[-1:], traj.durations[-1:], 3)[0]
         rep.goal_error = state_error(act, goal_state)
-        if rep.goal_error > cfg.check_state_tolerance:
+        if rep.goal_error > cfg.nto_check_state_tolerance:
             viol["goal_state"] = rep.goal_error
     rep.ok = not viol
     return rep

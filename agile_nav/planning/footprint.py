@@ -38,6 +38,13 @@ class Footprint:
         reach = np.sqrt(2.0) * np.hypot(circles[:, 0], circles[:, 1])
         self.outer_radius = float(np.max(reach + circles[:, 2]))
         self.inner_radius = float(max(0.0, np.max(circles[:, 2] - reach)))
+        # [cos, sin] @ _rot_x + [-sin, cos] @ _rot_y = R(yaw) b for every circle, interleaved (x0, y0, x1, ...)
+        k = len(circles)
+        self._rot_x = np.zeros((2, 2 * k))
+        self._rot_y = np.zeros((2, 2 * k))
+        self._rot_x[0, 0::2], self._rot_x[1, 1::2] = circles[:, 0], circles[:, 0]  # bx (c, s)
+        self._rot_y[0, 0::2], self._rot_y[1, 1::2] = circles[:, 1], circles[:, 1]  # by (-s, c)
+        self._need = circles[:, 2] + self.margin
 
     @classmethod
     def from_rectangle(cls, length: float = 0.5, width: float = 0.3, n_circles: int = 3,
@@ -101,12 +108,20 @@ class Footprint:
         return self.clearance(edf, x, y, yaw) >= self.margin
 
     def all_free(self, edf: DistanceField, x, y, yaw) -> bool:
-        """True when every pose is free. Screens with the EDF's cheap lower bound at the body origin:
-        poses it clears by the outer radius are free at any yaw; only the rest get the per-circle check."""
-        x = np.asarray(x, dtype=float).reshape(-1)
-        y = np.asarray(y, dtype=float).reshape(-1)
-        near = edf.lower_bound(np.column_stack([x, y])) < self.outer_radius + self.margin
+        """True when every pose is free (same answer as `is_free(...).all()`, cheaper). Screens with the
+        EDF's lower bound: at the body origin (clearing the outer radius means free at any yaw), then at the
+        circle centres; only circles the bound cannot clear get the bilinear distance."""
+        xy = np.column_stack([np.asarray(x, dtype=float).reshape(-1), np.asarray(y, dtype=float).reshape(-1)])
+        near = edf.lower_bound(xy) < self.outer_radius + self.margin
         if not near.any():
             return True
-        yaw = np.asarray(yaw, dtype=float).reshape(-1)
-        return bool(self.clearance(edf, x[near], y[near], yaw[near]).min() >= self.margin)
+        yaw = np.asarray(yaw, dtype=float).reshape(-1)[near]
+        c, s = np.cos(yaw), np.sin(yaw)
+        # circle centres (n * K, 2): p + R(yaw) b, as one product with [c, s] rows
+        rot = np.stack([c, s], axis=1) @ self._rot_x + np.stack([-s, c], axis=1) @ self._rot_y  # (n, 2K)
+        k = len(self.circles)
+        centers = rot.reshape(-1, k, 2) + xy[near][:, None, :]  # (n, K, 2)
+        unsure = edf.lower_bound(centers.reshape(-1, 2)).reshape(-1, k) < self._need
+        if not unsure.any():
+            return True
+        return bool(np.all(edf.distance(centers[unsure]) >= self._need[np.nonzero(unsure)[1]]))

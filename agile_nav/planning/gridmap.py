@@ -243,6 +243,10 @@ class DistanceField:
         self._lower_flat = self._lower.ravel()
         self._lower_w = self._lower.shape[1]
         self._lower_max = (self._lower.shape[1] - 1, self._lower.shape[0] - 1)
+        self._lower_pad = np.pad(self._lower, 1, constant_values=-np.inf).ravel()
+        self._lower_pad_w = self._lower.shape[1] + 2
+        self._lower_clip = np.array([self._lower.shape[1] + 1, self._lower.shape[0] + 1], dtype=np.intp)
+        self._lower_shift = self._origin * self._inv_res + 0.5 - 1.0  # uv - 1 -> padded index
 
     @classmethod
     def from_gridmap(cls, gm: GridMap) -> "DistanceField":
@@ -276,15 +280,10 @@ class DistanceField:
     def lower_bound(self, xy) -> np.ndarray:
         """(N,) a lower bound of `distance(xy)`, cheaper; points off the interpolation grid get -inf."""
         xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
-        uv = (xy - self._origin) * self._inv_res - 0.5
-        ij = np.floor(uv).astype(np.intp)
-        bad = (ij < 0).any(axis=1) | (ij[:, 0] > self._lower_max[0]) | (ij[:, 1] > self._lower_max[1])
-        if bad.any():
-            ij[bad] = 0
-            out = self._lower_flat[ij[:, 1] * self._lower_w + ij[:, 0]]
-            out[bad] = -np.inf
-            return out
-        return self._lower_flat[ij[:, 1] * self._lower_w + ij[:, 0]]
+        # one -inf ring around the table catches everything off the grid (and NaN) after the clip
+        ij = np.floor(xy * self._inv_res - self._lower_shift).astype(np.intp)
+        ij = np.maximum(np.minimum(ij, self._lower_clip, out=ij), 0, out=ij)  # ufuncs: np.clip costs more
+        return self._lower_pad[ij[:, 1] * self._lower_pad_w + ij[:, 0]]
 
     def lower_bound_at(self, x: float, y: float) -> float:
         """Scalar `lower_bound` in plain Python (no array overhead)."""

@@ -21,9 +21,11 @@ class LbfgsResult:
 
 def lbfgs(fun, x0: np.ndarray, max_iterations: int = 200, memory: int = 8, g_tol: float = 1e-5,
           f_rel_tol: float = 1e-6, past: int = 3, c1: float = 1e-4, c2: float = 0.9,
-          max_linesearch: int = 40) -> LbfgsResult:
+          max_linesearch: int = 40, max_evaluations: int | None = None) -> LbfgsResult:
     """Minimise fun(x) -> (f, g). Stops when ||g||_inf <= g_tol * max(1, ||x||_inf), when the cost
-    decreased by less than f_rel_tol (relative) over the last `past` iterations, or at max_iterations."""
+    decreased by less than f_rel_tol (relative) over the last `past` iterations, at max_iterations, or
+    after max_evaluations calls of fun (default 3 per iteration: bounds the time of hard problems)."""
+    max_evaluations = 3 * max_iterations + 20 if max_evaluations is None else max_evaluations
     x = np.array(x0, dtype=float)
     f, g = fun(x)
     nev = 1
@@ -56,7 +58,7 @@ def lbfgs(fun, x0: np.ndarray, max_iterations: int = 200, memory: int = 8, g_tol
         # Lewis-Overton weak Wolfe line search
         lo, hi, t = 0.0, np.inf, 1.0
         accepted = False
-        for _ in range(max_linesearch):
+        for _ in range(max(1, min(max_linesearch, max_evaluations - nev))):
             xn = x + t * d
             fn, gn = fun(xn)
             nev += 1
@@ -68,11 +70,8 @@ def lbfgs(fun, x0: np.ndarray, max_iterations: int = 200, memory: int = 8, g_tol
                 accepted = True
                 break
             t = 0.5 * (lo + hi) if np.isfinite(hi) else 2.0 * lo
-        if not accepted:
-            if np.isfinite(fn) and fn < f:  # take the progress we have
-                pass
-            else:
-                return LbfgsResult(x, f, it, nev, "line search failed")
+        if not accepted and not (np.isfinite(fn) and fn < f):  # else take the progress we have
+            return LbfgsResult(x, f, it, nev, "evaluation limit" if nev >= max_evaluations else "line search failed")
         s, y = xn - x, gn - g
         sy = s @ y
         if sy > 1e-12 * (y @ y):
@@ -83,4 +82,6 @@ def lbfgs(fun, x0: np.ndarray, max_iterations: int = 200, memory: int = 8, g_tol
         history.append(f)
         if len(history) > past and (history[-1 - past] - f) <= f_rel_tol * max(1.0, abs(f)):
             return LbfgsResult(x, f, it, nev, "cost converged")
+        if nev >= max_evaluations:
+            return LbfgsResult(x, f, it, nev, "evaluation limit")
     return LbfgsResult(x, f, max_iterations, nev, "iteration limit")

@@ -14,6 +14,7 @@ local time in [0, T_j].
 """
 from __future__ import annotations
 
+import math
 from functools import lru_cache
 from math import factorial
 
@@ -142,11 +143,21 @@ class Minco:
         return G[self.wp_rows], gT, G[:NSTATE], G[self.n - NSTATE:]
 
 
-def end_states(coeffs: np.ndarray, T: np.ndarray, kmax: int = 3) -> np.ndarray:
-    """Derivatives 0..kmax at the end of each segment: (N, kmax+1, dim)."""
-    return np.einsum("jki,jid->jkd", derivative_rows(T, kmax), coeffs)
+def derivatives_at_end(coeffs: np.ndarray, durations: np.ndarray, kmax: int) -> np.ndarray:
+    """(N, kmax+1, dims) derivatives at the end of every segment, for any polynomial order."""
+    n = coeffs.shape[1]
+    out = np.zeros((coeffs.shape[0], kmax + 1, coeffs.shape[2]))
+    for k in range(min(kmax, n - 1) + 1):
+        i = np.arange(k, n)
+        f = np.array([math.perm(ii, k) for ii in i], float)
+        out[:, k] = np.einsum("ni,nid->nd", f[None] * durations[:, None] ** (i - k)[None], coeffs[:, k:])
+    return out
 
 
-def start_states(coeffs: np.ndarray, kmax: int = 3) -> np.ndarray:
-    """Derivatives 0..kmax at the start of each segment: k! c_k, (N, kmax+1, dim)."""
-    return coeffs[:, : kmax + 1] * FALL[np.arange(kmax + 1), np.arange(kmax + 1)][None, :, None]
+def derivatives_at_start(coeffs: np.ndarray, kmax: int) -> np.ndarray:
+    """(N, kmax+1, dims) derivatives at the start of every segment: k! c_k."""
+    n = coeffs.shape[1]
+    out = np.zeros((coeffs.shape[0], kmax + 1, coeffs.shape[2]))
+    for k in range(min(kmax, n - 1) + 1):
+        out[:, k] = coeffs[:, k] * math.factorial(k)
+    return out

@@ -11,12 +11,17 @@ Edges are cubics in local time tau with ascending coefficients (E, 4, 3), as in 
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 # 8-point Gauss-Legendre nodes/weights on [0, 1] for the arc length of a segment
 _GL_X, _GL_W = np.polynomial.legendre.leggauss(8)
 _GL_X = 0.5 * (_GL_X + 1.0)
 _GL_W = 0.5 * _GL_W
+_GL_VBASIS = _GL_X[:, None] ** np.arange(3)[None, :]  # [1, s, s^2] at the nodes
+_GL_Q = (0.5 * _GL_X ** 2 - _GL_X)[None, :]  # s^2 / 2 - s at the nodes
+_SAMPLE_BASIS: dict[int, np.ndarray] = {}  # n -> [1, s, s^2, s^3] at s = 0, 1/n, ..., 1
 
 
 def reference_duration(dxy, dyaw, v_ref: float, w_ref: float, min_duration: float = 1e-3) -> np.ndarray:
@@ -71,11 +76,24 @@ def end_state(coeffs, T) -> tuple[np.ndarray, np.ndarray]:
 def xy_arc_length(coeffs, T) -> np.ndarray:
     """Length (E,) of the xy curve, int_0^T |v_xy| dt by 8-point Gauss-Legendre."""
     T = np.asarray(T, dtype=float)
-    tau = T[:, None] * _GL_X[None, :]  # (E, 8)
-    c1, c2, c3 = coeffs[:, 1, :2], coeffs[:, 2, :2], coeffs[:, 3, :2]
-    v = c1[:, None, :] + tau[..., None] * (2 * c2[:, None, :] + 3 * tau[..., None] * c3[:, None, :])
-    speed = np.sqrt((v * v).sum(axis=-1))
-    return T * (speed @ _GL_W)
+    # v(s T) = c1 + 2 c2 T s + 3 c3 T^2 s^2 at the nodes s, as one (8, 3) @ (3, 2E) product
+    scaled = np.stack([coeffs[:, 1, :2], 2.0 * T[:, None] * coeffs[:, 2, :2],
+                       3.0 * (T * T)[:, None] * coeffs[:, 3, :2]])  # (3, E, 2)
+    v = (_GL_VBASIS @ scaled.reshape(3, -1)).reshape(len(_GL_X), -1, 2)
+    speed = np.sqrt(v[..., 0] ** 2 + v[..., 1] ** 2)  # (8, E)
+    return T * (_GL_W @ speed)
+
+
+def free_end_xy_arc_length(dp_xy, v0_xy, T) -> np.ndarray:
+    """xy_arc_length of free-end edges straight from their data (no coefficients): with a = alpha T^2,
+    v(s T) = v0 + a (s^2 / 2 - s), a = -3 (dp - v0 T) / T. dp_xy (E, 2), v0_xy (2,) or (E, 2), T (E,)."""
+    T = np.asarray(T, dtype=float)
+    v0_xy = np.asarray(v0_xy, dtype=float)
+    a = (dp_xy - v0_xy * T[:, None]) * (-3.0 / T)[:, None]
+    v0x, v0y = (v0_xy[:, 0:1], v0_xy[:, 1:2]) if v0_xy.ndim == 2 else (v0_xy[0], v0_xy[1])
+    vx = v0x + a[:, 0:1] * _GL_Q
+    vy = v0y + a[:, 1:2] * _GL_Q
+    return T * (np.sqrt(vx * vx + vy * vy) @ _GL_W)
 
 
 def bezier_points(coeffs, T: float) -> np.ndarray:
@@ -88,14 +106,14 @@ def bezier_points(coeffs, T: float) -> np.ndarray:
     return np.stack([c0, b1, b2, b3])
 
 
-def sample_edge(coeffs, T: float, dt: float) -> tuple[np.ndarray, np.ndarray]:
-    """Positions and velocities (S, 3) of one edge (coeffs (4, 3)) at steps <= dt, both ends included."""
-    n = max(1, int(np.ceil(T / dt - 1e-9)))
-    tau = (np.arange(n + 1) * (T / n))[:, None]
-    c0, c1, c2, c3 = coeffs
-    p = c0 + tau * (c1 + tau * (c2 + tau * c3))
-    v = c1 + tau * (2 * c2 + 3 * tau * c3)
-    return p, v
+def sample_edge(coeffs, T: float, dt: float) -> np.ndarray:
+    """Positions (S, D) of one cubic edge (coeffs (4, D)) at n + 1 equal steps <= dt, both ends included."""
+    n = max(1, math.ceil(T / dt - 1e-9))
+    basis = _SAMPLE_BASIS.get(n)
+    if basis is None:
+        s = np.linspace(0.0, 1.0, n + 1)
+        basis = _SAMPLE_BASIS[n] = s[:, None] ** np.arange(4)[None, :]
+    return basis @ (coeffs * np.array([1.0, T, T * T, T * T * T])[:, None])
 
 
 def heading_cubic(coeffs, T) -> np.ndarray:

@@ -19,9 +19,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from agile_nav.planning.costs import TrajectoryCost
-from agile_nav.planning.feasibility import FeasibilityReport, check_trajectory, derivatives_at_end
+from agile_nav.planning.feasibility import FeasibilityReport, check_trajectory
 from agile_nav.planning.lbfgs import lbfgs
-from agile_nav.planning.minco import NCOEF, NSTATE, Minco
+from agile_nav.planning.minco import NCOEF, NSTATE, Minco, derivatives_at_end
 from agile_nav.planning.trajectory import PiecewisePolynomial
 
 SOLVERS = ("lbfgs", "nlopt_mma", "nlopt_lbfgs", "scipy_lbfgsb")
@@ -30,51 +30,54 @@ SOLVERS = ("lbfgs", "nlopt_mma", "nlopt_lbfgs", "scipy_lbfgsb")
 @dataclass
 class OptimizerConfig:
     # limits (paper Fig. 6)
-    v_mx: float = field(default=2.4, metadata={"help": "ellipse semi-axis: max forward body velocity, m/s"})
-    v_my: float = field(default=1.2, metadata={"help": "ellipse semi-axis: max lateral body velocity, m/s"})
-    v_max: float = field(default=1.2, metadata={"help": "max |v_x|, |v_y| per world axis, m/s"})
-    w_max: float = field(default=1.8, metadata={"help": "max |yaw rate|, rad/s"})
-    a_max: float = field(default=1.6, metadata={"help": "max |a_x|, |a_y| per world axis, m/s^2"})
-    w_dot_max: float = field(default=2.4, metadata={"help": "max |yaw acceleration|, rad/s^2"})
+    nto_v_mx: float = field(default=2.4, metadata={"help": "ellipse semi-axis: max forward body velocity, m/s"})
+    nto_v_my: float = field(default=1.2, metadata={"help": "ellipse semi-axis: max lateral body velocity, m/s"})
+    nto_v_max: float = field(default=1.2, metadata={"help": "max |v_x|, |v_y| per world axis, m/s"})
+    nto_w_max: float = field(default=1.8, metadata={"help": "max |yaw rate|, rad/s"})
+    nto_a_max: float = field(default=1.6, metadata={"help": "max |a_x|, |a_y| per world axis, m/s^2"})
+    nto_w_dot_max: float = field(default=2.4, metadata={"help": "max |yaw acceleration|, rad/s^2"})
     # cost weights (authors' release)
-    lambda_s: float = field(default=0.1, metadata={"help": "weight of the control energy (Eq. 4)"})
-    lambda_c: float = field(default=10.0, metadata={"help": "weight of the obstacle cost (Eq. 5)"})
-    lambda_t: float = field(default=100.0, metadata={"help": "weight of the total duration (Eq. 6)"})
-    d_th: float = field(default=0.5, metadata={"help": "obstacle cost threshold on footprint clearance, m"})
-    energy_derivative: int = field(default=2, metadata={
+    nto_lambda_s: float = field(default=0.1, metadata={"help": "weight of the control energy (Eq. 4)"})
+    nto_lambda_c: float = field(default=10.0, metadata={"help": "weight of the obstacle cost (Eq. 5)"})
+    nto_lambda_t: float = field(default=100.0, metadata={"help": "weight of the total duration (Eq. 6)"})
+    nto_d_th: float = field(default=0.5, metadata={"help": "obstacle cost threshold on footprint clearance, m"})
+    nto_energy_derivative: int = field(default=2, metadata={
         "help": "u in Eq. 4 is this derivative of [x, y, yaw] (2: acceleration, the paper's input)"})
-    energy_yaw_weight: float = field(default=1.0, metadata={"help": "R entry of yaw (x and y have 1)"})
-    obstacle_speed_floor: float = field(default=0.1, metadata={
+    nto_energy_yaw_weight: float = field(default=1.0, metadata={"help": "R entry of yaw (x and y have 1)"})
+    nto_obstacle_speed_floor: float = field(default=0.1, metadata={
         "help": "m/s added (in quadrature) to the speed weighting Eq. 5 so slow parts keep a gradient"})
     # penalties of the inequality constraints
-    rho_ellipse: float = field(default=1e4, metadata={"help": "penalty weight of the ellipse (Eq. 7)"})
-    rho_velocity: float = field(default=1e4, metadata={"help": "penalty weight of |v| and |w| bounds"})
-    rho_acceleration: float = field(default=1e4, metadata={"help": "penalty weight of |a| and |w_dot| bounds"})
-    rho_clearance: float = field(default=1e5, metadata={"help": "penalty weight of clearance < margin"})
-    rho_heading: float = field(default=1e3, metadata={
+    nto_rho_ellipse: float = field(default=1e4, metadata={"help": "penalty weight of the ellipse (Eq. 7)"})
+    nto_rho_velocity: float = field(default=1e4, metadata={"help": "penalty weight of |v| and |w| bounds"})
+    nto_rho_acceleration: float = field(default=1e4, metadata={"help": "penalty weight of |a| and |w_dot| bounds"})
+    nto_rho_clearance: float = field(default=1e5, metadata={"help": "penalty weight of clearance < margin"})
+    nto_rho_heading: float = field(default=1e3, metadata={
         "help": "weight of lateral body velocity when yaw is tied to the direction of travel"})
-    constraint_margin: float = field(default=0.03, metadata={
+    nto_constraint_margin: float = field(default=0.03, metadata={
         "help": "optimize against (1 - this) x each limit so sampling leaves room for the dense check"})
-    clearance_extra: float = field(default=0.03, metadata={
+    nto_clearance_extra: float = field(default=0.03, metadata={
         "help": "the clearance penalty starts this far (m) above the footprint margin"})
-    tie_yaw_to_heading: bool = field(default=False, metadata={
+    nto_tie_yaw_to_heading: bool = field(default=False, metadata={
         "help": "NOY-T: yaw follows the direction of travel instead of being free"})
     # numerics
-    samples_per_segment: int = field(default=16, metadata={"help": "cost samples per segment (K + 1 used)"})
-    solver: str = field(default="lbfgs", metadata={"help": "lbfgs | nlopt_mma | nlopt_lbfgs | scipy_lbfgsb"})
-    max_iterations: int = field(default=200, metadata={"help": "solver iteration limit"})
-    g_tol: float = field(default=1e-5, metadata={"help": "stop when |grad|_inf <= g_tol max(1, |x|_inf)"})
-    f_rel_tol: float = field(default=1e-6, metadata={"help": "stop when the cost stalls (relative, 3 its)"})
-    min_segment_duration: float = field(default=0.05, metadata={"help": "shortest initial segment, s"})
-    window_segments: int = field(default=5, metadata={"help": "segments re-optimized by reoptimize_window"})
-    window_max_iterations: int = field(default=50, metadata={
+    nto_samples_per_segment: int = field(default=16, metadata={"help": "cost samples per segment (K + 1 used)"})
+    nto_solver: str = field(default="lbfgs", metadata={"help": "lbfgs | nlopt_mma | nlopt_lbfgs | scipy_lbfgsb"})
+    nto_max_iterations: int = field(default=200, metadata={"help": "solver iteration limit"})
+    nto_lbfgs_memory: int = field(default=16, metadata={"help": "correction pairs kept by the L-BFGS solvers"})
+    nto_g_tol: float = field(default=1e-5, metadata={"help": "stop when |grad|_inf <= g_tol max(1, |x|_inf)"})
+    nto_f_rel_tol: float = field(default=1e-6, metadata={"help": "stop when the cost stalls (relative, 3 its)"})
+    nto_min_segment_duration: float = field(default=0.05, metadata={"help": "shortest initial segment, s"})
+    nto_window_segments: int = field(default=5, metadata={"help": "segments re-optimized by reoptimize_window"})
+    nto_window_max_iterations: int = field(default=30, metadata={
         "help": "iteration limit of reoptimize_window (it starts from the followed, already optimized trajectory)"})
+    nto_window_f_rel_tol: float = field(default=1e-4, metadata={
+        "help": "stall tolerance of reoptimize_window: stop once the window barely improves"})
     # dense check and repair
-    check_dt: float = field(default=0.01, metadata={"help": "sampling step of the feasibility check, s"})
-    check_tolerance: float = field(default=1e-3, metadata={"help": "relative tolerance on every limit"})
-    check_clearance_tolerance: float = field(default=1e-3, metadata={"help": "clearance tolerance, m"})
-    check_state_tolerance: float = field(default=1e-6, metadata={"help": "start/goal/continuity tolerance"})
-    repair_rounds: int = field(default=4, metadata={"help": "check/repair rounds before giving up"})
+    nto_check_dt: float = field(default=0.01, metadata={"help": "sampling step of the feasibility check, s"})
+    nto_check_tolerance: float = field(default=1e-3, metadata={"help": "relative tolerance on every limit"})
+    nto_check_clearance_tolerance: float = field(default=1e-3, metadata={"help": "clearance tolerance, m"})
+    nto_check_state_tolerance: float = field(default=1e-6, metadata={"help": "start/goal/continuity tolerance"})
+    nto_repair_rounds: int = field(default=4, metadata={"help": "check/repair rounds before giving up"})
 
 
 @dataclass
@@ -126,18 +129,20 @@ class NTOProblem:
 
 
 def run_solver(problem: NTOProblem, x0: np.ndarray, cfg: OptimizerConfig) -> tuple[np.ndarray, dict]:
-    """Minimise `problem` from x0 with cfg.solver; returns x and solver stats."""
-    if cfg.solver == "lbfgs":
-        r = lbfgs(problem, x0, max_iterations=cfg.max_iterations, g_tol=cfg.g_tol, f_rel_tol=cfg.f_rel_tol)
+    """Minimise `problem` from x0 with cfg.nto_solver; returns x and solver stats."""
+    if cfg.nto_solver == "lbfgs":
+        r = lbfgs(problem, x0, max_iterations=cfg.nto_max_iterations, memory=cfg.nto_lbfgs_memory,
+                  g_tol=cfg.nto_g_tol, f_rel_tol=cfg.nto_f_rel_tol)
         return r.x, {"iterations": r.iterations, "solver_reason": r.reason, "cost": float(r.f)}
-    if cfg.solver == "scipy_lbfgsb":
+    if cfg.nto_solver == "scipy_lbfgsb":
         from scipy.optimize import minimize
         r = minimize(problem, x0, jac=True, method="L-BFGS-B",
-                     options={"maxiter": cfg.max_iterations, "gtol": cfg.g_tol, "ftol": cfg.f_rel_tol})
+                     options={"maxiter": cfg.nto_max_iterations, "maxcor": cfg.nto_lbfgs_memory,
+                              "gtol": cfg.nto_g_tol, "ftol": cfg.nto_f_rel_tol})
         return r.x, {"iterations": int(r.nit), "solver_reason": str(r.message), "cost": float(r.fun)}
-    if cfg.solver in ("nlopt_mma", "nlopt_lbfgs"):
+    if cfg.nto_solver in ("nlopt_mma", "nlopt_lbfgs"):
         import nlopt
-        alg = nlopt.LD_MMA if cfg.solver == "nlopt_mma" else nlopt.LD_LBFGS
+        alg = nlopt.LD_MMA if cfg.nto_solver == "nlopt_mma" else nlopt.LD_LBFGS
         opt = nlopt.opt(alg, len(x0))
         best = {"f": np.inf, "x": x0.copy()}
 
@@ -149,8 +154,10 @@ def run_solver(problem: NTOProblem, x0: np.ndarray, cfg: OptimizerConfig) -> tup
                 best["f"], best["x"] = J, x.copy()
             return float(J) if np.isfinite(J) else 1e30
         opt.set_min_objective(f)
-        opt.set_maxeval(cfg.max_iterations)
-        opt.set_ftol_rel(cfg.f_rel_tol)
+        if alg == nlopt.LD_LBFGS:
+            opt.set_vector_storage(cfg.nto_lbfgs_memory)
+        opt.set_maxeval(cfg.nto_max_iterations)
+        opt.set_ftol_rel(cfg.nto_f_rel_tol)
         # MMA needs bounds to place its asymptotes: a box around the initial guess
         lo, hi = x0.copy(), x0.copy()
         lo[: problem.nq] -= 5.0; hi[: problem.nq] += 5.0
@@ -162,7 +169,7 @@ def run_solver(problem: NTOProblem, x0: np.ndarray, cfg: OptimizerConfig) -> tup
         except (nlopt.RoundoffLimited, RuntimeError, ValueError) as e:
             reason = f"nlopt stopped: {type(e).__name__}"
         return best["x"], {"iterations": int(opt.get_numevals()), "solver_reason": reason, "cost": float(best["f"])}
-    raise ValueError(f"unknown solver {cfg.solver!r}; choose one of {SOLVERS}")
+    raise ValueError(f"unknown solver {cfg.nto_solver!r}; choose one of {SOLVERS}")
 
 
 # ---- initial guesses ----------------------------------------------------------------------------
@@ -199,22 +206,36 @@ def initial_guess(initial, cfg: OptimizerConfig):
     wp[:, 2] = np.unwrap(wp[:, 2])
     if T is None:
         step = np.diff(wp, axis=0)
-        T = np.maximum(np.max(np.abs(step[:, :2]), axis=1) / (0.5 * cfg.v_max), np.abs(step[:, 2]) / (0.5 * cfg.w_max))
-    T = np.maximum(np.asarray(T, float), cfg.min_segment_duration)
+        T = np.maximum(np.max(np.abs(step[:, :2]), axis=1) / (0.5 * cfg.nto_v_max),
+                       np.abs(step[:, 2]) / (0.5 * cfg.nto_w_max))
+    T = np.maximum(np.asarray(T, float), cfg.nto_min_segment_duration)
     head = np.zeros((NSTATE, 3)); head[0] = wp[0]; head[1] = v0
     tail = np.zeros((NSTATE, 3)); tail[0] = wp[-1]
     return head, tail, wp[1:-1], T
 
 
 # ---- the entry points ---------------------------------------------------------------------------
-def optimize(initial, edf, footprint, cfg: OptimizerConfig | None = None) -> OptimizationResult:
-    """Optimize from a search result / trajectory / waypoints with the start and goal states fixed."""
+def optimize(initial, edf, footprint, cfg: OptimizerConfig | None = None,
+             start_state: np.ndarray | None = None) -> OptimizationResult:
+    """Optimize from a search result / trajectory / waypoints with the start and goal states fixed.
+
+    start_state (k <= 4, 3): p, v, a, j to start from instead of the initial guess's (a replan from the
+    state of the trajectory being followed keeps continuity up to jerk); its position replaces the first
+    waypoint. A search result planned without yaw (stats['yaw_planned'] False) is optimized with yaw
+    tied to the direction of travel (NOY-T), as with nto_tie_yaw_to_heading."""
     cfg = cfg or OptimizerConfig()
     t0 = time.perf_counter()
     try:
         head, tail, q, T = initial_guess(initial, cfg)
+        if start_state is not None:
+            st = np.asarray(start_state, dtype=float).reshape(-1, 3)
+            if len(st) > NSTATE or not np.all(np.isfinite(st)):
+                raise ValueError(f"start_state must be up to {NSTATE} finite rows of (x, y, yaw), got {st.shape}")
+            head[: len(st)] = st
     except (ValueError, TypeError) as e:
         return OptimizationResult(False, f"bad initial guess: {e}", None, None, {"optimize_ms": 0.0})
+    if getattr(initial, "stats", None) and initial.stats.get("yaw_planned") is False and not cfg.nto_tie_yaw_to_heading:
+        cfg = dataclasses.replace(cfg, nto_tie_yaw_to_heading=True)  # a KDY-T search result: optimize NOY-T
     res = solve_and_repair(head, tail, q, T, edf, footprint, cfg)
     res.stats["optimize_ms"] = (time.perf_counter() - t0) * 1e3
     return res
@@ -225,32 +246,53 @@ def solve_and_repair(head, tail, q, T, edf, footprint, cfg: OptimizerConfig) -> 
     problem = NTOProblem(head, tail, len(T), edf, footprint, cfg)
     x0 = problem.pack(q, T)
     x, st = run_solver(problem, x0, cfg)
-    stats = {"solver": cfg.solver, "segments": len(T), **st, "repairs": []}
+    stats = {"solver": cfg.nto_solver, "segments": len(T), **st, "repairs": []}
     traj = problem.trajectory(x)
     rep = check_trajectory(traj, edf, footprint, cfg, head, tail)
     weights = cfg
-    for _ in range(cfg.repair_rounds):
+    speed_limits = ("ellipse", "velocity", "omega", "acceleration", "omega_dot")
+    safety = 1.0 + max(cfg.nto_constraint_margin, 0.01)
+    stretched, evaluations = False, 0
+    for _ in range(cfg.nto_repair_rounds):
         if rep.ok:
             break
         if "clearance" in rep.violations:
             # heavier penalties, from the current solution
-            weights = dataclasses.replace(weights, rho_clearance=weights.rho_clearance * 10,
-                                          lambda_c=weights.lambda_c * 3,
-                                          clearance_extra=weights.clearance_extra + 0.02)
+            weights = dataclasses.replace(weights, nto_rho_clearance=weights.nto_rho_clearance * 10,
+                                          nto_lambda_c=weights.nto_lambda_c * 3,
+                                          nto_clearance_extra=weights.nto_clearance_extra + 0.02)
+            evaluations += problem.evaluations
             problem = NTOProblem(head, tail, len(T), edf, footprint, weights)
             x, st = run_solver(problem, x, weights)
             stats["iterations"] += st["iterations"]
             stats["repairs"].append("reoptimize (clearance)")
-        else:
-            # stretch the time of the segments that are too fast; MINCO keeps continuity and end states
+        elif any(k in rep.violations for k in speed_limits) and not stretched:
+            # stretch the time of the segments that are too fast (MINCO keeps continuity and the end states);
+            # exact when all segments stretch and the ends are at rest, approximate otherwise
             q_, T_ = problem.unpack(x)
-            ratio = np.maximum(rep.segment_speed_ratio, 1.0)
-            stretch = np.where(ratio > 1.0, ratio * (1.0 + cfg.constraint_margin), 1.0)
+            ratio = rep.segment_speed_ratio
+            stretch = np.where(ratio > 1.0, ratio * safety, 1.0)
             x = problem.pack(q_, T_ * stretch)
+            stretched = True
             stats["repairs"].append(f"time scaling x{stretch.max():.3f} on {int((stretch > 1).sum())} segments")
+        elif any(k in rep.violations for k in speed_limits):
+            # stretching did not do it (e.g. a fixed moving start state): re-optimize against tighter limits
+            # with heavier penalties, from the current solution
+            excess = max(v for k, v in rep.violations.items() if k in speed_limits)
+            weights = dataclasses.replace(
+                weights, nto_rho_ellipse=weights.nto_rho_ellipse * 10, nto_rho_velocity=weights.nto_rho_velocity * 10,
+                nto_rho_acceleration=weights.nto_rho_acceleration * 10,
+                nto_constraint_margin=min(weights.nto_constraint_margin + excess + 0.01, 0.3))
+            evaluations += problem.evaluations
+            problem = NTOProblem(head, tail, len(T), edf, footprint, weights)
+            x, st = run_solver(problem, x, weights)
+            stats["iterations"] += st["iterations"]
+            stats["repairs"].append(f"reoptimize (limits, margin {weights.nto_constraint_margin:.3f})")
+        else:  # continuity / end states: nothing a repair can change
+            break
         traj = problem.trajectory(x)
         rep = check_trajectory(traj, edf, footprint, cfg, head, tail)
-    stats.update(evaluations=problem.evaluations, duration_s=rep.duration_s, max_ellipse=rep.max_ellipse,
+    stats.update(evaluations=evaluations + problem.evaluations, duration_s=rep.duration_s, max_ellipse=rep.max_ellipse,
                  min_clearance_m=rep.min_clearance_m, max_lateral_velocity=rep.max_lateral_velocity,
                  terms=problem.terms(x))
     reason = "optimized" if rep.ok else f"trajectory fails the feasibility check: {rep.summary()}"
@@ -262,7 +304,7 @@ def reoptimize_window(trajectory: PiecewisePolynomial, t_now: float, edf, footpr
     """Re-optimize the k segments after t_now with the state (p, v, a, j) at t_now and at the window's
     end fixed; the rest of `trajectory` is appended unchanged. The result's time 0 is t_now."""
     cfg = cfg or OptimizerConfig()
-    k = cfg.window_segments if k is None else int(k)
+    k = cfg.nto_window_segments if k is None else int(k)
     t0 = time.perf_counter()
     if not np.isfinite(t_now) or k < 1:
         return OptimizationResult(False, f"bad window request t_now={t_now!r}, k={k!r}", None, None, {})
@@ -270,7 +312,7 @@ def reoptimize_window(trajectory: PiecewisePolynomial, t_now: float, edf, footpr
     knots = trajectory.knot_times
     i0 = int(trajectory.segment_index([t_now])[0])
     first_end = i0 + 1
-    if knots[first_end] - t_now < cfg.min_segment_duration and first_end < trajectory.num_segments:
+    if knots[first_end] - t_now < cfg.nto_min_segment_duration and first_end < trajectory.num_segments:
         first_end += 1  # a sliver left of the current segment: merge it into the next one
     end = min(first_end + k - 1, trajectory.num_segments)
     inner_knots = np.arange(first_end, end)
@@ -281,13 +323,25 @@ def reoptimize_window(trajectory: PiecewisePolynomial, t_now: float, edf, footpr
     tail = derivatives_at_end(trajectory.coeffs[end - 1:end], trajectory.durations[end - 1:end], NSTATE - 1)[0]
     q = trajectory.knot_states(0)[inner_knots]
     res = solve_and_repair(head, tail, q, T, edf, footprint,
-                           dataclasses.replace(cfg, max_iterations=cfg.window_max_iterations))
-    res.stats.update(t_offset=t_now, window_segments=len(T))
+                           dataclasses.replace(cfg, nto_max_iterations=cfg.nto_window_max_iterations,
+                                               nto_f_rel_tol=cfg.nto_window_f_rel_tol))
+    res.stats.update(t_offset=t_now, window_segments=len(T), window_feasible=res.ok)
     if res.trajectory is not None and end < trajectory.num_segments:
         rest = trajectory.coeffs[end:]
         if rest.shape[1] < NCOEF:  # e.g. the cubic search trajectory: pad to 7th order
             rest = np.concatenate([rest, np.zeros((len(rest), NCOEF - rest.shape[1], 3))], axis=1)
+        if rest.shape[1] > NCOEF:
+            raise ValueError(f"cannot splice a window into a trajectory of order {rest.shape[1] - 1} > {NCOEF - 1}")
         res.trajectory = PiecewisePolynomial(np.concatenate([res.trajectory.durations, trajectory.durations[end:]]),
-                                             np.concatenate([res.trajectory.coeffs, rest[:, :NCOEF]]))
+                                             np.concatenate([res.trajectory.coeffs, rest]))
+        # what is handed out is the spliced trajectory: check all of it (the map may have changed beyond
+        # the window too), so the planner knows when only a global replan helps
+        rep = check_trajectory(res.trajectory, edf, footprint, cfg, start_state=head)
+        res.feasibility = rep
+        res.stats.update(duration_s=rep.duration_s, max_ellipse=rep.max_ellipse, min_clearance_m=rep.min_clearance_m,
+                         max_lateral_velocity=rep.max_lateral_velocity)
+        if res.ok and not rep.ok:
+            res.ok = False
+            res.reason = f"window optimized, but the trajectory after it fails the feasibility check: {rep.summary()}"
     res.stats["optimize_ms"] = (time.perf_counter() - t0) * 1e3
     return res

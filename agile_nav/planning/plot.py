@@ -33,7 +33,7 @@ def plot_plan(path, objects: dict, title: str = "", arrow_dt: float = 0.5, ax=No
         t = traj.uniform_times(0.02)
         p = traj.evaluate(t)
         ax.plot(p[:, 0], p[:, 1], color="red", lw=2, label=f"trajectory ({traj.duration:.2f} s)")
-        ta = traj.uniform_times(arrow_dt)
+        ta = traj.uniform_times(max(arrow_dt, traj.duration / 30.0))  # at most ~30 arrows
         pa = traj.evaluate(ta)
         ax.quiver(pa[:, 0], pa[:, 1], np.cos(pa[:, 2]), np.sin(pa[:, 2]), color="orange", scale=25, width=0.003,
                   zorder=5, label="yaw")

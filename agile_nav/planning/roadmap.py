@@ -1,5 +1,9 @@
 """The search roadmap (Alg. 1 lines 1-5): one state per grid cell of size delta_g, perturbed uniformly by
-up to delta_b with a seeded generator, so runs repeat and (ix, iy) indices give O(1) neighbour access."""
+up to delta_b, seeded so runs repeat; (ix, iy) indices give O(1) neighbour access.
+
+The cells are anchored at the world origin and each perturbation is a hash of (global cell, seed), so a
+local window that moves with the robot keeps the same states where windows overlap (stable replanning).
+"""
 from __future__ import annotations
 
 import math
@@ -21,6 +25,20 @@ def neighbour_offsets(radius_cells: int) -> np.ndarray:
     return off[np.lexsort((off[:, 1], off[:, 0], (off ** 2).sum(axis=1)))]
 
 
+def hash_uniform(ix, iy, seed: int, salt: int) -> np.ndarray:
+    """Uniform [0, 1) numbers that depend only on (ix, iy, seed, salt) (splitmix64 finaliser)."""
+    with np.errstate(over="ignore"):
+        z = (np.asarray(ix, dtype=np.int64).astype(np.uint64) * np.uint64(0x9E3779B97F4A7C15)
+             ^ np.asarray(iy, dtype=np.int64).astype(np.uint64) * np.uint64(0xC2B2AE3D27D4EB4F)
+             ^ np.uint64((seed * 0x165667B19E3779F9 + salt * 0x27D4EB2F165667C5) % 2 ** 64))
+        z ^= z >> np.uint64(30)
+        z *= np.uint64(0xBF58476D1CE4E5B9)
+        z ^= z >> np.uint64(27)
+        z *= np.uint64(0x94D049BB133111EB)
+        z ^= z >> np.uint64(31)
+    return (z >> np.uint64(11)).astype(np.float64) * (1.0 / 2 ** 53)
+
+
 class Roadmap:
     """States `xy[iy, ix]` on a grid of `cell` metres anchored at `origin`; `valid` marks states whose
     footprint cannot be free at any yaw removed (EDF below the footprint's inner radius + margin)."""
@@ -31,15 +49,14 @@ class Roadmap:
         x0, y0, x1, y1 = (float(b) for b in bounds)
         self.cell = float(cell)
         self.bias = float(bias)
-        self.origin = (x0, y0)
-        self.nx = max(1, int(math.ceil((x1 - x0) / cell - 1e-9)))
-        self.ny = max(1, int(math.ceil((y1 - y0) / cell - 1e-9)))
-        rng = np.random.default_rng(seed)
-        ix, iy = np.meshgrid(np.arange(self.nx), np.arange(self.ny))
-        jitter = rng.uniform(-1.0, 1.0, (self.ny, self.nx, 2)) * bias
+        gx0, gy0 = math.floor(x0 / cell + 1e-9), math.floor(y0 / cell + 1e-9)  # first global cell
+        self.origin = (gx0 * cell, gy0 * cell)
+        self.nx = max(1, int(math.ceil((x1 - self.origin[0]) / cell - 1e-9)))
+        self.ny = max(1, int(math.ceil((y1 - self.origin[1]) / cell - 1e-9)))
+        ix, iy = np.meshgrid(np.arange(self.nx) + gx0, np.arange(self.ny) + gy0)
         xy = np.empty((self.ny, self.nx, 2))
-        xy[..., 0] = x0 + (ix + 0.5) * cell + jitter[..., 0]
-        xy[..., 1] = y0 + (iy + 0.5) * cell + jitter[..., 1]
+        xy[..., 0] = (ix + 0.5) * cell + (2.0 * hash_uniform(ix, iy, seed, 0) - 1.0) * bias
+        xy[..., 1] = (iy + 0.5) * cell + (2.0 * hash_uniform(ix, iy, seed, 1) - 1.0) * bias
         # keep every state inside the map so the roadmap never proposes an out-of-map point
         xy[..., 0] = np.clip(xy[..., 0], x0, np.nextafter(x1, x0))
         xy[..., 1] = np.clip(xy[..., 1], y0, np.nextafter(y1, y0))

@@ -41,6 +41,20 @@ class SearchConfig:
     search_goal_snap_radius: float = field(default=0.5, metadata={"help": "a goal in collision moves to the nearest safe roadmap state within this radius (m)"})
 
 
+def check_config(cfg: SearchConfig) -> None:
+    """Raise ValueError naming the first unusable setting."""
+    rules = [("search_grid_size", cfg.search_grid_size > 0), ("search_grid_bias", cfg.search_grid_bias >= 0),
+             ("search_neighbor_radius", cfg.search_neighbor_radius >= 1),
+             ("search_lambda_yaw", cfg.search_lambda_yaw >= 0), ("search_v_ref", cfg.search_v_ref > 0),
+             ("search_w_ref", cfg.search_w_ref > 0), ("search_max_iterations", cfg.search_max_iterations >= 1),
+             ("search_collision_dt", cfg.search_collision_dt > 0),
+             ("search_goal_snap_radius", cfg.search_goal_snap_radius >= 0)]
+    for name, ok in rules:
+        value = getattr(cfg, name)
+        if not ok or not math.isfinite(value):
+            raise ValueError(f"parameter {name} = {value!r} is out of range")
+
+
 class Reason:
     OK = "ok"
     GOAL_MOVED = "goal_moved"  # still ok: the goal was in collision and moved to a safe roadmap state
@@ -70,8 +84,7 @@ class KinodynamicSearch:
 
     def __init__(self, edf: DistanceField, footprint: Footprint, bounds, config: SearchConfig | None = None):
         self.cfg = config or SearchConfig()
-        if self.cfg.search_v_ref <= 0 or self.cfg.search_w_ref <= 0 or self.cfg.search_collision_dt <= 0:
-            raise ValueError("search_v_ref, search_w_ref and search_collision_dt must be > 0")
+        check_config(self.cfg)
         self.edf = edf
         self.footprint = footprint
         self.bounds = tuple(float(b) for b in bounds)
@@ -87,6 +100,11 @@ class KinodynamicSearch:
         cy = self._cell_y[:, None] + self.offsets[None, :, 1]
         inside = (cx >= 0) & (cx < rm.nx) & (cy >= 0) & (cy < rm.ny)
         self._nbr = np.where(inside, cy * rm.nx + cx, rm.size + 2)
+
+    def set_distance_field(self, edf: DistanceField) -> None:
+        """Use an updated EDF of the same map extent (e.g. the next mapping update), keeping the roadmap."""
+        self.edf = edf
+        self.roadmap.prune(edf, self.footprint)
 
     @classmethod
     def from_gridmap(cls, gm: GridMap, footprint: Footprint, config: SearchConfig | None = None):
@@ -154,8 +172,8 @@ class KinodynamicSearch:
         cx, cy = sx + self._offsets_with_self[:, 0], sy + self._offsets_with_self[:, 1]
         inside = (cx >= 0) & (cx < rm.nx) & (cy >= 0) & (cy < rm.ny)
         start_nbrs = (cy * rm.nx + cx)[inside]
-        arrival = {}  # node -> (expansion id, row): the edge that closed it
-        expansions = []  # per expansion: parent, coeffs (k, 4, 3), durations (k,)
+        arrival = {}  # node -> (expansion id, row, cubic coefficients (4, 3)): the edge that closed it
+        expansions = []  # per expansion: parent, target states (k, 3), durations (k,)
         lam, inv_v, inv_w = cfg.search_lambda_yaw, 1.0 / cfg.search_v_ref, 1.0 / cfg.search_w_ref
         heap = []
         counts = {"iterations": 0, "expanded": 0, "edges_generated": 0, "edges_checked": 0, "edges_in_collision": 0}
@@ -170,12 +188,12 @@ class KinodynamicSearch:
             k = len(idx)
             if k == 0:
                 return
-            coeffs, T, dyaw, length = connect(state_p[n], state_v[n], xy[idx], inv_v, inv_w, last_is_goal=to_goal,
-                                              goal_yaw=goal[2] if plan_yaw else None)
+            p1, T, dyaw, length = connect(state_p[n], state_v[n], xy[idx], inv_v, inv_w, last_is_goal=to_goal,
+                                          goal_yaw=goal[2] if plan_yaw else None)
             g = g_n + lam * dyaw * dyaw + length
             f = g + h[idx]
             eid = len(expansions)
-            expansions.append((n, coeffs, T))
+            expansions.append((n, p1, T))
             counts["expanded"] += 1
             counts["edges_generated"] += k
             push = heapq.heappush
@@ -199,17 +217,18 @@ class KinodynamicSearch:
                 result_reason = Reason.ITERATION_LIMIT
                 break
             counts["iterations"] += 1
-            parent, coeffs_all, T_all = expansions[eid]
-            coeffs, T = coeffs_all[j], float(T_all[j])
+            parent, p1_all, T_all = expansions[eid]
+            T = float(T_all[j])
+            coeffs = edge_coeffs(state_p[parent], state_v[parent], p1_all[j], T, at_rest=c == GOAL)
             counts["edges_checked"] += 1
             if not self._edge_free(coeffs, T, plan_yaw):
                 counts["edges_in_collision"] += 1
                 continue
             closed[c] = True
             g_closed[c] = -neg_g
-            arrival[c] = (eid, j)
-            p_end, v_end = obvp.end_state(coeffs[None], np.array([T]))
-            state_p[c], state_v[c] = p_end[0], v_end[0]
+            arrival[c] = (eid, j, coeffs)
+            state_p[c] = p1_all[j]
+            state_v[c] = coeffs[1] + (2.0 * T) * coeffs[2] + (3.0 * T * T) * coeffs[3]
             if c == GOAL:
                 break
             expand(c, -neg_g)
@@ -244,17 +263,16 @@ class KinodynamicSearch:
         if not plan_yaw:  # check the yaw the output will have: the travel-direction cubic
             coeffs = coeffs.copy()
             coeffs[:, 2] = obvp.heading_cubic(coeffs[None], np.array([T]))[0]
-        p, _ = obvp.sample_edge(coeffs, T, self.cfg.search_collision_dt)
+        p = obvp.sample_edge(coeffs, T, self.cfg.search_collision_dt)
         return self.footprint.all_free(self.edf, p[:, 0], p[:, 1], p[:, 2])
 
     def _build_result(self, goal_node, start_node, arrival, expansions, state_p, state_v, g_closed,
                       plan_yaw, reason, stats, t0, tree) -> SearchResult:
         chain = [goal_node]
         while chain[-1] != start_node:
-            eid, _ = arrival[chain[-1]]
-            chain.append(expansions[eid][0])
+            chain.append(expansions[arrival[chain[-1]][0]][0])
         chain.reverse()
-        coeffs = np.array([expansions[arrival[n][0]][1][arrival[n][1]] for n in chain[1:]])
+        coeffs = np.array([arrival[n][2] for n in chain[1:]])
         durations = np.array([expansions[arrival[n][0]][2][arrival[n][1]] for n in chain[1:]])
         traj = PiecewisePolynomial(durations, coeffs)
         if not plan_yaw:
@@ -271,8 +289,8 @@ class KinodynamicSearch:
     def _tree(arrival, expansions, samples: int = 8) -> np.ndarray:
         if not arrival:
             return np.zeros((0, samples + 1, 2))
-        coeffs = np.array([expansions[e][1][j] for e, j in arrival.values()])
-        T = np.array([expansions[e][2][j] for e, j in arrival.values()])
+        coeffs = np.array([c for _, _, c in arrival.values()])
+        T = np.array([expansions[e][2][j] for e, j, _ in arrival.values()])
         tau = T[:, None] * np.linspace(0, 1, samples + 1)[None, :]
         pts = sum(coeffs[:, i, None, :2] * tau[..., None] ** i for i in range(4))
         return pts
@@ -285,24 +303,44 @@ class KinodynamicSearch:
 
 def connect(p_n, v_n, targets_xy, inv_v: float, inv_w: float, last_is_goal: bool = False,
             goal_yaw: float | None = None):
-    """OBVP edges from the state (p_n, v_n) to every target (K, 2): (coeffs (K, 4, 3), T (K,), wrapped yaw
-    change (K,), xy arc length (K,)). A target's yaw is the direction from p_n (Alg. 1 l. 21); with
-    last_is_goal the last target is the goal: it takes goal_yaw (if given) and its edge ends at rest."""
+    """OBVP edges from the state (p_n, v_n) to every target (K, 2), without building them: (target states
+    (K, 3), T (K,), wrapped yaw change (K,), xy arc length (K,)). A target's yaw is the direction from p_n
+    (Alg. 1 l. 21); with last_is_goal the last target is the goal: it takes goal_yaw (if given) and its
+    edge ends at rest."""
     k = len(targets_xy)
-    p1 = np.empty((k, 3))
-    p1[:, :2] = targets_xy
-    d = p1[:, :2] - p_n[:2]
+    d = targets_xy - p_n[:2]
     dist = np.sqrt(np.einsum("ij,ij->i", d, d))
-    dyaw = (np.arctan2(d[:, 1], d[:, 0]) - p_n[2] + np.pi) % (2 * np.pi) - np.pi
-    dyaw[dist < 1e-9] = 0.0  # a target on top of the parent keeps its yaw
+    dyaw = (np.arctan2(d[:, 1], d[:, 0]) - (p_n[2] - np.pi)) % (2 * np.pi) - np.pi
+    if dist.min() < 1e-9:
+        dyaw[dist < 1e-9] = 0.0  # a target on top of the parent keeps its yaw
     if last_is_goal and goal_yaw is not None:
         dyaw[-1] = wrap_angle(goal_yaw - p_n[2])
+    p1 = np.empty((k, 3))
+    p1[:, :2] = targets_xy
     p1[:, 2] = p_n[2] + dyaw
     T = np.maximum(np.maximum(dist * inv_v, np.abs(dyaw) * inv_w), 1e-3)
-    coeffs = obvp.free_end_coeffs(p_n, v_n, p1, T)
+    length = obvp.free_end_xy_arc_length(d, v_n[:2], T)
     if last_is_goal:
-        coeffs[-1] = obvp.fixed_end_coeffs(p_n, v_n, p1[-1], np.zeros(3), T[-1])
-    return coeffs, T, dyaw, obvp.xy_arc_length(coeffs, T)
+        c = edge_coeffs(p_n, v_n, p1[-1], T[-1], at_rest=True)
+        length[-1] = obvp.xy_arc_length(c[None], T[-1:])[0]
+    return p1, T, dyaw, length
+
+
+def edge_coeffs(p_n, v_n, p1, T: float, at_rest: bool = False) -> np.ndarray:
+    """Cubic coefficients (4, 3) of one edge: free final velocity (Eq. 1), or ending at rest (Hermite).
+    Plain Python on the 3 axes: for a single edge that beats numpy's per-call overhead."""
+    rows = ([], [], [], [])
+    for p0, v0, pf in zip(p_n.tolist(), v_n.tolist(), p1.tolist()):
+        dp = pf - p0
+        if at_rest:
+            c2 = (3.0 * dp - 2.0 * v0 * T) / (T * T)
+            c3 = (-2.0 * dp + v0 * T) / (T * T * T)
+        else:
+            alpha = -3.0 * (dp - v0 * T) / (T * T * T)
+            c2, c3 = -0.5 * alpha * T, alpha / 6.0
+        for row, c in zip(rows, (p0, v0, c2, c3)):
+            row.append(c)
+    return np.array(rows)
 
 
 def path_cost(start, via_xy, goal, cfg: SearchConfig | None = None, start_velocity=None) -> dict:
@@ -316,8 +354,9 @@ def path_cost(start, via_xy, goal, cfg: SearchConfig | None = None, start_veloci
     segs, durs = [], []
     for i, q in enumerate(targets):
         last = i == len(targets) - 1
-        c, T, dyaw, ln = connect(p, v, q[None], 1 / cfg.search_v_ref, 1 / cfg.search_w_ref, last_is_goal=last,
-                                 goal_yaw=float(goal[2]) if last else None)
+        p1, T, dyaw, ln = connect(p, v, q[None], 1 / cfg.search_v_ref, 1 / cfg.search_w_ref, last_is_goal=last,
+                                  goal_yaw=float(goal[2]) if last else None)
+        c = edge_coeffs(p, v, p1[0], T[0], at_rest=last)[None]
         yaw_cost += cfg.search_lambda_yaw * float(dyaw[0] ** 2)
         length += float(ln[0])
         pe, ve = obvp.end_state(c, T)

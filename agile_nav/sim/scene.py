@@ -16,11 +16,13 @@ from agile_nav.sim.world import Box, Cylinder, World
 WORLD_GROUP = 0
 FLOOR_GEOM = "floor"
 OBSTACLE_PREFIX = "obstacle_"
+MOTOR_SUFFIX = "_motor"
 GYRO_SENSOR = "imu_gyro"
 ACCEL_SENSOR = "imu_accel"
 
 
-def build_spec(world: World, physics_dt: float = 0.001, floor_friction: float = 0.8) -> mujoco.MjSpec:
+def build_spec(world: World, physics_dt: float = 0.001, floor_friction: float = 0.8,
+               torque_limit: float = robot.TORQUE_LIMIT) -> mujoco.MjSpec:
     spec = mujoco.MjSpec.from_file(str(robot.MJCF_PATH))
     spec.option.timestep = physics_dt
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
@@ -43,6 +45,18 @@ def build_spec(world: World, physics_dt: float = 0.001, floor_friction: float = 
                         group=WORLD_GROUP, contype=1, conaffinity=1, rgba=[0.4, 0.5, 0.3, 1])
         else:
             raise TypeError(f"cannot build a MuJoCo geom for {ob!r}")
+    # One motor per joint, a PD + feed-forward driver evaluated by MuJoCo at every physics step:
+    # force = ctrl + biasprm[1] q + biasprm[2] dq, with ctrl = tau_ff + kp q_des + kd dq_des,
+    # biasprm = (0, -kp, -kd), clamped to +-torque_limit (the Simulator sets ctrl and the gains).
+    for joint in robot.JOINT_NAMES:
+        act = spec.add_actuator(name=joint + MOTOR_SUFFIX, target=joint)
+        act.trntype = mujoco.mjtTrn.mjTRN_JOINT
+        act.gaintype = mujoco.mjtGain.mjGAIN_FIXED
+        act.biastype = mujoco.mjtBias.mjBIAS_AFFINE
+        act.gainprm[0] = 1.0
+        act.ctrllimited = 0
+        act.forcelimited = 1
+        act.forcerange = [-torque_limit, torque_limit]
     spec.add_sensor(name=GYRO_SENSOR, type=mujoco.mjtSensor.mjSENS_GYRO, objtype=mujoco.mjtObj.mjOBJ_SITE,
                     objname=robot.IMU_SITE)
     spec.add_sensor(name=ACCEL_SENSOR, type=mujoco.mjtSensor.mjSENS_ACCELEROMETER,
@@ -50,5 +64,6 @@ def build_spec(world: World, physics_dt: float = 0.001, floor_friction: float = 
     return spec
 
 
-def build_model(world: World, physics_dt: float = 0.001, floor_friction: float = 0.8) -> mujoco.MjModel:
-    return build_spec(world, physics_dt, floor_friction).compile()
+def build_model(world: World, physics_dt: float = 0.001, floor_friction: float = 0.8,
+                torque_limit: float = robot.TORQUE_LIMIT) -> mujoco.MjModel:
+    return build_spec(world, physics_dt, floor_friction, torque_limit).compile()

@@ -7,11 +7,12 @@ API (the brief's, used by the control harness and the sim node; no ROS here):
     sim.step()                                  # one control period (cfg.control_dt)
     sim.time; sim.base_state(); sim.joint_state(); sim.foot_contacts(); sim.imu()
     sim.fallen / sim.fall_reason / sim.fall_time; sim.collisions (CollisionEvent list)
-    sim.lidar_scan() -> (points (N, 3) float32 in lidar_link, times (N,) float32)
+    sim.lidar_scan() -> (points (N, 3) float32 in lidar_link, times (N,) float32); sim.lidar_pose()
     sim.model, sim.data                         # MuJoCo, for advanced use
 
 Joint law, every physics step: tau = tau_ff + kp (q_des - q) + kd (dq_des - dq), clamped to
-+-cfg.torque_limit. The kp term is applied only when q_des is given and the kd term only when dq_des
++-cfg.torque_limit; it is evaluated by MuJoCo itself (one affine motor per joint, see scene.py), so the
+physics substeps run in C. The kp term is applied only when q_des is given and the kd term only when dq_des
 is given (both None = pure torque). No set_command for longer than cfg.command_timeout of sim time puts
 the joints in damping mode (tau = -damping_kd dq) until the next command, as a real driver does.
 
@@ -20,11 +21,18 @@ Deviations from / additions to the brief (kept backward compatible):
 - `step(n=1)` may advance several control periods at once.
 - `lidar_scan()` casts every ray from the pose at the call (an instantaneous scan); its `times` are the
   rays' nominal offsets in [0, scan_period) from the scan start. For motion-true scans set
-  `cfg.lidar_stream = True`: step() then fires each ray at its own time (quantised to the control
-  period) from the pose at that moment, points in lidar_link at that moment, and `pop_scan()` returns
-  each finished `Scan` (stamp = scan start, times = actual offsets from it). The node uses this.
+  `cfg.lidar_stream = True`: step() then fires the rays during the scan period, in
+  cfg.lidar_stream_slices bursts (default 10, i.e. every 10 ms), each from the pose at that moment with
+  its points in lidar_link at that moment; `pop_scan()` returns each finished `Scan` (stamp = scan start,
+  times = the actual firing offsets from it, so deskewing with them is exact). The node uses this.
 - `base_state()` returns a `BaseState` named tuple (pos, quat wxyz, lin_vel world, ang_vel body) and
   `joint_state()` a `JointStateSample` (q, dq, tau); both unpack like plain tuples.
+- `reset(pose, q=None, keep_time=False)`: optional joint pose; keep_time keeps sim time running forward.
+- `lidar_pose()` (lidar_link in world now) and `lidar_hits()` (points + ids of the geoms hit) for tools.
+- Falls are latched until reset; collisions (robot geom touching an obstacle geom, never the floor) are
+  checked once per control period and reported once per new contact pair.
+- The model has one motor per joint (`<joint>_motor`); the Simulator owns `data.ctrl` and the motor
+  gains, so write commands through set_command only.
 - The IMU's accelerometer comes from MuJoCo's sensor stage, so it lags the state by one physics step.
 """
 from __future__ import annotations
@@ -69,6 +77,8 @@ class SimConfig:
     lidar_range_noise: float = field(default=0.02, metadata={"help": "Gaussian range noise std, m"})
     lidar_stream: bool = field(default=False,
                                metadata={"help": "fire lidar rays during step() at their own times (pop_scan)"})
+    lidar_stream_slices: int = field(default=10,
+                                     metadata={"help": "streamed scans are fired in this many bursts per scan"})
     imu_gyro_noise: float = field(default=0.005, metadata={"help": "gyro white noise std, rad/s"})
     imu_gyro_bias: float = field(default=0.002, metadata={"help": "gyro constant bias std (drawn at reset), rad/s"})
     imu_accel_noise: float = field(default=0.05, metadata={"help": "accelerometer white noise std, m/s^2"})
@@ -127,12 +137,13 @@ class Simulator:
         self.cfg = cfg = cfg or SimConfig()
         cfg.validate()
         self.world = world or World.load("open")
-        self.model = scene.build_model(self.world, cfg.physics_dt, cfg.floor_friction)
+        self.model = scene.build_model(self.world, cfg.physics_dt, cfg.floor_friction, cfg.torque_limit)
         self.data = mujoco.MjData(self.model)
         self.substeps = int(round(cfg.control_dt / cfg.physics_dt))
         m = self.model
         self._qadr = np.array([m.jnt_qposadr[m.joint(n).id] for n in robot.JOINT_NAMES])
         self._vadr = np.array([m.jnt_dofadr[m.joint(n).id] for n in robot.JOINT_NAMES])
+        self._act = np.array([m.actuator(n + scene.MOTOR_SUFFIX).id for n in robot.JOINT_NAMES])
         self._base_q = m.jnt_qposadr[m.joint(robot.FREE_JOINT).id]
         self._base_v = m.jnt_dofadr[m.joint(robot.FREE_JOINT).id]
         self.kp, self.kd = _per_joint(cfg.kp), _per_joint(cfg.kd)
@@ -162,7 +173,7 @@ class Simulator:
         restarts at 0 unless keep_time (the node keeps it running forward for the other nodes)."""
         x, y, yaw = pose if pose is not None else self.world.start
         d = self.data
-        t = self.time if keep_time and hasattr(self, "tau") else 0.0
+        t = self.time if keep_time else 0.0
         mujoco.mj_resetData(self.model, d)
         d.time = t
         q_joints = robot.STANDING_Q if q is None else np.asarray(q, float).reshape(12)
@@ -170,7 +181,6 @@ class Simulator:
         d.qpos[self._base_q + 3:self._base_q + 7] = quat_from_yaw(float(yaw))
         d.qpos[self._qadr] = q_joints
         mujoco.mj_forward(self.model, d)
-        self.tau = np.zeros(12)
         self.fallen, self.fall_reason, self.fall_time = False, "", None
         self.collisions: list[CollisionEvent] = []
         self._active_pairs: set[tuple[int, int]] = set()
@@ -194,6 +204,24 @@ class Simulator:
         self._kd = arrays[4] if arrays[4] is not None else self.kd
         self._last_command_time = self.time
         self.damping_mode = False
+        self._apply_command()
+
+    def _apply_command(self) -> None:
+        """Command -> motor ctrl and gains (force = ctrl - kp q - kd dq, see scene.py)."""
+        ctrl, bias = self.data.ctrl, self.model.actuator_biasprm
+        if self.damping_mode:
+            ctrl[self._act] = 0.0
+            bias[self._act, 1] = 0.0
+            bias[self._act, 2] = -self.cfg.damping_kd
+            return
+        u = self._tau_ff.copy()
+        bias[self._act, 1] = 0.0 if self._q_des is None else -self._kp
+        bias[self._act, 2] = 0.0 if self._dq_des is None else -self._kd
+        if self._q_des is not None:
+            u += self._kp * self._q_des
+        if self._dq_des is not None:
+            u += self._kd * self._dq_des
+        ctrl[self._act] = u
 
     def base_state(self) -> BaseState:
         d, iq, iv = self.data, self._base_q, self._base_v
@@ -202,7 +230,7 @@ class Simulator:
 
     def joint_state(self) -> JointStateSample:
         return JointStateSample(self.data.qpos[self._qadr].copy(), self.data.qvel[self._vadr].copy(),
-                                self.tau.copy())
+                                self.data.actuator_force[self._act].copy())
 
     def foot_contacts(self) -> np.ndarray:
         pairs = self.data.contact.geom[:self.data.ncon]
@@ -213,33 +241,22 @@ class Simulator:
 
     # ------------------------------------------------------------------ stepping
     def step(self, n: int = 1) -> None:
-        """Advance n control periods; each physics step applies the joint law to the current state."""
+        """Advance n control periods; MuJoCo applies the joint law (the motors) at every physics step."""
         m, d = self.model, self.data
         for _ in range(n):
             timeout = self.cfg.command_timeout
-            if timeout > 0 and self.time - self._last_command_time > timeout + 1e-9:
+            if (not self.damping_mode and timeout > 0
+                    and self.time - self._last_command_time > timeout + 1e-9):
                 self.damping_mode = True
-            for _ in range(self.substeps):
-                self.tau = self._joint_torque()
-                d.qfrc_applied[self._vadr] = self.tau
-                mujoco.mj_step2(m, d)  # kinematics and contacts are current: mj_step1 ran last
-                mujoco.mj_step1(m, d)
+                self._apply_command()
+            mujoco.mj_step2(m, d)  # kinematics and contacts are current: mj_step1 ran last
+            if self.substeps > 1:
+                mujoco.mj_step(m, d, nstep=self.substeps - 1)
+            mujoco.mj_step1(m, d)  # leave positions, contacts and sensors current for the caller
             self._check_fall()
             self._check_collisions()
             if self.cfg.lidar_stream:
                 self._advance_lidar()
-
-    def _joint_torque(self) -> np.ndarray:
-        dq = self.data.qvel[self._vadr]
-        if self.damping_mode:
-            tau = -self.cfg.damping_kd * dq
-        else:
-            tau = self._tau_ff.copy()
-            if self._q_des is not None:
-                tau += self._kp * (self._q_des - self.data.qpos[self._qadr])
-            if self._dq_des is not None:
-                tau += self._kd * (self._dq_des - dq)
-        return np.clip(tau, -self.cfg.torque_limit, self.cfg.torque_limit)
 
     def _check_fall(self) -> None:
         if self.fallen:
@@ -280,6 +297,13 @@ class Simulator:
         points, times, _ = self._lidar.cast(self.data)
         return points, times
 
+    def lidar_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        """lidar_link in the world now: position (3) and quaternion (w, x, y, z)."""
+        site = self.data.site(robot.LIDAR_SITE)
+        quat = np.zeros(4)
+        mujoco.mju_mat2Quat(quat, site.xmat)
+        return site.xpos.copy(), quat
+
     def lidar_hits(self) -> tuple[np.ndarray, np.ndarray]:
         """Like lidar_scan, with the id of the geom each point hit instead of times (for tests/tools)."""
         points, _, geoms = self._lidar.cast(self.data)
@@ -292,7 +316,9 @@ class Simulator:
     def _advance_lidar(self) -> None:
         spec, n = self._lidar.spec, self._lidar.spec.rays
         phase = self.time - self._scan_start
-        due = n if phase >= spec.scan_period - 1e-9 else min(n, int(math.floor(phase / spec.scan_period * n)))
+        slices = max(1, self.cfg.lidar_stream_slices)
+        done = int(math.floor(phase / spec.scan_period * slices + 1e-6))  # whole slices elapsed
+        due = n if done >= slices else (n * done) // slices
         if due > self._scan_fired:
             points, _, _ = self._lidar.cast(self.data, self._stream_index, slice(self._scan_fired, due))
             self._scan_parts.append((points, np.full(len(points), phase, np.float32)))

@@ -32,6 +32,7 @@ import yaml
 from scipy import ndimage
 
 from agile_nav.params import package_root
+from agile_nav.planning.gridmap import GridMap
 
 DEFAULT_HEIGHT = 1.0
 
@@ -206,27 +207,16 @@ class World:
 
     def write_nav2_map(self, path_yaml: str | os.PathLike, resolution: float = 0.05) -> Path:
         """nav2 map_server files: `<path>.yaml` and a `.pgm` beside it (occupied black, free white)."""
-        path_yaml = Path(path_yaml)
-        path_yaml.parent.mkdir(parents=True, exist_ok=True)
         occ, origin = self.rasterize(resolution)
-        image = np.where(occ[::-1] > 0, 0, 254).astype(np.uint8)  # image row 0 is the top (max y)
-        pgm = path_yaml.with_suffix(".pgm")
-        with open(pgm, "wb") as f:
-            f.write(b"P5\n%d %d\n255\n" % (image.shape[1], image.shape[0]))
-            f.write(image.tobytes())
-        meta = {"image": pgm.name, "mode": "trinary", "resolution": resolution,
-                "origin": [float(origin[0]), float(origin[1]), 0.0], "negate": 0,
-                "occupied_thresh": 0.65, "free_thresh": 0.196}
-        with open(path_yaml, "w") as f:
-            yaml.safe_dump(meta, f, sort_keys=False)
-        return path_yaml
+        return GridMap(occ > 0, resolution, origin).save_nav2(path_yaml)
 
     @classmethod
     def from_nav2_map(cls, path_yaml: str | os.PathLike, height: float = DEFAULT_HEIGHT,
                       start=(0.0, 0.0, 0.0), goal=(0.0, 0.0, 0.0)) -> "World":
         """A world whose obstacles are the map's occupied cells extruded to boxes; runs of cells in a row
         and equal runs in consecutive rows are merged, so a wall is one box, not hundreds."""
-        occ, resolution, origin = read_nav2_occupancy(path_yaml)
+        grid = GridMap.load_nav2(path_yaml, unknown_is_occupied=False)
+        occ, resolution, origin = grid.occupied, grid.resolution, grid.origin_xy
         h, w = occ.shape
         bounds = (origin[0], origin[1], origin[0] + w * resolution, origin[1] + h * resolution)
         boxes = []
@@ -336,51 +326,6 @@ def _connected(free: np.ndarray, a: tuple[int, int], b: tuple[int, int]) -> bool
         return False
     labels, _ = ndimage.label(free)
     return labels[a] == labels[b]
-
-
-def read_nav2_occupancy(path_yaml: str | os.PathLike) -> tuple[np.ndarray, float, tuple[float, float]]:
-    """Occupied cells (bool, row 0 = lowest y) of a nav2 map, with resolution and origin (x, y)."""
-    path_yaml = Path(path_yaml)
-    with open(path_yaml) as f:
-        meta = yaml.safe_load(f)
-    for key in ("image", "resolution", "origin"):
-        if key not in meta:
-            raise ValueError(f"{path_yaml}: nav2 map YAML lacks '{key}'")
-    image_path = Path(meta["image"])
-    if not image_path.is_absolute():
-        image_path = path_yaml.parent / image_path
-    img = _read_image(image_path)
-    p = img.astype(float) / 255.0 if int(meta.get("negate", 0)) else (255.0 - img) / 255.0
-    occ = p > float(meta.get("occupied_thresh", 0.65))
-    return occ[::-1].copy(), float(meta["resolution"]), (float(meta["origin"][0]), float(meta["origin"][1]))
-
-
-def _read_image(path: Path) -> np.ndarray:
-    if not path.exists():
-        raise FileNotFoundError(f"map image {path} not found")
-    data = path.read_bytes()
-    if data[:2] == b"P5":  # binary PGM without OpenCV
-        tokens, pos = [], 2
-        while len(tokens) < 3:
-            while data[pos:pos + 1].isspace():
-                pos += 1
-            if data[pos:pos + 1] == b"#":
-                pos = data.index(b"\n", pos) + 1
-                continue
-            end = pos
-            while not data[end:end + 1].isspace():
-                end += 1
-            tokens.append(int(data[pos:end]))
-            pos = end
-        w, h, maxval = tokens
-        pixels = np.frombuffer(data, np.uint8 if maxval < 256 else ">u2", w * h, pos + 1).reshape(h, w)
-        return (pixels.astype(float) * 255.0 / maxval).astype(np.uint8) if maxval != 255 else pixels
-    import cv2
-
-    img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
-    if img is None:
-        raise ValueError(f"cannot read map image {path}")
-    return img
 
 
 def merge_cells_into_rectangles(occ: np.ndarray) -> list[tuple[int, int, int, int]]:

@@ -1,0 +1,322 @@
+"""`planner` node: goal -> kinodynamic search -> optimizer -> COM reference, replanned at 10 Hz.
+
+A thin adapter around `agile_nav.planning.replanner.Replanner` (the loop's logic lives there).
+
+Subscribes  `goal_topic` (geometry_msgs/PoseStamped): frame `planner_frame`, or the frame of the odometry
+              (`odom`, or `world` for ground truth). The odometry frame is taken to coincide with the map
+              frame: the odometry node's `initial_pose` aligns odom with the map at start, and in
+              simulation `world` is the map. Any other frame, NaN/inf or a non-unit quaternion is rejected
+              with a reason on /diagnostics; the current goal is kept.
+            `map_topic` (nav_msgs/OccupancyGrid, transient local) and, with `planner_edf_source: edf`, `edf_topic`
+              (the mapping node's 32FC1 Image on the /map grid); or a nav2 map file `static_map`
+              (then /map is not used). Unknown cells follow `map_unknown_is_occupied`.
+            `odom_topic` (nav_msgs/Odometry: /odom or /ground_truth/odom; twist in the child frame).
+Publishes   `/trajectory` (trajectory_msgs/MultiDOFJointTrajectory, every cycle while a reference
+              exists: `replanner_reference_horizon` s at `replanner_reference_dt`, header.stamp = first
+              point), `/trajectory_path` (nav_msgs/Path of the rest of the reference), `/plan`
+              (nav_msgs/Path of the search waypoints, on every new plan), `/planner/markers`
+              (footprint at the reference pose and velocity ellipses along the path), `/diagnostics`
+              (values: state idle|planning|following|reached|failed, reason, ready, goal, cycle times).
+Service     `~/cancel` (std_srvs/Trigger): drop the goal, brake to a stand along the reference.
+Timer       `rate` Hz on the node clock (sim time with use_sim_time).
+"""
+from __future__ import annotations
+
+import math
+import traceback
+from dataclasses import dataclass, field
+
+import numpy as np
+from geometry_msgs.msg import Point, PoseStamped
+from nav_msgs.msg import OccupancyGrid, Odometry, Path
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import Image
+from std_msgs.msg import ColorRGBA
+from std_srvs.srv import Trigger
+from trajectory_msgs.msg import MultiDOFJointTrajectory
+from visualization_msgs.msg import Marker, MarkerArray
+
+from agile_nav.conversions import (Reference, grid_from_msg, make_header, odometry_from_msg, path_to_msg,
+                                   pose_to_xyyaw, reference_to_msg, stamp_to_sec)
+from agile_nav.nodes.common import ERROR, OK, STALE, WARN, DiagnosticsPublisher, RateStats, declare_config, run_node
+from agile_nav.planning.footprint import Footprint, FootprintConfig
+from agile_nav.planning.gridmap import DistanceField, GridMap, MapConfig
+from agile_nav.planning.optimizer import OptimizerConfig
+from agile_nav.planning.replanner import IDLE, Replanner, ReplannerConfig, RobotState
+from agile_nav.planning.search import SearchConfig
+
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+LEVELS = {"ok": OK, "warn": WARN, "error": ERROR}
+
+
+@dataclass
+class PlannerNodeConfig:
+    goal_topic: str = field(default="/goal_pose", metadata={"help": "goal input (geometry_msgs/PoseStamped)"})
+    map_topic: str = field(default="/map", metadata={"help": "occupancy grid input (ignored with static_map)"})
+    edf_topic: str = field(default="/edf", metadata={"help": "EDF input of the mapping node (with planner_edf_source: edf)"})
+    odom_topic: str = field(default="/odom", metadata={"help": "odometry: /odom or /ground_truth/odom"})
+    static_map: str = field(default="", metadata={"help": "nav2 map YAML of a known environment (empty: use /map)"})
+    planner_edf_source: str = field(default="map", metadata={
+        "help": "map: compute the EDF from /map with map_unknown_is_occupied; edf: take /edf as published"})
+    planner_occupancy_threshold: int = field(default=51, metadata={"help": "/map cells at or above this percent are obstacles"})
+    planner_frame: str = field(default="map", metadata={"help": "planning frame: frame of /trajectory, /plan and accepted goals"})
+    planner_rate: float = field(default=10.0, metadata={"help": "planning cycle rate (Hz, node clock)"})
+    planner_odom_timeout: float = field(default=1.0, metadata={"help": "odometry older than this (s) does not count"})
+    planner_markers_period: float = field(default=1.0, metadata={"help": "markers at most this often (s), and on every new plan"})
+
+
+class PlannerNode(Node):
+    def __init__(self, **kwargs):
+        super().__init__("planner", **kwargs)
+        self.ncfg = declare_config(self, PlannerNodeConfig)
+        self.map_cfg = declare_config(self, MapConfig)
+        rcfg, scfg = declare_config(self, ReplannerConfig), declare_config(self, SearchConfig)
+        ocfg, fcfg = declare_config(self, OptimizerConfig), declare_config(self, FootprintConfig)
+        self.diag = DiagnosticsPublisher(self)
+        try:
+            footprint = Footprint.from_config(fcfg)
+        except ValueError as e:
+            self.get_logger().error(f"footprint parameters rejected ({e}); using the default footprint")
+            footprint = Footprint.from_config(FootprintConfig())
+        self.replanner = Replanner(rcfg, scfg, ocfg, footprint)
+        self.robot: RobotState | None = None
+        self.odom_t = -math.inf
+        self.odom_frame: str | None = None
+        self.cycles = 0
+        self.cycle_ms, self.replan_ms, self.window_ms = RateStats(), RateStats(), RateStats()
+        self._pending_map: tuple[float, OccupancyGrid] | None = None
+        self._pending_edf: dict[float, Image] = {}
+        self._last_markers = -math.inf
+        self._last_key = None
+        self.map_note = ""
+
+        self.traj_pub = self.create_publisher(MultiDOFJointTrajectory, "/trajectory", 10)
+        self.path_pub = self.create_publisher(Path, "/trajectory_path", 10)
+        self.plan_pub = self.create_publisher(Path, "/plan", LATCHED)
+        self.marker_pub = self.create_publisher(MarkerArray, "/planner/markers", 1)
+        self.create_subscription(PoseStamped, self.ncfg.goal_topic, self._on_goal, 10)
+        self.create_subscription(Odometry, self.ncfg.odom_topic, self._on_odom, 20)
+        if self.ncfg.static_map:
+            self._load_static_map(self.ncfg.static_map)
+        else:
+            self.create_subscription(OccupancyGrid, self.ncfg.map_topic, self._on_map, LATCHED)
+            if self.ncfg.planner_edf_source == "edf":
+                self.create_subscription(Image, self.ncfg.edf_topic, self._on_edf, LATCHED)
+            elif self.ncfg.planner_edf_source != "map":
+                self.get_logger().error(f"planner_edf_source must be 'map' or 'edf', got {self.ncfg.planner_edf_source!r}; using 'map'")
+        self.create_service(Trigger, "~/cancel", self._on_cancel)
+        self.timer = self.create_timer(1.0 / max(self.ncfg.planner_rate, 1e-3), self._on_timer)
+        self.diag.set(STALE, "waiting for a map and odometry", state=IDLE, reason="no map and no odometry yet",
+                      ready=False)
+
+    # ---- inputs -------------------------------------------------------------------------------
+    def _now(self) -> float:
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    def _load_static_map(self, path: str) -> None:
+        try:
+            gm = GridMap.load_nav2(path, unknown_is_occupied=self.map_cfg.map_unknown_is_occupied)
+            self._use_map(gm, None, f"static map {path}")
+        except (ValueError, OSError) as e:
+            self.map_note = f"static map unusable: {e}"
+            self.get_logger().error(self.map_note)
+            self.diag.event(ERROR, self.map_note, ready=False)
+
+    def _use_map(self, gm: GridMap, edf: DistanceField | None, source: str) -> None:
+        gm = gm.resampled(self.map_cfg.map_edf_resolution)
+        if edf is not None and (edf.resolution != gm.resolution):
+            edf = None  # resampled: the published field no longer matches the grid
+        self.replanner.set_map(gm, edf)
+        self.map_note = source
+
+    def _on_map(self, msg: OccupancyGrid) -> None:
+        try:
+            grid = grid_from_msg(msg)
+            if abs(grid.origin[2]) > 1e-6:
+                raise ValueError(f"rotated map origins (yaw {grid.origin[2]:.3f}) are not supported")
+            if msg.header.frame_id and msg.header.frame_id not in (self.ncfg.planner_frame, self.odom_frame):
+                raise ValueError(f"map in frame '{msg.header.frame_id}', expected '{self.ncfg.planner_frame}'")
+        except ValueError as e:
+            self.diag.event(WARN, f"map ignored: {e}")
+            self.get_logger().warning(f"map ignored: {e}", throttle_duration_sec=2.0)
+            return
+        t = stamp_to_sec(msg.header.stamp)
+        if self.ncfg.planner_edf_source == "edf":
+            self._pending_map = (t, grid)
+            self._pair()
+            return
+        gm = GridMap.from_occupancy(grid.data, grid.resolution, grid.origin[:2], self.ncfg.planner_occupancy_threshold,
+                                    unknown_is_occupied=self.map_cfg.map_unknown_is_occupied)
+        self._use_map(gm, None, f"/map at {t:.2f} s")
+
+    def _on_edf(self, msg: Image) -> None:
+        self._pending_edf = {stamp_to_sec(msg.header.stamp): msg}  # the newest only
+        self._pair()
+
+    def _pair(self) -> None:
+        """With planner_edf_source 'edf': use a /map and the /edf of the same stamp together."""
+        if self._pending_map is None:
+            return
+        t, grid = self._pending_map
+        msg = self._pending_edf.get(t)
+        if msg is None:
+            return
+        from agile_nav.nodes.mapping_node import edf_from_msg  # the encoding's one decoder
+        try:
+            values = edf_from_msg(msg)
+            if values.shape != grid.data.shape:
+                raise ValueError(f"EDF {values.shape} does not match the map {grid.data.shape}")
+        except ValueError as e:
+            self.diag.event(WARN, f"EDF ignored: {e}")
+            return
+        gm = GridMap.from_occupancy(grid.data, grid.resolution, grid.origin[:2], self.ncfg.planner_occupancy_threshold,
+                                    unknown_is_occupied=self.map_cfg.map_unknown_is_occupied)
+        self._use_map(gm, DistanceField(values, grid.resolution, grid.origin[:2]), f"/map + /edf at {t:.2f} s")
+        self._pending_map = None
+
+    def _on_odom(self, msg: Odometry) -> None:
+        try:
+            s = odometry_from_msg(msg)
+        except ValueError as e:
+            self.get_logger().warning(f"odometry ignored: {e}", throttle_duration_sec=2.0)
+            return
+        yaw = s.yaw
+        c, si = math.cos(yaw), math.sin(yaw)
+        vb = s.lin_vel_body
+        # planar twist to the map frame (the odometry frame coincides with it, see the module doc)
+        self.robot = RobotState(float(s.pos[0]), float(s.pos[1]), yaw, c * vb[0] - si * vb[1],
+                                si * vb[0] + c * vb[1], float(s.ang_vel_body[2]))
+        self.odom_t = s.t
+        self.odom_frame = s.frame_id or self.odom_frame
+
+    def _on_goal(self, msg: PoseStamped) -> None:
+        frame = msg.header.frame_id
+        accepted = {self.ncfg.planner_frame} | ({self.odom_frame} if self.odom_frame else set())
+        if frame not in accepted:
+            why = (f"goal rejected: frame '{frame}' is neither '{self.ncfg.planner_frame}' nor the odometry frame"
+                   + (f" '{self.odom_frame}'" if self.odom_frame else " (no odometry received yet)"))
+            return self._reject(why)
+        try:
+            x, y, yaw = pose_to_xyyaw(msg.pose)
+        except ValueError as e:
+            return self._reject(f"goal rejected: {e}")
+        ok, why = self.replanner.set_goal(x, y, yaw)
+        if not ok:
+            return self._reject(why)
+        self.get_logger().info(f"goal ({x:.2f}, {y:.2f}, {yaw:.2f}) in '{frame}': {why}")
+        self.diag.event(LEVELS[self.replanner.level], why, state=self.replanner.state, reason=why,
+                        goal=f"{x:.3f} {y:.3f} {yaw:.3f}")
+
+    def _reject(self, why: str) -> None:
+        self.get_logger().warning(why)
+        self.diag.event(WARN, why, goal_rejected=why, reason=why, state=self.replanner.state)
+
+    def _on_cancel(self, request, response):
+        response.message = self.replanner.cancel(self._now())
+        response.success = True
+        self.diag.event(OK, response.message, state=self.replanner.state, reason=response.message)
+        return response
+
+    # ---- the cycle ----------------------------------------------------------------------------
+    def _on_timer(self) -> None:
+        t = self._now()
+        self.cycles += 1
+        robot = self.robot if t - self.odom_t <= self.ncfg.planner_odom_timeout else None
+        try:
+            out = self.replanner.step(t, robot)
+        except Exception as e:  # never die in the loop: say what broke, keep serving
+            self.get_logger().error(f"planning cycle failed: {e}\n{traceback.format_exc()}",
+                                    throttle_duration_sec=5.0)
+            self.diag.event(ERROR, f"planning cycle failed: {type(e).__name__}: {e}", reason=str(e))
+            return
+        self._publish(t, out)
+        self._diagnose(out, robot)
+
+    def _publish(self, t: float, out) -> None:
+        frame = self.ncfg.planner_frame
+        if out.reference is not None:
+            ts, p, v, a = out.reference
+            self.traj_pub.publish(reference_to_msg(Reference(ts, p, v, a, frame)))
+            rest = self.replanner.trajectory_samples(t)
+            self.path_pub.publish(path_to_msg(rest, frame, t))
+        if out.new_plan and out.plan_waypoints is not None:
+            self.plan_pub.publish(path_to_msg(out.plan_waypoints, frame, t))
+        if out.reference is not None and (out.new_plan or t - self._last_markers >= self.ncfg.planner_markers_period):
+            self._last_markers = t
+            self.marker_pub.publish(self._markers(t, out))
+
+    def _diagnose(self, out, robot) -> None:
+        st = out.stats
+        self.cycle_ms.add(st["cycle_ms"] * 1e-3)
+        if "replan_ms" in st:
+            self.replan_ms.add(st["replan_ms"] * 1e-3)
+        if "window_ms" in st:
+            self.window_ms.add(st["window_ms"] * 1e-3)
+        ready = self.replanner.edf is not None and robot is not None
+        state, reason, level = out.state, out.reason, LEVELS[out.level]
+        if not ready and out.goal is None:
+            missing = " and ".join(n for n, ok in (("a map", self.replanner.edf is not None), ("odometry", robot is not None)) if not ok)
+            reason, level = f"waiting for {missing}" + (f" ({self.map_note})" if "unusable" in self.map_note else ""), STALE
+        elif state == IDLE and ready and out.reason == "no goal yet":
+            reason = "ready: waiting for a goal"
+        values = dict(state=state, reason=reason, ready=ready, map=self.map_note,
+                      goal="-" if out.goal is None else " ".join(f"{g:.3f}" for g in out.goal),
+                      **{k: v for k, v in st.items() if isinstance(v, int) and not isinstance(v, bool)},
+                      **self.cycle_ms.summary("cycle"), **self.replan_ms.summary("replan"),
+                      **self.window_ms.summary("window"))
+        key = (state, reason, ready)
+        if key != self._last_key:  # state or reason changed: say it now
+            self._last_key = key
+            self.diag.event(level, reason, **values)
+        else:
+            self.diag.set(level, reason, **values)
+
+    def _markers(self, t: float, out) -> MarkerArray:
+        header = make_header(self.ncfg.planner_frame, t)
+        fp, ocfg = self.replanner.footprint, self.replanner.nto_cfg
+        p0 = out.reference[1][0]
+        foot = Marker(header=header, ns="footprint", id=0, type=Marker.LINE_LIST, action=Marker.ADD)
+        foot.pose.orientation.w = 1.0
+        foot.scale.x = 0.02
+        foot.color = ColorRGBA(r=0.2, g=0.9, b=0.2, a=1.0)
+        centers = fp.centers_world(p0[0], p0[1], p0[2])[0]
+        for (cx, cy), r in zip(centers, fp.circles[:, 2]):
+            foot.points += _polyline(_circle(cx, cy, r, r, 0.0))
+        ell = Marker(header=header, ns="velocity_ellipse", id=1, type=Marker.LINE_LIST, action=Marker.ADD)
+        ell.pose.orientation.w = 1.0
+        ell.scale.x = 0.015
+        ell.color = ColorRGBA(r=0.2, g=0.5, b=1.0, a=0.8)
+        vel = Marker(header=header, ns="velocity", id=2, type=Marker.LINE_LIST, action=Marker.ADD)
+        vel.pose.orientation.w = 1.0
+        vel.scale.x = 0.02
+        vel.color = ColorRGBA(r=1.0, g=0.4, b=0.1, a=1.0)
+        along = self.replanner.velocities_along(t)
+        scale = 0.25  # metres drawn per m/s
+        if along is not None:
+            for (x, y, yaw), (vx, vy, _) in zip(*along):
+                ell.points += _polyline(_circle(x, y, scale * ocfg.nto_v_mx, scale * ocfg.nto_v_my, yaw))
+                vel.points += [Point(x=float(x), y=float(y), z=0.05),
+                               Point(x=float(x + scale * vx), y=float(y + scale * vy), z=0.05)]
+        return MarkerArray(markers=[foot, ell, vel])
+
+
+def _circle(cx, cy, a, b, yaw, n: int = 24) -> np.ndarray:
+    s = np.linspace(0.0, 2 * np.pi, n + 1)
+    c, si = math.cos(yaw), math.sin(yaw)
+    ex, ey = a * np.cos(s), b * np.sin(s)
+    return np.column_stack([cx + c * ex - si * ey, cy + si * ex + c * ey])
+
+
+def _polyline(xy: np.ndarray) -> list:
+    """LINE_LIST points of a closed polyline."""
+    pts = [Point(x=float(x), y=float(y), z=0.05) for x, y in xy]
+    return [q for a, b in zip(pts[:-1], pts[1:]) for q in (a, b)]
+
+
+def main(args=None) -> int:
+    return run_node(PlannerNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,565 @@
+"""The planner's online loop (paper Sections II, III-A/B) without ROS: goal -> replanned COM reference.
+
+`Replanner.step(t, robot)` runs once per cycle (10 Hz) and reads as the loop's steps:
+  1. a new goal: plan from the reference state `lead_time` ahead (or from the robot when nothing is
+     followed) to a local target (the goal, or the best point toward it within `horizon`, see
+     `frontier.GoalGuidance`);
+  2. else check the remaining reference against the newest EDF: in collision -> replan from the
+     reference `lead_time` ahead (the first `lead_time` seconds stay exactly as published, and p, v, a, j
+     are continuous after them); nothing safe -> brake along the current path to a stop;
+  3. the robot drifted beyond a tolerance -> replan from the robot's own state;
+  4. an intermediate target running out, or a better one on a grown map -> replan (receding horizon);
+  5. otherwise re-optimize the local window ahead (`optimizer.reoptimize_window`);
+  6. reached when the final plan has ended and position and wrapped yaw are within tolerance.
+Every plan ends at rest, so a reference that is not refreshed still stops the robot.
+
+A plan is search (`KinodynamicSearch.plan`) -> optimizer (`initial_guess` + `solve_and_repair` with the
+head state replaced by the reference's p, v, a, j, which is what keeps the reference continuous).
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from agile_nav.geometry import angle_diff
+from agile_nav.planning import optimizer as nto
+from agile_nav.params import from_dict
+from agile_nav.planning.footprint import Footprint, FootprintConfig
+from agile_nav.planning.frontier import GoalGuidance, Target, nearest_free_pose
+from agile_nav.planning.gridmap import DistanceField, GridMap
+from agile_nav.planning.minco import NSTATE, Minco
+from agile_nav.planning.search import KinodynamicSearch, SearchConfig, SearchResult
+from agile_nav.planning.trajectory import PiecewisePolynomial
+
+IDLE, PLANNING, FOLLOWING, REACHED, FAILED = "idle", "planning", "following", "reached", "failed"
+
+
+@dataclass
+class ReplannerConfig:
+    replanner_lead_time: float = field(default=0.5, metadata={
+        "help": "replans start from the reference this far ahead (s); that part is kept as published"})
+    replanner_horizon: float = field(default=8.0, metadata={
+        "help": "path length (m) of a plan: farther goals get an intermediate target toward them"})
+    replanner_guidance_cell: float = field(default=0.2, metadata={"help": "cell of the coarse goal guidance grid (m)"})
+    replanner_detour_factor: float = field(default=3.0, metadata={
+        "help": "guidance ranks cells not connected to the goal by this times their straight distance"})
+    replanner_refresh_remaining: float = field(default=3.0, metadata={
+        "help": "replan toward the goal when an intermediate plan has this little time left (s)"})
+    replanner_refresh_gain: float = field(default=1.5, metadata={
+        "help": "replan when a new map offers a target this much closer to the goal (m of cost-to-go)"})
+    replanner_min_replan_interval: float = field(default=1.0, metadata={
+        "help": "at least this long (s) between replans that are not forced by a collision"})
+    replanner_collision_clearance: float = field(default=0.02, metadata={
+        "help": "the remaining reference is in collision where its footprint clearance drops below this (m)"})
+    replanner_check_dt: float = field(default=0.05, metadata={"help": "sampling of the collision check (s)"})
+    replanner_drift_position: float = field(default=0.6, metadata={"help": "robot-reference distance that forces a replan (m)"})
+    replanner_drift_yaw: float = field(default=0.8, metadata={"help": "robot-reference yaw error that forces a replan (rad)"})
+    replanner_goal_tolerance: float = field(default=0.2, metadata={"help": "reached: position error below this (m)"})
+    replanner_goal_yaw_tolerance: float = field(default=0.2, metadata={"help": "reached: wrapped yaw error below this (rad)"})
+    replanner_settle_time: float = field(default=3.0, metadata={
+        "help": "after the final reference ends, replan from the robot when it is not at the goal within this (s)"})
+    replanner_goal_snap_radius: float = field(default=0.5, metadata={
+        "help": "a goal whose footprint collides moves to the nearest free pose within this radius (m), else it is rejected"})
+    replanner_optimize: bool = field(default=True, metadata={"help": "optimize the search trajectory (false: KD-T)"})
+    replanner_plan_yaw: bool = field(default=True, metadata={"help": "plan yaw freely (false: tie it to the direction of travel)"})
+    replanner_replan_iterations: int = field(default=30, metadata={
+        "help": "optimizer iterations of a replan (window re-optimizations refine it later)"})
+    replanner_reoptimize: bool = field(default=True, metadata={"help": "re-optimize the local window ahead every cycle"})
+    replanner_reoptimize_period: float = field(default=0.0, metadata={
+        "help": "at least this long (s) between window re-optimizations (0: every cycle)"})
+    replanner_brake_deceleration: float = field(default=1.6, metadata={"help": "deceleration of a brake to a stop (m/s^2)"})
+    replanner_retry_period: float = field(default=1.0, metadata={"help": "after a failure, try again this often (s)"})
+    replanner_retry_time: float = field(default=10.0, metadata={"help": "give a goal up after failing this long (s)"})
+    replanner_reference_horizon: float = field(default=3.0, metadata={"help": "length of the published reference (s, >= 2)"})
+    replanner_reference_dt: float = field(default=0.05, metadata={"help": "sampling step of the published reference (s)"})
+
+
+@dataclass
+class RobotState:
+    """Planar robot state in the map frame; velocity in the world frame."""
+    x: float
+    y: float
+    yaw: float
+    vx: float = 0.0
+    vy: float = 0.0
+    wz: float = 0.0
+
+
+@dataclass
+class PlannerOutput:
+    state: str
+    reason: str
+    level: str  # ok | warn | error
+    reference: tuple | None  # (t (N,), p (N,3), v (N,3), a (N,3)) absolute times, or None
+    plan_waypoints: np.ndarray | None  # search waypoints of the newest plan
+    new_plan: bool  # a new plan (not a window re-optimization) was made this cycle
+    goal: np.ndarray | None
+    stats: dict = field(default_factory=dict)
+
+
+# ---- references in absolute time -------------------------------------------------------------
+class TimedTrajectory:
+    """A PiecewisePolynomial starting at absolute time t0; held at its end afterwards."""
+
+    def __init__(self, traj: PiecewisePolynomial, t0: float):
+        self.traj, self.t0 = traj, float(t0)
+
+    @property
+    def t_end(self) -> float:
+        return self.t0 + self.traj.duration
+
+    def evaluate(self, t, order: int) -> np.ndarray:
+        t = np.asarray(t, dtype=float).reshape(-1) - self.t0
+        out = self.traj.evaluate(t, order)
+        if order > 0:
+            out[(t < 0) | (t > self.traj.duration)] = 0.0  # at rest outside (every plan ends at rest)
+        return out
+
+
+class BrakeTrajectory:
+    """Follow `base`'s path from t_start with the time scaling tau' = 1 - smoothstep((t - t_start) / T):
+    p, v and a stay continuous at t_start and the robot is at rest on the path at t_start + T."""
+
+    def __init__(self, base, t_start: float, duration: float):
+        self.base, self.t_start, self.T = base, float(t_start), max(float(duration), 1e-3)
+
+    @property
+    def t_end(self) -> float:
+        return self.t_start + self.T
+
+    def evaluate(self, t, order: int) -> np.ndarray:
+        t = np.asarray(t, dtype=float).reshape(-1)
+        x = np.clip((t - self.t_start) / self.T, 0.0, 1.0)[:, None]
+        before = (t < self.t_start)[:, None]
+        tau = np.where(before, t[:, None], self.t_start + self.T * (x - x ** 3 + 0.5 * x ** 4))[:, 0]
+        s = 1.0 - (3 * x ** 2 - 2 * x ** 3)  # d tau / dt
+        s1 = -6 * x * (1 - x) / self.T
+        s2 = -(6 - 12 * x) / self.T ** 2
+        s = np.where(before, 1.0, s)
+        s1 = np.where(before, 0.0, s1)
+        s2 = np.where(before | (x >= 1.0), 0.0, s2)
+        d = [self.base.evaluate(tau, k) for k in range(order + 1)]
+        if order == 0:
+            return d[0]
+        if order == 1:
+            return d[1] * s
+        if order == 2:
+            return d[2] * s ** 2 + d[1] * s1
+        return d[3] * s ** 3 + 3 * d[2] * s * s1 + d[1] * s2
+
+
+def state_at(plan, t: float) -> np.ndarray:
+    """(4, 3) p, v, a, j of a reference at absolute time t."""
+    return np.vstack([plan.evaluate([t], k) for k in range(NSTATE)])
+
+
+def crop(traj: PiecewisePolynomial, a: float, b: float) -> PiecewisePolynomial:
+    """The part of `traj` on [a, b] (local times) as a trajectory starting at 0 (Taylor-shifted)."""
+    a, b = max(0.0, a), min(traj.duration, b)
+    i0 = int(traj.segment_index([a])[0])
+    i1 = max(i0, int(traj.segment_index([b])[0]))
+    if i1 > i0 and b - traj.knot_times[i1] < 1e-9:
+        i1 -= 1  # b on a knot: the next segment contributes nothing
+    coeffs = traj.coeffs[i0:i1 + 1].copy()
+    shift = a - traj.knot_times[i0]
+    n = coeffs.shape[1]
+    binom = np.array([[math.comb(i, k) * shift ** (i - k) if i >= k else 0.0 for i in range(n)] for k in range(n)])
+    coeffs[0] = binom @ coeffs[0]
+    starts = traj.knot_times[i0:i1 + 1].copy()
+    ends = traj.knot_times[i0 + 1:i1 + 2].copy()
+    starts[0], ends[-1] = a, b
+    return PiecewisePolynomial(np.maximum(ends - starts, 0.0), coeffs)
+
+
+def concat(first: PiecewisePolynomial, second: PiecewisePolynomial) -> PiecewisePolynomial:
+    n = max(first.order, second.order) + 1
+    pad = lambda c: np.concatenate([c, np.zeros((c.shape[0], n - c.shape[1], c.shape[2]))], axis=1)
+    return PiecewisePolynomial(np.concatenate([first.durations, second.durations]),
+                               np.concatenate([pad(first.coeffs), pad(second.coeffs)]))
+
+
+def connecting_segment(head: np.ndarray, tail: np.ndarray, duration: float) -> PiecewisePolynomial:
+    """The 7th-order segment with the given start and end states (p, v, a, j)."""
+    T = np.array([duration])
+    return PiecewisePolynomial(T, Minco(1, 3).solve(head, tail, np.zeros((0, 3)), T))
+
+
+# ---- the loop ---------------------------------------------------------------------------------
+class Replanner:
+    def __init__(self, cfg: ReplannerConfig | None = None, search_cfg: SearchConfig | None = None,
+                 nto_cfg: nto.OptimizerConfig | None = None, footprint: Footprint | None = None):
+        self.cfg = cfg or ReplannerConfig()
+        self.search_cfg = search_cfg or SearchConfig()
+        self.nto_cfg = nto_cfg or nto.OptimizerConfig()
+        if not self.cfg.replanner_plan_yaw:
+            self.nto_cfg = dataclasses.replace(self.nto_cfg, nto_tie_yaw_to_heading=True)
+        self.footprint = footprint or Footprint.from_rectangle()
+        self.gridmap: GridMap | None = None
+        self.edf: DistanceField | None = None
+        self.map_version = 0
+        self._search: KinodynamicSearch | None = None
+        self._guidance: GoalGuidance | None = None
+        self.goal: np.ndarray | None = None  # goal in use (moved out of collision if needed)
+        self._goal_pending = False
+        self._goal_unchecked = False
+        self.plan = None  # TimedTrajectory | BrakeTrajectory | None
+        self.target: Target | None = None
+        self.waypoints: np.ndarray | None = None
+        self.state, self.reason, self.level = IDLE, "no goal yet", "ok"
+        self._last_replan = -math.inf
+        self._last_window = -math.inf
+        self._window_map_version = -1
+        self._fail_since: float | None = None
+        self._last_retry = -math.inf
+        self._new_plan = False
+        self.counts = {"plans": 0, "replans_collision": 0, "replans_drift": 0, "replans_horizon": 0,
+                       "windows": 0, "windows_rejected": 0, "brakes": 0, "failed_plans": 0}
+
+    # ---- inputs -------------------------------------------------------------------------------
+    def set_map(self, gridmap: GridMap, edf: DistanceField | None = None) -> None:
+        self.gridmap = gridmap
+        self.edf = edf if edf is not None else DistanceField.from_gridmap(gridmap)
+        self.map_version += 1
+        self._search = None
+        self._guidance = None
+
+    def set_goal(self, x: float, y: float, yaw: float) -> tuple[bool, str]:
+        """Accept a goal (it preempts the current one at the next step) or say why not."""
+        goal = np.array([x, y, yaw], dtype=float)
+        if not np.all(np.isfinite(goal)):
+            return False, f"goal rejected: not finite ({x}, {y}, {yaw})"
+        msg = "goal accepted"
+        if self.edf is not None and self._inside_map(goal) and not self._unknown_at(goal):
+            moved = nearest_free_pose(self.edf, self.footprint, goal, self.cfg.replanner_goal_snap_radius)
+            if moved is None:
+                return False, (f"goal rejected: its footprint collides and no free pose lies within "
+                               f"{self.cfg.replanner_goal_snap_radius} m")
+            if np.hypot(*(moved[:2] - goal[:2])) > 1e-9:
+                msg = f"goal moved {np.hypot(*(moved[:2] - goal[:2])):.2f} m out of collision"
+            goal = moved
+        elif self.edf is None:
+            msg = "goal accepted; waiting for a map"
+        self._goal_unchecked = self.edf is None
+        self.goal, self._goal_pending = goal, True
+        self._guidance = None
+        self._fail_since = None
+        self.state, self.reason, self.level = PLANNING, msg, "ok" if "moved" not in msg else "warn"
+        return True, msg
+
+    def cancel(self, t: float) -> str:
+        self.goal, self._goal_pending, self.target = None, False, None
+        if self.plan is not None and self.plan.t_end > t:
+            self._brake(t)
+            msg = "cancelled: braking to a stop"
+        else:
+            msg = "cancelled"
+        self.state, self.reason, self.level = IDLE, msg, "ok"
+        return msg
+
+    # ---- the cycle ----------------------------------------------------------------------------
+    def step(self, t: float, robot: RobotState | None) -> PlannerOutput:
+        t0 = time.perf_counter()
+        self._new_plan = False
+        stats: dict = {"event": "none"}
+        if self.goal is not None and (robot is None or self.edf is None):
+            missing = " and ".join(n for n, v in (("map", self.edf), ("odometry", robot)) if v is None)
+            self._set(PLANNING, f"goal waiting for {missing}", "warn")
+        elif self.goal is not None:
+            self._cycle(t, robot, stats)
+        stats["cycle_ms"] = (time.perf_counter() - t0) * 1e3
+        stats.update(self.counts)
+        return PlannerOutput(self.state, self.reason, self.level, self._reference(t), self.waypoints,
+                             self._new_plan, None if self.goal is None else self.goal.copy(), stats)
+
+    def _cycle(self, t: float, robot: RobotState, stats: dict) -> None:
+        cfg = self.cfg
+        if self._goal_pending:
+            self._goal_pending = False
+            if self._goal_unchecked and self._inside_map(self.goal):
+                ok, msg = self.set_goal(*self.goal)  # a goal that came before the map: check it now
+                self._goal_pending = False
+                if not ok:
+                    self.goal = None
+                    self._stop(t, FAILED, msg, "error")
+                    return
+            self._replan(t, robot, "new goal", stats, from_robot=not self._following(t, robot))
+            return
+        if self.state == REACHED:
+            return
+        if self.state == FAILED:
+            if self._fail_since is not None and t - self._fail_since > cfg.replanner_retry_time:
+                self.goal = None
+                self._set(FAILED, f"gave the goal up after {cfg.replanner_retry_time:g} s: {self.reason}", "error")
+            elif t - self._last_retry >= cfg.replanner_retry_period:
+                self._last_retry = t
+                self._replan(t, robot, "retry", stats, from_robot=not self._following(t, robot))
+            return
+        # 2. the remaining reference against the newest EDF
+        t_hit = self._first_collision(t)
+        if t_hit is not None:
+            self.counts["replans_collision"] += 1
+            if t_hit < t + cfg.replanner_lead_time:
+                self._brake(t)
+                self._stop(t, FAILED, f"obstacle {t_hit - t:.2f} s ahead on the reference: braking", "error")
+                return
+            self._replan(t, robot, f"reference in collision {t_hit - t:.1f} s ahead", stats, from_robot=False,
+                         brake_on_failure=True)
+            return
+        # 3. drift
+        ref = state_at(self.plan, t)
+        err_p = float(np.hypot(robot.x - ref[0, 0], robot.y - ref[0, 1]))
+        err_y = abs(float(angle_diff(robot.yaw, ref[0, 2])))
+        stats.update(tracking_error_m=err_p, tracking_error_yaw=err_y)
+        if (err_p > cfg.replanner_drift_position or err_y > cfg.replanner_drift_yaw) and \
+                t - self._last_replan >= cfg.replanner_min_replan_interval:
+            self.counts["replans_drift"] += 1
+            self._replan(t, robot, f"robot drifted {err_p:.2f} m / {err_y:.2f} rad from the reference", stats,
+                         from_robot=True)
+            return
+        # 6. reached, or the final reference ended elsewhere
+        if self.target is not None and self.target.final and t >= self.plan.t_end:
+            e_p = float(np.hypot(robot.x - self.goal[0], robot.y - self.goal[1]))
+            e_y = abs(float(angle_diff(robot.yaw, self.goal[2])))
+            if e_p <= cfg.replanner_goal_tolerance and e_y <= cfg.replanner_goal_yaw_tolerance:
+                self._set(REACHED, f"goal reached ({e_p:.3f} m, {e_y:.3f} rad)", "ok")
+                return
+            if t - self.plan.t_end > cfg.replanner_settle_time:
+                self.counts["replans_drift"] += 1
+                self._replan(t, robot, f"reference ended {e_p:.2f} m / {e_y:.2f} rad from the goal", stats,
+                             from_robot=True)
+            return
+        # 4. receding horizon
+        if self.target is not None and not self.target.final and isinstance(self.plan, TimedTrajectory) \
+                and t - self._last_replan >= cfg.replanner_min_replan_interval:
+            why = None
+            if self.plan.t_end - t < cfg.replanner_refresh_remaining:
+                why = "intermediate target close"
+            elif self._guidance is None:  # the map changed: would a new target be much better?
+                new, _ = self._target_from(state_at(self.plan, t + cfg.replanner_lead_time)[0])
+                if new is not None and (new.final or self.target.cost_to_go - new.cost_to_go > cfg.replanner_refresh_gain):
+                    why = "the map grew: better target"
+            if why:
+                self.counts["replans_horizon"] += 1
+                self._replan(t, robot, why, stats, from_robot=False)
+                return
+        # 5. refine the window ahead
+        if cfg.replanner_reoptimize and cfg.replanner_optimize and isinstance(self.plan, TimedTrajectory) \
+                and t - self._last_window >= cfg.replanner_reoptimize_period:
+            self._reoptimize_window(t, stats)
+
+    # ---- planning -----------------------------------------------------------------------------
+    def _following(self, t: float, robot: RobotState) -> bool:
+        """A reference is in motion and the robot is on it: replan from the reference."""
+        if self.plan is None or t >= self.plan.t_end:
+            return False
+        ref = state_at(self.plan, t)[0]
+        return bool(np.hypot(robot.x - ref[0], robot.y - ref[1]) <= self.cfg.replanner_drift_position
+                    and abs(angle_diff(robot.yaw, ref[2])) <= self.cfg.replanner_drift_yaw)
+
+    def _replan(self, t: float, robot: RobotState, why: str, stats: dict, from_robot: bool,
+                brake_on_failure: bool = False) -> None:
+        cfg = self.cfg
+        t_p0 = time.perf_counter()
+        self._last_replan = t
+        stats["event"] = "replan"
+        stats["replan_reason"] = why
+        if from_robot:
+            yaw_ref = state_at(self.plan, t)[0, 2] if self.plan is not None else robot.yaw
+            yaw = yaw_ref + float(angle_diff(robot.yaw, yaw_ref))  # keep yaw unwrapped along the reference
+            head = np.zeros((NSTATE, 3))
+            head[0] = (robot.x, robot.y, yaw)
+            lim = self.nto_cfg
+            head[1] = (np.clip(robot.vx, -lim.nto_v_max, lim.nto_v_max), np.clip(robot.vy, -lim.nto_v_max, lim.nto_v_max),
+                       np.clip(robot.wz, -lim.nto_w_max, lim.nto_w_max))
+            if np.hypot(head[1, 0], head[1, 1]) < 0.05 and abs(head[1, 2]) < 0.05:
+                head[1] = 0.0  # standing: odometry noise is not a velocity to plan from
+            t_start, prefix = t, None
+        else:
+            t_start = t + cfg.replanner_lead_time
+            head = state_at(self.plan, t_start)
+            prefix = self._prefix(t, t_start)
+        target, msg = self._target_from(head[0])
+        if target is None:
+            return self._plan_failed(t, msg, brake_on_failure)
+        plan, msg = self._plan_to(head, target)
+        slow = self._brake_profile(t) if plan is None and prefix is not None else None
+        if slow is not None:  # too fast to turn onto a new plan: slow down along the reference first
+            head = state_at(slow, t_start)
+            plan, msg2 = self._plan_to(head, target)
+            if plan is not None:
+                prefix, msg = connecting_segment(state_at(slow, t), head, t_start - t), msg2 + ", after slowing down"
+        stats["replan_ms"] = (time.perf_counter() - t_p0) * 1e3
+        if plan is None:
+            return self._plan_failed(t, msg, brake_on_failure)
+        self.counts["plans"] += 1
+        self.target = target
+        self.plan = TimedTrajectory(plan if prefix is None else concat(prefix, plan), t if prefix is not None else t_start)
+        self._new_plan = True
+        self._fail_since = None
+        self._window_map_version = self.map_version
+        self._last_window = t
+        kind = "goal" if target.final else "intermediate target toward the goal"
+        self._set(FOLLOWING, f"{why}: planned to the {kind} ({msg})", "ok")
+
+    def _plan_to(self, head: np.ndarray, target: Target):
+        """(PiecewisePolynomial from head to target | None, message)."""
+        search = self._searcher()
+        found: SearchResult = search.plan(head[0], target.pose, start_velocity=head[1], yaw=self.cfg.replanner_plan_yaw)
+        if not found.ok:
+            return None, f"search failed: {found.reason} ({found.stats.get('message', '')})"
+        self.waypoints = found.waypoints
+        if not self.cfg.replanner_optimize:
+            return found.trajectory, "search trajectory (KD-T)"
+        _, tail, q, T = nto.initial_guess(found, self.nto_cfg)
+        # a few iterations first (window re-optimizations refine later); the full budget when that fails
+        budgets = sorted({self.cfg.replanner_replan_iterations, self.nto_cfg.nto_max_iterations})
+        for its in budgets:
+            cfg = dataclasses.replace(self.nto_cfg, nto_max_iterations=its)
+            res = nto.solve_and_repair(head, tail, q, T, self.edf, self.footprint, cfg)
+            if res.ok:
+                return res.trajectory, f"search {found.stats['search_ms']:.0f} ms, optimized ({its} iterations)"
+        return None, f"optimizer failed: {res.reason}"  # never hand out a reference that fails the check
+
+    def _target_from(self, start_pose) -> tuple[Target | None, str]:
+        if self._guidance is None:
+            self._guidance = GoalGuidance(self.gridmap, self.edf, self.footprint, self.goal,
+                                          self.cfg.replanner_guidance_cell, self.cfg.replanner_detour_factor)
+        tg = self._guidance.target(start_pose, self.cfg.replanner_horizon)
+        if tg is None:
+            return None, "the start is not on free space of the map"
+        if tg.final:  # the map may have changed since the goal was accepted
+            free = nearest_free_pose(self.edf, self.footprint, self.goal, self.cfg.replanner_goal_snap_radius)
+            if free is None:
+                return None, (f"goal in collision: no free pose within {self.cfg.replanner_goal_snap_radius} m "
+                              "of it on the current map")
+            self.goal = tg.pose = free
+            return tg, "goal"
+        if np.hypot(*(tg.pose[:2] - np.asarray(start_pose)[:2])) < 2 * self.cfg.replanner_guidance_cell:
+            return None, "no reachable point closer to the goal on the map"
+        free = nearest_free_pose(self.edf, self.footprint, tg.pose, self.cfg.replanner_goal_snap_radius)
+        if free is None:
+            return None, "no free pose near the best point toward the goal"
+        tg.pose = free
+        return tg, "intermediate"
+
+    def _searcher(self) -> KinodynamicSearch:
+        if self._search is None:
+            self._search = KinodynamicSearch(self.edf, self.footprint, self.gridmap.bounds, self.search_cfg)
+        return self._search
+
+    def _prefix(self, t: float, t_start: float) -> PiecewisePolynomial:
+        """The reference on [t, t_start], exactly as published (polynomial) or matched to jerk (brake)."""
+        if isinstance(self.plan, TimedTrajectory):
+            return crop(self.plan.traj, t - self.plan.t0, t_start - self.plan.t0)
+        return connecting_segment(state_at(self.plan, t), state_at(self.plan, t_start), t_start - t)
+
+    def _reoptimize_window(self, t: float, stats: dict) -> None:
+        plan, t_start = self.plan, t + self.cfg.replanner_lead_time
+        if plan.t_end - t_start < 2 * self.nto_cfg.nto_min_segment_duration:
+            return
+        self._last_window = t
+        res = nto.reoptimize_window(plan.traj, t_start - plan.t0, self.edf, self.footprint, self.nto_cfg)
+        stats["event"] = "window"
+        stats["window_ms"] = float(res.stats.get("optimize_ms", 0.0))
+        if res.ok and res.trajectory is not None:
+            self.plan = TimedTrajectory(concat(self._prefix(t, t_start), res.trajectory), t)
+            self.counts["windows"] += 1
+        else:
+            self.counts["windows_rejected"] += 1
+            self._last_window = t + 0.5  # do not retry a rejected window every cycle
+
+    def _first_collision(self, t: float) -> float | None:
+        """Absolute time of the first sample of the remaining reference in collision, or None."""
+        if self.plan is None or t >= self.plan.t_end:
+            return None
+        ts = np.append(np.arange(t, self.plan.t_end, self.cfg.replanner_check_dt), self.plan.t_end)
+        p = self.plan.evaluate(ts, 0)
+        fp, edf = self.footprint, self.edf
+        if fp.margin >= self.cfg.replanner_collision_clearance and fp.all_free(edf, p[:, 0], p[:, 1], p[:, 2]):
+            return None
+        clear = fp.clearance(edf, p[:, 0], p[:, 1], p[:, 2])
+        bad = np.flatnonzero(clear < self.cfg.replanner_collision_clearance)
+        return float(ts[bad[0]]) if len(bad) else None
+
+    # ---- failure and braking ------------------------------------------------------------------
+    def _plan_failed(self, t: float, msg: str, brake: bool) -> None:
+        self.counts["failed_plans"] += 1
+        moving = self.plan is not None and self.plan.t_end > t
+        if moving and not brake and self.state == FOLLOWING and self._first_collision(t) is None:
+            self._set(FOLLOWING, f"replan failed, following the previous reference: {msg}", "warn")
+            return
+        if self._fail_since is None:
+            self._fail_since = t
+        self._last_retry = t
+        if moving:
+            self._brake(t)
+        self._set(FAILED, f"no safe plan: {msg}" + ("; braking to a stop" if moving else ""), "error")
+
+    def _brake_profile(self, t: float) -> BrakeTrajectory | None:
+        """A stop along the reference from t, or None when it stops sooner on its own."""
+        if self.plan is None or self.plan.t_end <= t:
+            return None
+        v = state_at(self.plan, t)[1]
+        T = max(1.5 * float(np.hypot(v[0], v[1])) / self.cfg.replanner_brake_deceleration,
+                1.5 * abs(float(v[2])) / self.nto_cfg.nto_w_dot_max, 0.2)
+        if self.plan.t_end - t <= 0.5 * T:
+            return None
+        return BrakeTrajectory(self.plan, t, T)
+
+    def _brake(self, t: float) -> None:
+        """Replace the reference after t by a stop along its own path."""
+        brake = self._brake_profile(t)
+        if brake is not None:
+            self.plan = brake
+            self.counts["brakes"] += 1
+
+    def _stop(self, t: float, state: str, msg: str, level: str) -> None:
+        if self._fail_since is None and state == FAILED:
+            self._fail_since = t
+        self._set(state, msg, level)
+
+    def _set(self, state: str, reason: str, level: str) -> None:
+        self.state, self.reason, self.level = state, reason, level
+
+    # ---- output -------------------------------------------------------------------------------
+    def _reference(self, t: float):
+        if self.plan is None:
+            return None
+        n = int(math.ceil(self.cfg.replanner_reference_horizon / self.cfg.replanner_reference_dt - 1e-9))
+        ts = t + np.arange(n + 1) * self.cfg.replanner_reference_dt
+        return ts, self.plan.evaluate(ts, 0), self.plan.evaluate(ts, 1), self.plan.evaluate(ts, 2)
+
+    def trajectory_samples(self, t: float, dt: float = 0.1) -> np.ndarray | None:
+        """(N, 3) the rest of the reference, for /trajectory_path and markers."""
+        if self.plan is None:
+            return None
+        ts = np.append(np.arange(t, max(self.plan.t_end, t), dt), max(self.plan.t_end, t))
+        return self.plan.evaluate(ts, 0)
+
+    def velocities_along(self, t: float, dt: float = 0.5) -> tuple[np.ndarray, np.ndarray] | None:
+        if self.plan is None:
+            return None
+        ts = np.arange(t, max(self.plan.t_end, t) + 1e-9, dt)
+        return self.plan.evaluate(ts, 0), self.plan.evaluate(ts, 1)
+
+    def _unknown_at(self, pose) -> bool:
+        """The pose lies on a cell never observed (its collision is judged once the map shows it)."""
+        gm = self.gridmap
+        if gm is None or gm.unknown is None:
+            return False
+        r, c = gm.world_to_cell(np.asarray(pose)[:2])[0]
+        return bool(gm.unknown[r, c])
+
+    def _inside_map(self, pose) -> bool:
+        return self.gridmap is not None and bool(self.gridmap.contains(np.asarray(pose)[:2])[0])
+
+
+def replanner_from_params(params: dict) -> Replanner:
+    """A Replanner from the flat parameters of `config/planner.yaml` (unknown keys ignored)."""
+    rc, sc, oc, fc = (from_dict(cls, params, strict=False)
+                      for cls in (ReplannerConfig, SearchConfig, nto.OptimizerConfig, FootprintConfig))
+    return Replanner(rc, sc, oc, Footprint.from_config(fc))

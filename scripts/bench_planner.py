@@ -1,0 +1,143 @@
+#!/usr/bin/env python3
+"""Planning cycle time of the online replanner over a simulated run of a world (default `corridor`).
+
+The map is revealed progressively: every `--map-period` s the cells within `--radius` m (a square window
+of that half side around the robot, like the mapping node's local window) become known; the robot
+follows the published reference exactly. The replanner runs every 0.1 s of simulated time. Printed:
+cycle time (median, p95, max), the local window re-optimization and the replan times, events, the run's
+outcome (time, reached, minimum footprint clearance on the true map, max ellipse value), and the ratio
+to the baseline measured in the same run: planning the whole way to the goal every cycle (search +
+optimizer on the full map, `plan_on_map`).
+
+    .venv/bin/python scripts/bench_planner.py [--world corridor] [--radius 6] [--unknown occupied|free|both]
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from agile_nav.geometry import world_to_body_xy  # noqa: E402
+from agile_nav.params import config_path, read_ros_params  # noqa: E402
+from agile_nav.planning.cli import plan_on_map  # noqa: E402
+from agile_nav.planning.gridmap import DistanceField, GridMap  # noqa: E402
+from agile_nav.planning.replanner import REACHED, FAILED, RobotState, replanner_from_params, state_at  # noqa: E402
+from agile_nav.sim.world import World  # noqa: E402
+
+
+def stats(xs) -> str:
+    xs = np.asarray(xs, float)
+    if xs.size == 0:
+        return "n/a"
+    return f"median {np.median(xs):6.1f}  p95 {np.percentile(xs, 95):6.1f}  max {xs.max():6.1f} ms  (n={xs.size})"
+
+
+def run(world: World, params: dict, radius: float, unknown_occupied: bool, map_period: float, t_max: float):
+    occ, origin = world.rasterize(0.05)
+    occ = occ > 0
+    truth = GridMap(occ, 0.05, origin)
+    truth_edf = DistanceField.from_gridmap(truth)
+    xs, ys = truth.cell_centers()
+    X, Y = np.meshgrid(xs, ys)
+    observed = np.zeros_like(occ)
+    rp = replanner_from_params(params)
+    fp = rp.footprint
+
+    def reveal(x, y):
+        observed[(np.abs(X - x) <= radius) & (np.abs(Y - y) <= radius)] = True
+        unknown = ~observed
+        known_occ = occ & observed
+        rp.set_map(GridMap(known_occ | unknown if unknown_occupied else known_occ, 0.05, origin, unknown))
+
+    robot = RobotState(*world.start)
+    reveal(robot.x, robot.y)
+    ok, msg = rp.set_goal(*world.goal)
+    assert ok, msg
+    cyc, win, rep, driven = [], [], [], []
+    t, last_map, out = 0.0, 0.0, None
+    while t <= t_max:
+        if t - last_map >= map_period - 1e-9:
+            reveal(robot.x, robot.y)
+            last_map = t
+        out = rp.step(t, robot)
+        cyc.append(out.stats["cycle_ms"])
+        if "window_ms" in out.stats:
+            win.append(out.stats["window_ms"])
+        if "replan_ms" in out.stats:
+            rep.append(out.stats["replan_ms"])
+        if out.state == REACHED or (out.state == FAILED and rp.goal is None):
+            break
+        t = round(t + 0.1, 10)
+        if rp.plan is not None:
+            # the robot follows the reference exactly; record it densely for the safety figures
+            ts = np.linspace(t - 0.1, t, 11)
+            p, v = rp.plan.evaluate(ts, 0), rp.plan.evaluate(ts, 1)
+            driven.append(np.hstack([p, v]))
+            s = state_at(rp.plan, t)
+            robot = RobotState(s[0, 0], s[0, 1], s[0, 2], *s[1])
+    d = np.vstack(driven) if driven else np.zeros((1, 6))
+    clear = fp.clearance(truth_edf, d[:, 0], d[:, 1], d[:, 2])
+    vbx, vby = world_to_body_xy(d[:, 3], d[:, 4], d[:, 2])
+    v_mx, v_my = float(params.get("nto_v_mx", 2.4)), float(params.get("nto_v_my", 1.2))
+    ell = (vbx / v_mx) ** 2 + (vby / v_my) ** 2
+    return {"cycle": cyc, "window": win, "replan": rep, "state": out.state, "reason": out.reason, "t": t,
+            "min_clear": float(clear.min()), "max_ellipse": float(ell.max()), "counts": out.stats}
+
+
+def baseline(world: World, params: dict, n: int = 3) -> list[float]:
+    """Whole-way plan (search + optimizer on the full, known map) from the start: ms per call."""
+    occ, origin = world.rasterize(0.05)
+    gm = GridMap(occ > 0, 0.05, origin)
+    times = []
+    for _ in range(n):
+        t0 = time.perf_counter()
+        res = plan_on_map(gm, world.start, world.goal, params)
+        times.append((time.perf_counter() - t0) * 1e3)
+        assert res["ok"], res["reason"]
+    return times
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--world", default="corridor")
+    ap.add_argument("--radius", type=float, default=6.0, help="perception radius (half side of the window, m)")
+    ap.add_argument("--unknown", choices=("occupied", "free", "both", "config"), default="config",
+                    help="unknown cells in the planning map (default: map_unknown_is_occupied of planner.yaml)")
+    ap.add_argument("--map-period", type=float, default=0.5, help="map update period (s), 2 Hz like the mapping node")
+    ap.add_argument("--t-max", type=float, default=90.0, help="simulated time limit (s)")
+    ap.add_argument("--params", default=str(config_path("planner")))
+    args = ap.parse_args()
+    params = read_ros_params(args.params, "planner")
+    world = World.load(args.world)
+    modes = {"occupied": [True], "free": [False], "both": [True, False],
+             "config": [bool(params.get("map_unknown_is_occupied", True))]}[args.unknown]
+    base = baseline(world, params)
+    print(f"world {world.name}: start {world.start} goal {world.goal}, perception radius {args.radius} m, "
+          f"map every {args.map_period} s")
+    print(f"baseline, whole-way plan every cycle (plan_on_map): {stats(base)}")
+    for unknown_occupied in modes:
+        r = run(world, params, args.radius, unknown_occupied, args.map_period, args.t_max)
+        c = r["counts"]
+        print(f"\nunknown cells {'occupied (frontier targets)' if unknown_occupied else 'free (optimistic)'}:")
+        print(f"  cycle time        {stats(r['cycle'])}")
+        print(f"  window re-opt     {stats(r['window'])}")
+        print(f"  replan            {stats(r['replan'])}")
+        print(f"  events: plans {c['plans']}, collision replans {c['replans_collision']}, horizon replans "
+              f"{c['replans_horizon']}, drift {c['replans_drift']}, windows {c['windows']} "
+              f"(rejected {c['windows_rejected']}), brakes {c['brakes']}, failed plans {c['failed_plans']}")
+        print(f"  outcome: {r['state']} at t = {r['t']:.1f} s ({r['reason']}); min clearance on the true map "
+              f"{r['min_clear']:.3f} m; max ellipse {r['max_ellipse']:.3f}")
+        p95 = np.percentile(r["cycle"], 95)
+        print(f"  ratio p95 cycle / baseline median: {p95 / np.median(base):.3f}; targets: p95 < 100 ms "
+              f"({'met' if p95 < 100 else 'NOT met'}), window median < 30 ms "
+              f"({'met' if r['window'] and np.median(r['window']) < 30 else 'NOT met'})")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,70 @@
+"""The controller node driving the sim node in lockstep: it stands, then walks 2 m forward on /cmd_vel;
+bad input is rejected with a reason on /diagnostics and the robot keeps standing."""
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import Twist
+from rclpy.parameter import Parameter
+
+from agile_nav.nodes.common import diagnostic_values
+from agile_nav.nodes.controller_node import ControllerNode
+from agile_nav.nodes.sim_node import SimNode
+from conftest import collect, make_node, spin_until
+
+
+def _start(ctx, executor):
+    sim_params = {"world": "open", "lockstep": True, "lockstep_timeout": 0.5, "lidar_rays": 200,
+                  "imu_rate": 50.0, "use_world_start": False, "start": [0.0, 0.0, 0.0]}
+    sim = SimNode(context=ctx, parameter_overrides=[Parameter(k, value=v) for k, v in sim_params.items()])
+    ctl = ControllerNode(context=ctx, parameter_overrides=[Parameter("diagnostics_every", value=100)])
+    executor.add_node(sim)
+    executor.add_node(ctl)
+    return sim, ctl
+
+
+def _controller_diags(diags):
+    return [s for d in diags for s in d.status if s.name == "controller"]
+
+
+def test_lockstep_stand_then_walk_2m_forward(ros_context, executor):
+    sim, ctl = _start(ros_context, executor)
+    probe = make_node(ros_context, executor, "probe")
+    pub = probe.create_publisher(Twist, "/cmd_vel", 10)
+    diags = collect(probe, DiagnosticArray, "/diagnostics")
+
+    assert spin_until(executor, lambda: sim.sim.time >= 1.5, 90.0), f"sim time {sim.sim.time}"
+    pos = sim.sim.base_state()[0]
+    assert not sim.sim.fallen and not ctl.controller.fallen
+    assert abs(pos[2] - ctl.cfg.body_height) < 0.03 and np.hypot(pos[0], pos[1]) < 0.05
+    assert ctl.steps >= 600  # the controller answered (nearly) every state of the lockstep
+    assert sim.misses <= 3
+    assert ctl.controller.gait.standing
+
+    cmd = Twist()
+    cmd.linear.x = 0.8
+    probe.create_timer(0.05, lambda: pub.publish(cmd))
+    assert spin_until(executor, lambda: sim.sim.base_state()[0][0] >= 2.0 or sim.sim.fallen, 240.0), \
+        f"x {sim.sim.base_state()[0][0]:.2f} m at sim time {sim.sim.time:.2f} s"
+    pos = sim.sim.base_state()[0]
+    assert not sim.sim.fallen and not ctl.controller.fallen
+    assert pos[0] >= 2.0 and abs(pos[1]) < 0.3
+    assert ctl.controller.gait.gait.name != "stand"
+    ds = _controller_diags(diags)
+    assert ds and any(s.message.startswith("cmd_vel") for s in ds)
+    values = diagnostic_values(ds[-1])
+    assert float(values["mpc_ms_p50"]) > 0 and values["state_source"] == "ground_truth"
+
+
+def test_bad_cmd_vel_stops_with_a_reason(ros_context, executor):
+    sim, ctl = _start(ros_context, executor)
+    probe = make_node(ros_context, executor, "probe")
+    pub = probe.create_publisher(Twist, "/cmd_vel", 10)
+    diags = collect(probe, DiagnosticArray, "/diagnostics")
+    assert spin_until(executor, lambda: sim.sim.time >= 0.5, 60.0)
+    bad = Twist()
+    bad.linear.x = float("nan")
+    pub.publish(bad)
+    assert spin_until(executor, lambda: ctl.rejected >= 1, 10.0)
+    assert spin_until(executor, lambda: any("non-finite" in s.message or "rejected" in s.message
+                                            for s in _controller_diags(diags)), 20.0)
+    assert spin_until(executor, lambda: sim.sim.time >= 1.0, 60.0)
+    assert not sim.sim.fallen and np.all(ctl.controller.reference.cmd == 0.0)

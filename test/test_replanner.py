@@ -1,0 +1,252 @@
+"""The online replanning loop without ROS: a robot that follows the reference exactly, maps that change."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from agile_nav.planning.feasibility import check_trajectory
+from agile_nav.planning.footprint import Footprint
+from agile_nav.planning.gridmap import DistanceField, GridMap
+from agile_nav.planning.replanner import (FAILED, FOLLOWING, IDLE, PLANNING, REACHED, BrakeTrajectory,
+                                          Replanner, ReplannerConfig, RobotState, TimedTrajectory, crop,
+                                          state_at)
+from agile_nav.planning.trajectory import PiecewisePolynomial
+
+RES = 0.05
+
+
+def room(w=10.0, h=6.0, boxes=()) -> GridMap:
+    """A walled w x h room with boxes (x0, y0, x1, y1)."""
+    occ = np.zeros((int(round(h / RES)), int(round(w / RES))), dtype=bool)
+    occ[:2, :] = occ[-2:, :] = occ[:, :2] = occ[:, -2:] = True
+    for x0, y0, x1, y1 in boxes:
+        occ[int(round(y0 / RES)):int(round(y1 / RES)), int(round(x0 / RES)):int(round(x1 / RES))] = True
+    return GridMap(occ, RES, (0.0, 0.0))
+
+
+def on_reference(rp: Replanner, t: float) -> RobotState:
+    s = state_at(rp.plan, t)
+    return RobotState(s[0, 0], s[0, 1], s[0, 2], *s[1])
+
+
+def drive(rp: Replanner, robot: RobotState, t: float, seconds: float, until=None, each=None):
+    """Cycle at 10 Hz with the robot exactly on the reference; returns (t, robot, last output)."""
+    out = None
+    for _ in range(int(round(seconds * 10))):
+        out = rp.step(t, robot)
+        if each is not None:
+            each(t, out)
+        if until is not None and until(out):
+            return t, robot, out
+        t = round(t + 0.1, 10)
+        if rp.plan is not None:
+            robot = on_reference(rp, t)
+    return t, robot, out
+
+
+def robot_xy(r: RobotState) -> np.ndarray:
+    return np.array([r.x, r.y])
+
+
+def fast_config(**kw) -> ReplannerConfig:
+    return ReplannerConfig(**{"replanner_reoptimize": False, **kw})
+
+
+def assert_same_reference(a, b, t0: float, t1: float, tol: float = 1e-6):
+    ts = np.linspace(t0, t1, 26)
+    for k in range(3):
+        assert np.abs(a.evaluate(ts, k) - b.evaluate(ts, k)).max() < tol, f"derivative {k} differs"
+
+
+# ---- building blocks ----------------------------------------------------------------------------
+def test_crop_and_brake_keep_the_reference_continuous():
+    rng = np.random.default_rng(3)
+    traj = PiecewisePolynomial([0.7, 1.1, 0.9], rng.normal(size=(3, 8, 3)) * 0.3)
+    part = crop(traj, 0.5, 2.2)
+    ts = np.linspace(0.0, 1.7, 35)
+    for k in range(4):
+        assert np.allclose(part.evaluate(ts, k), traj.evaluate(ts + 0.5, k), atol=1e-9)
+    assert part.duration == pytest.approx(1.7)
+
+    # a straight run at 1.2 m/s; braking from t = 1 s
+    base = TimedTrajectory(PiecewisePolynomial([10.0], [[[0, 0, 0], [1.2, 0, 0], [0, 0, 0], [0, 0, 0]]]), 0.0)
+    brake = BrakeTrajectory(base, 1.0, 1.5 * 1.2 / 1.6)
+    eps = 1e-6
+    for k in range(3):  # p, v, a continuous where braking starts
+        assert np.allclose(brake.evaluate([1.0 - eps], k), brake.evaluate([1.0 + eps], k), atol=1e-4)
+    t_end = brake.t_end
+    assert np.allclose(brake.evaluate([t_end, t_end + 1.0], 1), 0.0)  # at rest
+    assert np.allclose(brake.evaluate([t_end, t_end + 1.0], 2), 0.0, atol=1e-9)
+    ts = np.linspace(1.0, t_end, 200)
+    acc = brake.evaluate(ts, 2)[:, 0]
+    assert acc.min() >= -1.6 * (1 + 1e-6)  # within the braking deceleration
+    p = brake.evaluate(ts, 0)
+    assert np.allclose(p[:, 1], 0.0) and np.all(np.diff(p[:, 0]) >= -1e-12)  # along the path, no reversing
+    assert p[-1, 0] == pytest.approx(1.2 + 0.5 * 1.2 * (t_end - 1.0))
+
+
+# ---- the loop -----------------------------------------------------------------------------------
+def test_goal_on_a_static_map_is_planned_feasibly_and_reached():
+    gm = room(boxes=[(4.0, 1.5, 5.0, 4.5)])
+    rp = Replanner()
+    rp.set_map(gm)
+    edf = DistanceField.from_gridmap(gm)
+    assert rp.set_goal(8.0, 3.0, math.pi / 2) == (True, "goal accepted")
+    robot, t = RobotState(1.0, 3.0, 0.0), 0.0
+    out = rp.step(t, robot)
+    assert out.state == FOLLOWING and out.new_plan and out.plan_waypoints is not None
+    assert rp.target.final
+    rep = check_trajectory(rp.plan.traj, edf, rp.footprint, rp.nto_cfg)
+    assert rep.ok, rep.summary()
+    ts, p, v, a = out.reference
+    assert ts[0] == t and ts[-1] - ts[0] >= 2.0 and np.allclose(np.diff(ts), 0.05)
+    assert np.allclose(p[0], (1.0, 3.0, 0.0)) and np.allclose(v[0], 0.0)
+    windows = []
+
+    def each(t, out):
+        if out.stats["event"] == "window":
+            windows.append(rp.counts["windows"])
+            assert check_trajectory(rp.plan.traj, edf, rp.footprint, rp.nto_cfg).ok
+
+    t, robot, out = drive(rp, robot, 0.1, 20.0, until=lambda o: o.state == REACHED, each=each)
+    assert out.state == REACHED, out.reason
+    assert windows and rp.counts["windows"] > 0
+    assert math.hypot(robot.x - 8.0, robot.y - 3.0) < 0.2 and abs(robot.yaw - math.pi / 2) < 0.2
+    ts, p, v, a = out.reference  # keeps the robot at rest on the goal
+    assert np.allclose(v, 0.0) and np.allclose(p[:, :2], (8.0, 3.0), atol=1e-6)
+
+
+def test_new_obstacle_replans_continuously_and_a_new_goal_preempts_smoothly():
+    rp = Replanner(fast_config(replanner_lead_time=0.5))
+    rp.set_map(room())
+    rp.set_goal(9.0, 3.0, 0.0)
+    t, robot, out = drive(rp, RobotState(1.0, 3.0, 0.0), 0.0, 1.0)
+    old = rp.plan
+    hit = state_at(old, t + 2.0)[0]
+    blocked = room(boxes=[(hit[0] - 0.3, hit[1] - 0.7, hit[0] + 0.3, hit[1] + 0.7)])
+    rp.set_map(blocked)
+    out = rp.step(t, robot)
+    assert out.new_plan and "collision" in out.reason and out.state == FOLLOWING
+    assert rp.counts["replans_collision"] == 1
+    assert_same_reference(old, rp.plan, t, t + 0.5)
+    edf = DistanceField.from_gridmap(blocked)
+    p = rp.plan.evaluate(np.arange(t, rp.plan.t_end, 0.01), 0)
+    assert rp.footprint.clearance(edf, p[:, 0], p[:, 1], p[:, 2]).min() >= rp.footprint.margin - 1e-3
+
+    t, robot, out = drive(rp, robot, round(t + 0.1, 10), 1.0)
+    old = rp.plan
+    assert rp.set_goal(2.0, 1.0, math.pi)[0]
+    out = rp.step(t, robot)
+    assert out.new_plan and out.reason.startswith("new goal"), out.reason
+    # preempted without a jump: p, v, a continuous now; the published first 0.5 s kept unless the robot
+    # had to slow down along the old reference first to turn onto the new plan
+    for k in range(3):
+        assert np.allclose(old.evaluate([t], k), rp.plan.evaluate([t], k), atol=1e-9)
+    if "slowing down" not in out.reason:
+        assert_same_reference(old, rp.plan, t, t + 0.5)
+    else:
+        p_new, p_old = rp.plan.evaluate([t + 0.5], 0)[0], old.evaluate([t + 0.5], 0)[0]
+        assert np.hypot(*(p_new[:2] - robot_xy(robot))) < np.hypot(*(p_old[:2] - robot_xy(robot)))
+    t, robot, out = drive(rp, robot, round(t + 0.1, 10), 25.0, until=lambda o: o.state == REACHED)
+    assert out.state == REACHED, out.reason
+
+
+def test_goal_beyond_the_known_map_goes_through_frontier_targets():
+    truth = room(16.0, 6.0, boxes=[(5.0, 0.0, 5.6, 3.8), (10.0, 2.2, 10.6, 6.0)])
+    xs, ys = truth.cell_centers()
+    X, Y = np.meshgrid(xs, ys)
+    seen = np.zeros_like(truth.occupied)
+    rp = Replanner(fast_config(replanner_horizon=6.0))
+
+    def reveal(x, y):
+        seen[(np.abs(X - x) <= 4.0) & (np.abs(Y - y) <= 4.0)] = True
+        rp.set_map(GridMap(truth.occupied | ~seen, RES, (0.0, 0.0), ~seen))  # unknown is obstacle
+
+    reveal(1.0, 3.0)
+    ok, msg = rp.set_goal(15.0, 3.0, 0.0)  # in unknown space: accepted, judged when seen
+    assert ok, msg
+    robot, t = RobotState(1.0, 3.0, 0.0), 0.0
+    out = rp.step(t, robot)
+    assert out.state == FOLLOWING and not rp.target.final and "intermediate" in out.reason
+    finals, edf_truth = [], DistanceField.from_gridmap(truth)
+    for k in range(400):
+        if k % 5 == 0:
+            reveal(robot.x, robot.y)
+        out = rp.step(t, robot)
+        finals.append(rp.target.final if rp.target else False)
+        if out.state in (REACHED, FAILED):
+            break
+        t = round(t + 0.1, 10)
+        robot = on_reference(rp, t)
+        assert rp.footprint.clearance(edf_truth, robot.x, robot.y, robot.yaw)[0] > 0.0
+    assert out.state == REACHED, out.reason
+    assert rp.counts["replans_horizon"] >= 1 and not finals[0] and finals[-1]
+
+
+def test_no_safe_plan_brakes_along_the_reference_and_says_so():
+    rp = Replanner(fast_config(replanner_retry_time=1.0))
+    rp.set_map(room())
+    rp.set_goal(9.0, 3.0, 0.0)
+    t, robot, out = drive(rp, RobotState(1.0, 3.0, 0.0), 0.0, 1.5)
+    old = rp.plan
+    speed = float(np.hypot(*state_at(old, t)[1, :2]))
+    assert speed > 0.5
+    x_wall = state_at(old, t + 1.0)[0, 0]  # too close to stop in front of it with a plan from t + lead
+    closed = room(boxes=[(x_wall, 0.0, x_wall + 0.2, 6.0)])  # a wall across the whole room
+    rp.set_map(closed)
+    out = rp.step(t, robot)
+    assert out.state == FAILED and "no safe plan" in out.reason and "braking" in out.reason, out.reason
+    assert isinstance(rp.plan, BrakeTrajectory) and rp.counts["brakes"] == 1
+    for k in range(3):  # p, v, a do not jump where braking starts
+        assert np.allclose(rp.plan.evaluate([t], k), old.evaluate([t], k), atol=1e-9)
+    ts, p, v, a = out.reference
+    assert np.allclose(v[-1], 0.0) and np.allclose(a[-1], 0.0)
+    edf = DistanceField.from_gridmap(closed)
+    assert rp.footprint.clearance(edf, p[:, 0], p[:, 1], p[:, 2]).min() > 0.0  # stops before the wall
+    t, robot, out = drive(rp, robot, round(t + 0.1, 10), 3.0)
+    assert out.state == FAILED and rp.goal is None and "gave the goal up" in out.reason
+
+
+def test_goal_in_an_obstacle_is_moved_or_rejected_and_bad_goals_are_refused():
+    rp = Replanner(fast_config())
+    ok, msg = rp.set_goal(float("nan"), 1.0, 0.0)
+    assert not ok and "not finite" in msg
+    ok, msg = rp.set_goal(5.0, 3.0, 0.0)  # before any map: kept and waiting
+    assert ok and "waiting for a map" in msg
+    out = rp.step(0.0, None)
+    assert out.state == PLANNING and "waiting for map and odometry" in out.reason and out.reference is None
+    gm = room(boxes=[(4.0, 2.0, 6.0, 4.0)])
+    rp.set_map(gm)
+    out = rp.step(0.1, RobotState(1.0, 3.0, 0.0))  # the waiting goal is now judged: deep inside the box
+    assert out.state == FAILED and "goal rejected" in out.reason and rp.goal is None
+    ok, msg = rp.set_goal(3.95, 3.0, 0.0)  # just inside the box's margin: moved out
+    assert ok and "moved" in msg
+    edf = DistanceField.from_gridmap(gm)
+    assert rp.footprint.is_free(edf, *rp.goal)[0]
+    assert np.hypot(rp.goal[0] - 3.95, rp.goal[1] - 3.0) <= rp.cfg.replanner_goal_snap_radius
+    ok, msg = rp.set_goal(5.0, 3.0, 0.0)
+    assert not ok and "collides" in msg
+    t, robot, out = drive(rp, RobotState(1.0, 3.0, 0.0), 0.2, 15.0, until=lambda o: o.state == REACHED)
+    assert out.state == REACHED and np.hypot(robot.x - rp.goal[0], robot.y - rp.goal[1]) < 0.2
+
+
+def test_drift_replans_from_the_robot_and_cancel_brakes_to_a_stand():
+    rp = Replanner(fast_config())
+    rp.set_map(room())
+    rp.set_goal(9.0, 3.0, 0.0)
+    t, robot, out = drive(rp, RobotState(1.0, 3.0, 0.0), 0.0, 1.5)
+    pushed = RobotState(robot.x - 0.3, robot.y + 0.8, robot.yaw, robot.vx, robot.vy, robot.wz)
+    out = rp.step(t, pushed)
+    assert out.new_plan and "drifted" in out.reason and rp.counts["replans_drift"] == 1
+    ts, p, v, a = out.reference
+    assert np.allclose(p[0, :2], (pushed.x, pushed.y)) and np.allclose(v[0, :2], (pushed.vx, pushed.vy))
+    t, robot, out = drive(rp, pushed, round(t + 0.1, 10), 0.5)
+    assert np.hypot(robot.vx, robot.vy) > 0.3
+    msg = rp.cancel(t)
+    assert "braking" in msg
+    out = rp.step(t, robot)
+    assert out.state == IDLE and out.goal is None
+    ts, p, v, a = out.reference
+    assert np.allclose(v[-1], 0.0) and np.allclose(v[0, :2], (robot.vx, robot.vy), atol=1e-9)
