@@ -2,6 +2,12 @@
 # (ROS parameters) and by the harness / benchmarks (agile_nav.params.load_config).
 controller:
   ros__parameters:
+    # run a step only when odometry of the joint state's stamp is in (else use the latest odometry)
+    wait_for_odom: true
+    # odometry older than this (sim s) than the joint state: no step, a warning
+    odom_max_age: 0.05
+    # control steps between diagnostics updates
+    diagnostics_every: 250
     # where the state comes from: ground_truth (an estimator later)
     state_source: ground_truth
     # control period [s] (the WBC runs every period)
@@ -34,10 +40,10 @@ controller:
     gait_duty: 0.5
     # fast (flying) trot cycle [s]
     fast_gait_period: 0.4
-    # fast trot stance fraction (< 0.5 gives a flight phase)
-    fast_gait_duty: 0.5
+    # fast trot stance fraction (< 0.5 gives a flight phase: flying trot)
+    fast_gait_duty: 0.4
     # planar speed above which the fast trot is used [m/s]
-    fast_gait_speed: 0.8
+    fast_gait_speed: 1.0
     # auto: walk when commanded, stand when still; walk: always trot; stand
     gait_mode: auto
     # time with a zero command before walking stops [s]

@@ -37,7 +37,7 @@ planner:
     nto_lambda_t: 100.0
     nto_d_th: 0.5
     nto_energy_derivative: 2
-    nto_energy_yaw_weight: 1.0
+    nto_energy_yaw_weight: 10.0
     nto_obstacle_speed_floor: 0.1
     nto_rho_ellipse: 10000.0
     nto_rho_velocity: 10000.0

@@ -12,7 +12,7 @@ sim:
     real_time_factor: 1.0      # when not in lockstep; <= 0: flat out
     # publishing
     imu_rate: 250.0
-    odom_rate: 500.0
+    odom_rate: 500.0           # = joint_state_rate: the controller waits for odometry of each state's stamp
     joint_state_rate: 500.0
     world_frame: world
     max_steps_per_tick: 50

@@ -38,9 +38,48 @@ def physics_only_ms(steps: int = 2000) -> float:
     return (time.perf_counter() - t0) / steps * 1e3
 
 
+def lockstep_rtf(sim_seconds: float = 3.0) -> tuple[float, int]:
+    """sim node + controller node in lockstep in one process (SingleThreadedExecutor), walking at 0.8 m/s:
+    (sim seconds per wall second, lockstep misses)."""
+    import os
+
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter import Parameter
+
+    from agile_nav.nodes.controller_node import ControllerNode
+    from agile_nav.nodes.sim_node import SimNode
+
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    rclpy.init()
+    try:
+        params = {"world": "open", "lockstep": True, "lockstep_timeout": 0.5, "lidar_rays": 200,
+                  "use_world_start": False, "start": [0.0, 0.0, 0.0]}
+        sim = SimNode(parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
+        ctl = ControllerNode()
+        ex = SingleThreadedExecutor()
+        ex.add_node(sim)
+        ex.add_node(ctl)
+        while sim.sim.time < 0.2:
+            ex.spin_once(timeout_sec=0.01)
+        t_wall, t_sim = time.perf_counter(), sim.sim.time
+        while sim.sim.time - t_sim < sim_seconds:
+            ctl.controller.reference.set_cmd_vel(ctl.time, 0.8, 0.0, 0.0)
+            ex.spin_once(timeout_sec=0.01)
+        rtf = (sim.sim.time - t_sim) / (time.perf_counter() - t_wall)
+        misses = sim.misses
+        ex.shutdown()
+        sim.destroy_node()
+        ctl.destroy_node()
+        return rtf, misses
+    finally:
+        rclpy.shutdown()
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="shorter runs")
+    ap.add_argument("--no-lockstep", action="store_true", help="skip the ROS lockstep figure")
     a = ap.parse_args(argv)
     cfg = load_controller_config()
     dur = 4.0 if a.quick else 10.0
@@ -56,6 +95,11 @@ def main(argv=None) -> int:
           f"solved every {cfg.mpc_period * 1e3:.0f} ms)")
     print(f"  closed loop real-time factor {m['real_time_factor']:.2f} "
           f"(controller ~{ctrl_ms:.2f} ms per period = {ctrl_ms / phys:.1f}x the physics)")
+
+    if not a.no_lockstep:
+        rtf, misses = lockstep_rtf(2.0 if a.quick else 4.0)
+        print(f"  lockstep (sim node + controller node, one process): real-time factor {rtf:.2f}, misses {misses} "
+              f"(in-process harness above: {m['real_time_factor']:.2f})")
 
     top = replace(cfg, safety_enabled=False, v_max_x=4.0)
     cap = 3.5

@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Benchmark: kinodynamic LazyPRM* search vs OMPL (RRTConnect, RRT*, PRM*) on SE(2) with the same footprint
+"""Benchmark (not a test): kinodynamic LazyPRM* search vs OMPL (RRTConnect, RRT*, PRM*) on SE(2) with the same footprint
 checker, on the corridor, doorway and forest worlds and on seeded random 12 x 12 m maps (the planner's
 local window). Prints success rate, planning time (median, p95) and trajectory duration.
 
@@ -120,7 +120,7 @@ def summarise(rows, label):
     t = np.array([r[1] for r in rows])
     cpu = np.array([r[3] for r in rows])
     return (f"{label:<22} {len(ok):>3}/{len(rows):<3} {np.median(t):>9.1f} {np.percentile(t, 95):>9.1f} "
-            f"{np.median(cpu):>9.1f} {nanmedian([r[2] for r in ok]):>9.2f}")
+            f"{np.median(cpu):>9.1f} {np.percentile(cpu, 95):>9.1f} {nanmedian([r[2] for r in ok]):>9.2f}")
 
 
 def main(argv=None) -> int:
@@ -147,7 +147,7 @@ def main(argv=None) -> int:
         group = name if not name.startswith("random") else "random 12x12"
         ok, ms, dur, cpu, res = run_ours(ks, world, args.repeats)
         results.setdefault(group, {}).setdefault("LazyPRM* (ours)", []).append((ok, ms, dur, cpu))
-        print(f"{name:<11} {'LazyPRM* (ours)':<20} {int(ok):>3} {ms:>8.1f} {dur:>7.2f}   "
+        print(f"{name:<11} {'LazyPRM* (ours)':<20} {int(ok):>3} {ms:>8.1f} {dur:>7.2f}   cpu {cpu:.1f} ms, "
               f"{res.stats['expanded']}/{res.stats['edges_checked']}, EDF+roadmap {build_ms:.1f} ms"
               + ("" if ok else f", {res.reason}"))
         for i, (pname, simplify) in enumerate(planners):
@@ -162,8 +162,8 @@ def main(argv=None) -> int:
     print(f"\nms = wall clock (median of --repeats for ours), cpu = this thread's CPU time (less sensitive "
           f"to other load); dur = trajectory duration (s),\nduration = sum over segments of max(|dxy| / {SearchConfig().search_v_ref}, |dyaw| / "
           f"{SearchConfig().search_w_ref}); RRT*/PRM* time = their {args.ompl_time} s budget")
-    print(f"{'group / planner':<22} {'success':>7} {'ms med':>9} {'ms p95':>9} {'cpu med':>9} {'dur med':>9}  "
-          f"time vs ours  duration vs ours")
+    print(f"{'group / planner':<22} {'success':>7} {'ms med':>9} {'ms p95':>9} {'cpu med':>9} {'cpu p95':>9} "
+          f"{'dur med':>9}  time vs ours  duration vs ours")
     for group, per in results.items():
         print(f"-- {group}")
         ours = per["LazyPRM* (ours)"]

@@ -35,7 +35,7 @@ from agile_nav.sim.world import World  # noqa: E402
 SEARCH_CFG = SearchConfig(search_v_ref=0.8, search_w_ref=1.2)
 
 
-def run(world_name: str):
+def run(world_name: str, overrides: dict):
     world = World.load(world_name)
     occ, origin = world.rasterize(0.05)
     gm = GridMap(occ.astype(bool), 0.05, origin)
@@ -47,7 +47,7 @@ def run(world_name: str):
         sr = search.plan(world.start, world.goal, yaw=yaw)
         if not sr.ok:
             raise SystemExit(f"search failed ({'yaw' if yaw else 'no yaw'}): {sr.reason} {sr.stats.get('message', '')}")
-        cfg = OptimizerConfig(nto_tie_yaw_to_heading=not yaw)
+        cfg = OptimizerConfig(nto_tie_yaw_to_heading=not yaw, **overrides)
         t0 = time.perf_counter()
         res = optimize(sr, edf, fp, cfg)
         opt_ms = (time.perf_counter() - t0) * 1e3
@@ -59,7 +59,7 @@ def run(world_name: str):
 
 
 def print_table(rows, cfg: OptimizerConfig):
-    print(f"doorway, Fig. 6 parameters: v_mx {cfg.nto_v_mx}, v_my {cfg.nto_v_my}, v_max {cfg.nto_v_max}, w_max {cfg.nto_w_max}, "
+    print(f"doorway, parameters (Fig. 6 unless overridden): v_mx {cfg.nto_v_mx}, v_my {cfg.nto_v_my}, v_max {cfg.nto_v_max}, w_max {cfg.nto_w_max}, "
           f"a_max {cfg.nto_a_max}, w_dot_max {cfg.nto_w_dot_max}; search v_ref {SEARCH_CFG.search_v_ref}, "
           f"w_ref {SEARCH_CFG.search_w_ref}")
     hdr = (f"{'trajectory':<8} {'duration s':>10} {'max ellipse':>11} {'max |v_By|':>10} {'min clear m':>11} "
@@ -131,9 +131,12 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--world", default="doorway")
     ap.add_argument("--png", default="doorway_experiment.png")
+    ap.add_argument("--v-max", type=float, default=OptimizerConfig().nto_v_max,
+                    help="per-axis speed bound (Fig. 6: 1.2); a larger one lets the ellipse be the binding limit")
     args = ap.parse_args(argv)
-    world, gm, edf, fp, rows = run(args.world)
-    cfg = OptimizerConfig()
+    overrides = {"nto_v_max": args.v_max}
+    world, gm, edf, fp, rows = run(args.world, overrides)
+    cfg = OptimizerConfig(**overrides)
     print_table(rows, cfg)
     if args.png:
         plot(args.png, world, gm, edf, fp, rows, cfg)

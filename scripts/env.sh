@@ -12,5 +12,9 @@ if [ -f "$_agile_root/install/local_setup.bash" ]; then
   [ "$_agile_nounset" = 1 ] && set -u
   unset _agile_nounset
 fi
+# One BLAS thread per process: the graph runs several processes on few cores, and OpenBLAS threads
+# spinning against each other made small solves several times slower (measured with the optimizer).
+export OPENBLAS_NUM_THREADS="${OPENBLAS_NUM_THREADS:-1}"
+export OMP_NUM_THREADS="${OMP_NUM_THREADS:-1}"
 export AGILE_NAV_ROOT="$_agile_root"
 unset _agile_root

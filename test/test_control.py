@@ -121,6 +121,25 @@ def test_gait_period_change_keeps_phase():
     assert 0.5 <= g.phase < 0.52 or g.phase < 0.02
 
 
+def test_flying_trot_has_a_flight_phase_and_stops_through_a_trot():
+    g = GaitScheduler(trot(0.4, 0.5), trot(0.4, 0.4, "fast_trot"))
+    g.request(moving=True, fast=True)
+    assert g.gait.name == "fast_trot"  # from standing the switch is immediate
+    n_down = []
+    for _ in range(200):
+        g.advance(0.002)
+        n_down.append(int(g.contact().sum()))
+    assert 0 in n_down and 2 in n_down and max(n_down) == 2
+    g.request(moving=False)
+    names = []
+    for _ in range(400):
+        g.advance(0.002)
+        names.append(g.gait.name)
+        if g.standing:
+            break
+    assert g.standing and "trot" in names  # no all-feet-down instant in a flying trot: via the trot
+
+
 # --------------------------------------------------------------------------------------------- swing
 def test_swing_curve_lands_at_target_with_zero_velocity_and_reaches_apex():
     p0, p1 = np.array([0.0, 0.0, 0.02]), np.array([0.2, 0.05, 0.02])
@@ -323,6 +342,8 @@ def test_state_source_and_controller_fall_to_damping():
 from agile_nav.control.harness import load_controller_config, make_profile, run  # noqa: E402
 
 # name: (duration s, issue's duration s)
+# Shortened where the (second figure) would not fit the ~4 min budget of this file; the full-length
+# runs are reproducible with `python -m agile_nav.control.harness --profile NAME` (figures in the report).
 CLOSED_LOOP = {
     "stand": (10.0, 10.0),
     "trot_in_place": (10.0, 30.0),
@@ -331,17 +352,18 @@ CLOSED_LOOP = {
     "yaw": (8.0, 15.0),
     "forward_yaw": (8.0, 15.0),
     "push": (7.0, None),
-    "random": (30.0, 120.0),
+    "random": (24.0, 120.0),
+    "plan_doorway": (None, None),
 }
 
 
 @pytest.mark.parametrize("name", list(CLOSED_LOOP))
 def test_closed_loop(name):
     cfg = load_controller_config()
-    duration = CLOSED_LOOP[name][0]
-    m = run(make_profile(name, duration, seed=3, cfg=cfg), cfg, seed=3)
+    profile = make_profile(name, CLOSED_LOOP[name][0], seed=3, cfg=cfg)
+    m = run(profile, cfg, seed=3)
     assert not m["fell"], m["fall_reason"]
-    assert m["duration_s"] == pytest.approx(duration, abs=0.01)
+    assert m["duration_s"] == pytest.approx(profile.duration, abs=0.01)
     assert m["mpc_failures"] <= 2 and m["wbc_failures"] <= 2
     if name == "stand":
         assert abs(m["mean_height"] - cfg.body_height) < 0.02 and m["foot_slip_m"] < 0.01
@@ -350,5 +372,12 @@ def test_closed_loop(name):
     elif name in ("forward", "lateral", "yaw", "forward_yaw"):
         assert m["rmse_lin"] <= 0.1 and m["rmse_wz"] <= 0.15
         assert m["min_height"] > 0.2
+    elif name == "push":
+        assert m["rmse_lin"] <= 0.15 and m["min_height"] > 0.2
     elif name == "random":
         assert m["rmse_lin"] <= 0.15 and m["rmse_wz"] <= 0.25
+    elif name == "plan_doorway":  # the planner's trajectory through the door, sideways
+        assert m["collisions"] == 0
+        assert m["goal_error_m"] <= 0.2 and m["goal_error_yaw"] <= 0.1
+        # the plan peaks at 1.65 m/s; the safety constraint holds the robot near 1.4 m/s, so it lags a little
+        assert m["max_tracking_error_m"] < 0.5

@@ -239,9 +239,11 @@ def test_every_solver_gives_a_feasible_trajectory(box_map, solver):
     assert res.trajectory.duration < 12.0  # faster than the initial guess at half the limits (~13.3 s)
 
 
-def test_unknown_solver_is_rejected(box_map):
-    with pytest.raises(ValueError, match="unknown solver"):
-        optimize(np.array([[1.0, 1.0, 0.0], [3.0, 1.0, 0.0]]), box_map[1], FOOTPRINT, OptimizerConfig(nto_solver="x"))
+@pytest.mark.parametrize("bad,match", [({"nto_solver": "x"}, "unknown solver"), ({"nto_v_my": 0.0}, "nto_v_my"),
+                                       ({"nto_samples_per_segment": 1}, "samples")])
+def test_bad_config_is_a_clear_error(box_map, bad, match):
+    with pytest.raises(ValueError, match=match):
+        optimize(np.array([[1.0, 1.0, 0.0], [3.0, 1.0, 0.0]]), box_map[1], FOOTPRINT, OptimizerConfig(**bad))
 
 
 # ---- local window ---------------------------------------------------------------------------------

@@ -351,3 +351,39 @@ def test_removed_obstacle_cleared_within_few_updates(corridor):
     print(f"\nremoved obstacle cleared after {k} scans = {updates} map updates at 2 Hz")
     assert not g.occupied()[near].any() and updates <= 3
     assert g.observed[near].mean() > 0.5  # seen free, not just forgotten
+
+
+def test_config_files_load_strictly_into_the_node_configs():
+    """config/odometry.yaml and config/mapping.yaml hold exactly the nodes' parameters (no typos)."""
+    from agile_nav.nodes.mapping_node import MappingNodeConfig
+    from agile_nav.nodes.odometry_node import OdometryNodeConfig
+    from agile_nav.params import config_path, from_dict, read_ros_params
+    for node, classes in (("odometry", (OdometryNodeConfig, OdometryConfig)),
+                          ("mapping", (MappingNodeConfig, MappingConfig))):
+        values = read_ros_params(config_path(node), node)
+        names = [f for cls in classes for f in cls.__dataclass_fields__]
+        assert sorted(values) == sorted(names), node
+        for cls in classes:
+            from_dict(cls, {k: v for k, v in values.items() if k in cls.__dataclass_fields__})
+    LidarOdometry(from_dict(OdometryConfig, {k: v for k, v in read_ros_params(config_path("odometry"), "odometry").items()
+                                             if k in OdometryConfig.__dataclass_fields__}))
+
+
+def test_pose_buffer_interpolates_waits_and_explains():
+    from agile_nav.perception.pose_buffer import WAIT, PoseBuffer
+    buf = PoseBuffer(horizon=2.0, max_gap=0.5)
+    assert buf.lookup(1.0).status == WAIT
+    buf.add(1.0, base_pose(0.0, 0.0, 0.0))
+    buf.add(1.2, base_pose(0.2, 0.1, 0.4))
+    mid = buf.lookup(1.1).pose
+    np.testing.assert_allclose(mid[:3, 3], [0.1, 0.05, TRUNK_Z], atol=1e-12)
+    assert np.arctan2(mid[1, 0], mid[0, 0]) == pytest.approx(0.2)
+    np.testing.assert_allclose(buf.lookup(1.2).pose, base_pose(0.2, 0.1, 0.4))
+    assert buf.lookup(1.3).status == WAIT  # odometry of that time not here yet
+    assert "older" in buf.lookup(0.5).status
+    buf.add(2.0, base_pose(1.0, 0.0, 0.0))
+    assert "gap" in buf.lookup(1.5).status
+    assert buf.nearest(2.03, max_dt=0.05) is not None and buf.nearest(2.2, max_dt=0.05) is None
+    buf.add(0.1, base_pose(5.0, 0.0, 0.0))  # time went back (a sim reset): history restarts
+    assert len(buf) == 1 and buf.latest_time == 0.1
+    assert not buf.add(0.2, np.full((4, 4), np.nan))

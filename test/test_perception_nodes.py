@@ -115,7 +115,9 @@ def test_odometry_and_mapping_nodes_chain_in_sim_time(ros_context, executor, cor
     edf = edf_from_msg(e)
     assert edf.shape == grid.data.shape == (m.info.height, m.info.width)
     occupied = grid.data > 50
-    assert occupied.sum() > 500 and np.all(edf[occupied] < 0) and edf[grid.data == 0].min() > 0
+    free = (grid.data >= 0) & (grid.data < 30)
+    assert occupied.sum() > 500 and free.sum() > 5000
+    assert np.all(edf[occupied] < 0) and edf[free].min() > 0
     assert markers and {mk.ns for mk in markers[-1].markers} == {"local_window", "local_occupied"}
 
     # skips are reported on /diagnostics with their reasons; processing time too
@@ -124,8 +126,8 @@ def test_odometry_and_mapping_nodes_chain_in_sim_time(ros_context, executor, cor
     odo_vals = [diagnostic_values(s) for s in statuses(diags, "odometry")]
     assert any(int(v.get("skipped", 0)) >= 2 for v in odo_vals)  # empty + NaN (the wrong frame too)
     assert any("process_last_ms" in v for v in odo_vals)
-    map_vals = [diagnostic_values(s) for s in statuses(diags, "mapping")]
-    assert any(int(v.get("integrated", 0)) >= N_SCANS - 2 for v in map_vals)
+    assert spin_until(executor, lambda: any(int(diagnostic_values(s).get("integrated", 0)) == N_SCANS
+                                            for s in statuses(diags, "mapping")), 3.0)
 
     # reset: the next pose is initial_pose again
     client = feeder.create_client(Trigger, "/odometry/reset")
@@ -135,6 +137,14 @@ def test_odometry_and_mapping_nodes_chain_in_sim_time(ros_context, executor, cor
     n = len(odoms)
     pub_points.publish(cloud_to_msg(scans[-1], "lidar_link", 0.1 * N_SCANS + 0.1))
     assert spin_until(executor, lambda: len(odoms) > n, 5.0)
+    p = odoms[-1].pose.pose.position
+    assert (p.x, p.y) == pytest.approx((x0, y0), abs=1e-6)
+    # a scan from 0.3 s ago is skipped; time jumping back by seconds (a sim reset) restarts the pipeline
+    t_last = 0.1 * N_SCANS + 0.1
+    for t in (t_last - 0.3, 0.1):
+        pub_points.publish(cloud_to_msg(scans[0], "lidar_link", t))
+        spin_until(executor, lambda: False, 0.5)
+    assert [stamp_to_sec(o.header.stamp) for o in odoms[n:]] == pytest.approx([t_last, 0.1])
     p = odoms[-1].pose.pose.position
     assert (p.x, p.y) == pytest.approx((x0, y0), abs=1e-6)
 
@@ -161,11 +171,12 @@ def test_mapping_node_qos_late_subscriber_and_bad_odometry(ros_context, executor
     assert spin_until(executor, lambda: mapping.published >= 1, 5.0)
 
     # the offered QoS of /map and /edf: RELIABLE + TRANSIENT_LOCAL, depth 1
-    for topic in ("/map", "/edf"):
+    # (discovery carries reliability and durability; the history depth only the publisher knows)
+    for topic, pub in (("/map", mapping.map_pub), ("/edf", mapping.edf_pub)):
         (info,) = feeder.get_publishers_info_by_topic(topic)
         q = info.qos_profile
-        assert (q.reliability, q.durability, q.depth) == (ReliabilityPolicy.RELIABLE,
-                                                          DurabilityPolicy.TRANSIENT_LOCAL, 1), topic
+        assert (q.reliability, q.durability) == (ReliabilityPolicy.RELIABLE, DurabilityPolicy.TRANSIENT_LOCAL), topic
+        assert pub.qos_profile.depth == 1 and pub.qos_profile.history.name == "KEEP_LAST"
     # a subscriber that joins after the last publication still gets the map (and its EDF)
     spin_until(executor, lambda: False, 0.5)
     published = mapping.published
@@ -178,3 +189,19 @@ def test_mapping_node_qos_late_subscriber_and_bad_odometry(ros_context, executor
     assert (np.frombuffer(bytes(maps[0].data), np.int8) > 50).sum() > 300
     # all good scans integrated, the NaN odometry ignored, no points outside this grid
     assert mapping.integrated == 8 and mapping.mapper.outside_grid_total == 0
+
+
+def test_nodes_survive_inconsistent_parameters(ros_context, executor):
+    odo = OdometryNode(context=ros_context, parameter_overrides=[Parameter("initial_pose", value=[1.0, 2.0]),
+                                                                 Parameter("voxel_size", value=-1.0)])
+    mapping = MappingNode(context=ros_context, parameter_overrides=[Parameter("bounds", value=[0.0, 1.0]),
+                                                                    Parameter("p_hit", value=0.2)])
+    executor.add_node(odo)
+    executor.add_node(mapping)
+    assert odo.cfg.voxel_size > 0 and len(odo.cfg.initial_pose) == 3  # fell back to the defaults
+    assert len(mapping.cfg.bounds) == 4 and mapping.mapper.grid.width > 0
+    # a malformed initial_pose at run time is refused with a reason; a good one is taken for the next reset
+    bad = odo.set_parameters([Parameter("initial_pose", value=[1.0, 2.0])])[0]
+    assert not bad.successful and "pose" in bad.reason
+    assert odo.set_parameters([Parameter("initial_pose", value=[1.0, 2.0, 0.5])])[0].successful
+    assert not odo.set_parameters([Parameter("voxel_size", value=0.3)])[0].successful  # start-up only

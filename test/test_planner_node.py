@@ -242,3 +242,28 @@ def test_bad_inputs_get_a_diagnostic_and_the_node_keeps_serving(ros_context, exe
     assert np.abs(final.v).max() < 1e-6, "the robot brakes to a stand"
     d.goal(2.0, 3.0, math.pi)  # and still serves the next goal
     assert d.run_until(lambda: d.state() == "reached", 15.0), d.planner_status()[-1]
+
+
+def test_edf_from_the_mapping_node_is_used_with_its_map(ros_context, executor):
+    from sensor_msgs.msg import Image
+    from agile_nav.nodes.mapping_node import edf_to_msg
+    d = Drive(ros_context, executor, {"planner_edf_source": "edf"})
+    edf_pub = d.io.create_publisher(Image, "/edf", LATCHED)
+    gm = room((4.0, 2.0, 5.0, 4.0))
+    field = DistanceField.from_gridmap(gm)
+    values = field.values[1:-1, 1:-1] + 0.25  # on the /map cells (no border ring); shifted to tell it apart
+    d.publish_map(gm)
+    d.step()
+    assert d.node.replanner.edf is None  # a /map alone waits for its /edf
+    edf_pub.publish(edf_to_msg(values, "map", d.t))  # a stamp no /map has: not paired
+    d.step()
+    assert d.node.replanner.edf is None
+    d.publish_map(gm)
+    edf_pub.publish(edf_to_msg(values, "map", d.t))
+    assert spin_until(executor, lambda: d.node.replanner.edf is not None, 3.0)
+    assert np.allclose(d.node.replanner.edf.values, values, atol=1e-6)
+    d.step()
+    assert d.saw(lambda s: s["ready"] == "True" and "/edf" in s["map"])
+    d.goal(7.0, 3.0, 0.0)
+    d.step()
+    assert d.state() == "following" and d.plans

@@ -7,7 +7,6 @@ import numpy as np
 import pytest
 
 from agile_nav.planning.feasibility import check_trajectory
-from agile_nav.planning.footprint import Footprint
 from agile_nav.planning.gridmap import DistanceField, GridMap
 from agile_nav.planning.replanner import (FAILED, FOLLOWING, IDLE, PLANNING, REACHED, BrakeTrajectory,
                                           Replanner, ReplannerConfig, RobotState, TimedTrajectory, crop,

@@ -13,14 +13,14 @@ from dataclasses import dataclass, field, fields
 import numpy as np
 
 from agile_nav.control.blas import limit_blas_threads
-from agile_nav.control.gait import STAND, GaitScheduler, trot
+from agile_nav.control.gait import GaitScheduler, trot
 from agile_nav.control.reference import ReferenceManager, ReferenceSettings
 from agile_nav.control.robot_model import RobotModel
 from agile_nav.control.srb_mpc import MpcSettings, SrbMpc, rotz, safety_value
 from agile_nav.control.state import RobotState
 from agile_nav.control.swing import SwingPlanner
 from agile_nav.control.wbc import WbcSettings, WholeBodyController
-from agile_nav.geometry import rpy_from_quat
+from agile_nav.geometry import angle_diff, rpy_from_quat
 from agile_nav.robot import model as robot
 
 GRAVITY = np.array([0.0, 0.0, -9.81])
@@ -51,8 +51,8 @@ class ControllerConfig:
     gait_period: float = _f(0.4, "trot cycle [s] (0.6 s as legged_control needs a longer horizon here)")
     gait_duty: float = _f(0.5, "trot stance fraction")
     fast_gait_period: float = _f(0.4, "fast (flying) trot cycle [s]")
-    fast_gait_duty: float = _f(0.5, "fast trot stance fraction (< 0.5 gives a flight phase)")
-    fast_gait_speed: float = _f(0.8, "planar speed above which the fast trot is used [m/s]")
+    fast_gait_duty: float = _f(0.4, "fast trot stance fraction (< 0.5 gives a flight phase: flying trot)")
+    fast_gait_speed: float = _f(1.0, "planar speed above which the fast trot is used [m/s]")
     gait_mode: str = _f("auto", "auto: walk when commanded, stand when still; walk: always trot; stand")
     stand_still_time: float = _f(0.3, "time with a zero command before walking stops [s]")
     swing_apex: float = _f(0.08, "swing-foot apex height [m]")
@@ -146,7 +146,7 @@ class Controller:
         self.mpc_failures = 0
         self.wbc_failures = 0
         self.last_h_s = 0.0
-        self.gait.gait, self.gait.phase, self.gait._pending = STAND, 0.0, None
+        self.gait.reset()
 
     # ---- the control step ---------------------------------------------------------------------------
     def update(self, t: float, state: RobotState, reference: ReferenceManager | None = None) -> JointCommand:
@@ -225,7 +225,6 @@ class Controller:
         com_path = kin.com + np.column_stack([pos[:N, :2] - pos[0, :2], np.zeros(N)])
         feet = feet_now[None, :, :] - com_path[:, None, :]
         legs = np.array([kin.J_feet[3 * i:3 * i + 3, 6 + 3 * i:9 + 3 * i] for i in range(4)])
-        self.mpc_xref = x_ref[0]
         self.plan = self.mpc.solve(t, x0, x_ref, contacts, feet, legs if self.cfg.mpc_torque_limits else None)
         self.plan_time = t
         if not self.plan.ok:
@@ -239,7 +238,7 @@ class Controller:
         if self.reference.mode != "trajectory":
             return False
         p, _ = self.reference.trajectory.sample(t)
-        return bool(np.hypot(*(p[0, :2] - kin.com[:2])) > 0.05 or abs(p[0, 2] - rpy[2]) > 0.05)
+        return bool(np.hypot(*(p[0, :2] - kin.com[:2])) > 0.05 or abs(angle_diff(p[0, 2], rpy[2])) > 0.05)
 
     def _planned_forces(self, t) -> np.ndarray:
         if self.plan is None:

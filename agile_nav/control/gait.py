@@ -44,6 +44,10 @@ class GaitScheduler:
     def __init__(self, walk: Gait, fast: Gait | None = None):
         self.walk = walk
         self.fast = fast or walk
+        self.reset()
+
+    def reset(self) -> None:
+        """Standing, phase 0, nothing pending."""
         self.gait = STAND
         self.phase = 0.0
         self._pending: Gait | None = None

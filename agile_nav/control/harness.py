@@ -20,7 +20,7 @@ import numpy as np
 from agile_nav.control.controller import Controller, ControllerConfig, config_from_dict
 from agile_nav.control.reference import limit_to_ellipse
 from agile_nav.control.state import GroundTruthSource
-from agile_nav.geometry import rpy_from_quat, world_to_body_xy
+from agile_nav.geometry import angle_diff, rpy_from_quat, world_to_body_xy
 from agile_nav.robot import model as robot
 
 
@@ -35,6 +35,27 @@ class Profile:
     push: tuple | None = None          # (t_start, duration, force xyz world)
     settle: float = 3.0                # s after each command change excluded from the RMSE
     changes: list = field(default_factory=list)
+    world: str = "open"
+    start: tuple = (0.0, 0.0, 0.0)
+    trajectory: dict | None = None     # plan JSON 'trajectory' (t, x, y, yaw, vx, vy, wz), sent from t_traj
+    t_traj: float = 0.5
+    goal: tuple | None = None
+
+
+def plan_profile(world_name: str = "doorway", settle: float = 3.0) -> Profile:
+    """Follow the planner's trajectory (search + optimizer, `plan_on_map`) from the world's start to its goal."""
+    from agile_nav.planning.cli import load_params, plan_on_map
+    from agile_nav.planning.gridmap import GridMap
+    from agile_nav.sim.world import World
+
+    w = World.load(world_name)
+    occ, origin = w.rasterize(0.05)
+    out = plan_on_map(GridMap(occ.astype(bool), 0.05, origin), w.start, w.goal, load_params())
+    if not out["ok"]:
+        raise RuntimeError(f"no plan on {world_name}: {out['reason']}")
+    tr = out["trajectory"]
+    return Profile(f"plan_{world_name}", 0.5 + tr["t"][-1] + settle, _const(None), settle=1e9, world=world_name,
+                   start=tuple(w.start), trajectory=tr, goal=tuple(w.goal))
 
 
 def _const(v):
@@ -78,11 +99,13 @@ def make_profile(name: str, duration: float | None = None, seed: int = 0,
         dur = d or 120.0
         cmd, changes = random_commands(dur, seed, cfg.v_max_x, cfg.v_max_y, cfg.w_max)
         return Profile(name, dur, cmd, settle=2.0, changes=changes)
+    if name.startswith("plan_"):
+        return plan_profile(name[len("plan_"):])
     if name == "ramp":
         dur = d or 16.0
         return Profile(name, dur, lambda t: (min(2.5, 0.25 * t), 0.0, 0.0), settle=1e9)
     raise ValueError(f"unknown profile {name!r}; known: stand, trot_in_place, forward, lateral, yaw, "
-                     "forward_yaw, fast, high_speed_yaw, push, random, ramp")
+                     "forward_yaw, fast, high_speed_yaw, push, random, ramp, plan_<world> (e.g. plan_doorway)")
 
 
 def safety_value_array(v, cfg):
@@ -106,8 +129,8 @@ def run(profile: Profile, cfg: ControllerConfig | None = None, seed: int = 0, wo
 
     cfg = cfg or ControllerConfig()
     sim_cfg = SimConfig(seed=seed, lidar_rays=10, **(sim_overrides or {}))
-    sim = Simulator(sim_cfg, World.load(world))
-    sim.reset((0.0, 0.0, 0.0))
+    sim = Simulator(sim_cfg, World.load(profile.world if world == "open" else world))
+    sim.reset(profile.start)
     ctl = Controller(cfg)
     ctl.set_gait_mode(profile.gait_mode)
     source = GroundTruthSource()
@@ -116,6 +139,7 @@ def run(profile: Profile, cfg: ControllerConfig | None = None, seed: int = 0, wo
     n_steps = int(round(profile.duration / cfg.control_dt))
     log_t, log_h = np.zeros(n_steps), np.zeros(n_steps)
     log_cmd, log_v = np.zeros((n_steps, 3)), np.zeros((n_steps, 3))
+    log_xy = np.zeros((n_steps, 2))
     slip_dist = 0.0
     slip_max = 0.0
     prev_feet = sim.data.xpos[feet_ids].copy()
@@ -129,6 +153,12 @@ def run(profile: Profile, cfg: ControllerConfig | None = None, seed: int = 0, wo
         cmd = profile.command(t)
         if cmd is not None:
             ctl.reference.set_cmd_vel(t, *cmd)
+        tr = profile.trajectory
+        if tr is not None and t >= profile.t_traj and k % 50 == 0:  # re-sent at 10 Hz, as the planner does
+            t0 = profile.t_traj
+            ctl.reference.set_trajectory(t, np.asarray(tr["t"]) - tr["t"][0] + t0,
+                                         np.column_stack([tr["x"], tr["y"], tr["yaw"]]),
+                                         np.column_stack([tr["vx"], tr["vy"], tr["wz"]]))
             if cmd != last_cmd:
                 last_cmd = cmd
         if profile.push is not None:
@@ -147,6 +177,7 @@ def run(profile: Profile, cfg: ControllerConfig | None = None, seed: int = 0, wo
         log_cmd[k] = (vx, vy, np.clip(c[2], -cfg.w_max, cfg.w_max))
         log_v[k] = (*world_to_body_xy(v_world[0], v_world[1], yaw), w_body[2])
         log_h[k] = pos[2]
+        log_xy[k] = pos[:2]
         feet = sim.data.xpos[feet_ids]
         contact = sim.foot_contacts()
         both = contact & prev_contact
@@ -194,7 +225,18 @@ def run(profile: Profile, cfg: ControllerConfig | None = None, seed: int = 0, wo
         "mpc_failures": status["mpc_failures"], "wbc_failures": status["wbc_failures"],
         "real_time_factor": float((log_t[-1] + cfg.control_dt) / wall),
         "safety_enabled": cfg.safety_enabled,
+        "collisions": len(sim.collisions),
     }
+    if profile.trajectory is not None and ctl.reference.trajectory is not None:
+        ref_p, _ = ctl.reference.trajectory.sample(log_t[:n])
+        during = log_t[:n] >= profile.t_traj
+        dev = np.hypot(*(log_xy[:n] - ref_p[:, :2]).T)
+        metrics["max_tracking_error_m"] = float(dev[during].max()) if np.any(during) else float("nan")
+        metrics["rms_tracking_error_m"] = float(np.sqrt(np.mean(dev[during] ** 2))) if np.any(during) else float("nan")
+    if profile.goal is not None:
+        pos, quat = sim.base_state()[:2]
+        metrics["goal_error_m"] = float(np.hypot(pos[0] - profile.goal[0], pos[1] - profile.goal[1]))
+        metrics["goal_error_yaw"] = float(abs(angle_diff(rpy_from_quat(*quat)[2], profile.goal[2])))
     return metrics
 
 

@@ -16,6 +16,7 @@ solve (RTI). Softened with a heavily weighted slack per step so a push never mak
 """
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -106,9 +107,7 @@ class SrbMpc:
         """x0 (12); x_ref (N, 12) targets for steps 1..N; contacts (N, 4) bool for steps 0..N-1;
         feet (N, 4, 3) lever arms (foot minus CoM) per step; leg_jacobians (4, 3, 3) d foot / d q_leg
         for the torque limits."""
-        import time as _time
-
-        t_start = _time.perf_counter()
+        t_start = time.perf_counter()
         s = self.s
         N = s.horizon
         W = np.tile(np.asarray(s.weights, dtype=float), N)
@@ -202,7 +201,7 @@ class SrbMpc:
             result = MpcResult(forces, X, True, status, 0.0, safety_active)
         else:
             result = self._fallback(t, x0, contacts, status)
-        result.solve_ms = (_time.perf_counter() - t_start) * 1e3
+        result.solve_ms = (time.perf_counter() - t_start) * 1e3
         if ok:
             self.prev, self.prev_time = result, t
         return result

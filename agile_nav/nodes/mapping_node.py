@@ -90,7 +90,12 @@ class MappingNode(Node):
         super().__init__("mapping", **kwargs)
         self.ncfg = declare_config(self, MappingNodeConfig)
         self.cfg = declare_config(self, MappingConfig)
-        self.mapper = LocalMapper(self.cfg)
+        try:
+            self.mapper = LocalMapper(self.cfg)
+        except ValueError as e:  # each value was well-typed, together they make no grid
+            self.get_logger().error(f"invalid mapping parameters: {e}; using the defaults")
+            self.cfg = MappingConfig()
+            self.mapper = LocalMapper(self.cfg)
         self.poses = PoseBuffer()
         self.pending: deque[tuple[float, np.ndarray]] = deque()
         self.map_pub = self.create_publisher(OccupancyGrid, self.ncfg.map_topic, LATCHED)
@@ -133,6 +138,9 @@ class MappingNode(Node):
         except ValueError as e:
             self._warn(f"scan skipped: malformed cloud: {e}")
             return
+        if len(cloud.xyz) == 0:
+            self._warn("scan skipped: no finite points")
+            return
         self.pending.append((stamp_to_sec(msg.header.stamp), cloud.xyz))
         while len(self.pending) > self.ncfg.max_pending_scans:
             t, _ = self.pending.popleft()
@@ -157,6 +165,9 @@ class MappingNode(Node):
         self.integrate_ms.add(time.perf_counter() - t0)
         self.integrated += 1
         self.last_scan_time, self.last_base, self.dirty = t, T, True
+        self.diag.values.update(integrated=self.integrated, pending=len(self.pending),
+                                outside_grid_points=self.mapper.outside_grid_total,
+                                **self.integrate_ms.summary("integrate"))
         if st.outside_grid:
             self.get_logger().warning(
                 f"{st.outside_grid} points outside the grid {list(self.cfg.bounds)} ignored "

@@ -9,7 +9,8 @@ Publishes   `odom_topic` (nav_msgs/Odometry): `odom_frame` -> `base_frame`, pose
 Service     `~/reset` (std_srvs/Trigger): restart the pipeline with base_link at `initial_pose`
             (set that parameter first to reset elsewhere: `ros2 param set /odometry initial_pose
             "[x, y, yaw]"`).
-Empty, tiny, NaN-laden, out-of-order or wrong-frame scans are skipped with a throttled warning.
+Empty, tiny, NaN-laden, out-of-order or wrong-frame scans are skipped with a throttled warning; a scan
+more than `time_jump_reset` older than the last one (the sim was reset) restarts the pipeline.
 Works in sim time and real time alike: everything is stamped from the scans.
 """
 from __future__ import annotations
@@ -43,14 +44,21 @@ class OdometryNodeConfig:
     odom_frame: str = field(default="odom", metadata={"help": "header.frame_id of the odometry"})
     base_frame: str = field(default="base_link", metadata={"help": "child_frame_id of the odometry"})
     warn_period: float = field(default=2.0, metadata={"help": "at most one warning of each kind per this many seconds"})
+    time_jump_reset: float = field(default=1.0, metadata={
+        "help": "a scan this much older than the last one means time restarted (sim reset): restart at initial_pose (s)"})
 
 
 class OdometryNode(Node):
     def __init__(self, **kwargs):
         super().__init__("odometry", **kwargs)
         self.ncfg = declare_config(self, OdometryNodeConfig)
-        self.cfg = declare_config(self, OdometryConfig, on_change=self._on_param_change)
-        self.odometry = LidarOdometry(self.cfg)
+        self.cfg = self._declared = declare_config(self, OdometryConfig, on_change=self._on_param_change)
+        try:
+            self.odometry = LidarOdometry(self.cfg)
+        except ValueError as e:  # e.g. a 2-element initial_pose, a zero voxel size
+            self.get_logger().error(f"invalid odometry parameters: {e}; using the defaults")
+            self.cfg = OdometryConfig()
+            self.odometry = LidarOdometry(self.cfg)
         self.pub = self.create_publisher(Odometry, self.ncfg.odom_topic, 10)
         self.sub = self.create_subscription(PointCloud2, self.ncfg.points_topic, self._on_points,
                                             qos_profile_sensor_data)
@@ -68,12 +76,13 @@ class OdometryNode(Node):
         self.diag.set(OK, "waiting for scans", registered=0, skipped=0)
 
     def _on_param_change(self, new: OdometryConfig) -> None:
-        changed = {f.name for f in dataclasses.fields(new) if getattr(new, f.name) != getattr(self.cfg, f.name)}
+        """Only initial_pose may change at run time (it is used at the next reset)."""
+        changed = {f.name for f in dataclasses.fields(new) if getattr(new, f.name) != getattr(self._declared, f.name)}
         if changed - {"initial_pose"}:
             raise ValueError(f"{sorted(changed - {'initial_pose'})}: read at start-up only")
         pose_matrix(new.initial_pose)  # raises with a reason when malformed
-        self.cfg = new
-        self.odometry.cfg = new
+        self._declared = new
+        self.cfg = dataclasses.replace(self.cfg, initial_pose=list(new.initial_pose))
 
     def _on_reset(self, request, response):
         self.odometry.reset(self.cfg.initial_pose)
@@ -116,8 +125,14 @@ class OdometryNode(Node):
         except ValueError as e:
             self._skip(f"malformed cloud: {e}")
             return
+        stamp = stamp_to_sec(msg.header.stamp)
+        last = self.odometry.last_stamp
+        if last is not None and stamp < last - self.ncfg.time_jump_reset:
+            self.get_logger().warning(f"time jumped back from {last:.3f} s to {stamp:.3f} s (sim reset?): "
+                                      f"odometry restarted at initial_pose {list(self.cfg.initial_pose)}")
+            self.odometry.reset(self.cfg.initial_pose)
+            self.diag.event(WARN, "time jumped back: restarted", registered=self.registered)
         try:
-            stamp = stamp_to_sec(msg.header.stamp)
             end = 0.0
             if self.cfg.deskew and cloud.time is not None and len(cloud.time):
                 end = float(np.nanmax(cloud.time)) if np.isfinite(cloud.time).any() else 0.0

@@ -123,11 +123,17 @@ class PlannerNode(Node):
             self.get_logger().error(self.map_note)
             self.diag.event(ERROR, self.map_note, ready=False)
 
+    def _resolution(self, res: float) -> float:
+        """OccupancyGrid carries a float32 resolution (0.05 -> 0.0500000007): snap it to the EDF resolution
+        it stands for, so the grid is not resampled for nothing."""
+        want = self.map_cfg.map_edf_resolution
+        return want if abs(res - want) <= 1e-6 * want else res
+
     def _use_map(self, gm: GridMap, edf: DistanceField | None, source: str) -> None:
-        gm = gm.resampled(self.map_cfg.map_edf_resolution)
-        if edf is not None and (edf.resolution != gm.resolution):
-            edf = None  # resampled: the published field no longer matches the grid
-        self.replanner.set_map(gm, edf)
+        resampled = gm.resampled(self.map_cfg.map_edf_resolution)
+        if resampled is not gm:
+            edf = None  # the published field no longer matches the grid
+        self.replanner.set_map(resampled, edf)
         self.map_note = source
 
     def _on_map(self, msg: OccupancyGrid) -> None:
@@ -146,7 +152,8 @@ class PlannerNode(Node):
             self._pending_map = (t, grid)
             self._pair()
             return
-        gm = GridMap.from_occupancy(grid.data, grid.resolution, grid.origin[:2], self.ncfg.planner_occupancy_threshold,
+        gm = GridMap.from_occupancy(grid.data, self._resolution(grid.resolution), grid.origin[:2],
+                                    self.ncfg.planner_occupancy_threshold,
                                     unknown_is_occupied=self.map_cfg.map_unknown_is_occupied)
         self._use_map(gm, None, f"/map at {t:.2f} s")
 
@@ -170,9 +177,10 @@ class PlannerNode(Node):
         except ValueError as e:
             self.diag.event(WARN, f"EDF ignored: {e}")
             return
-        gm = GridMap.from_occupancy(grid.data, grid.resolution, grid.origin[:2], self.ncfg.planner_occupancy_threshold,
+        res = self._resolution(grid.resolution)
+        gm = GridMap.from_occupancy(grid.data, res, grid.origin[:2], self.ncfg.planner_occupancy_threshold,
                                     unknown_is_occupied=self.map_cfg.map_unknown_is_occupied)
-        self._use_map(gm, DistanceField(values, grid.resolution, grid.origin[:2]), f"/map + /edf at {t:.2f} s")
+        self._use_map(gm, DistanceField(values, res, grid.origin[:2]), f"/map + /edf at {t:.2f} s")
         self._pending_map = None
 
     def _on_odom(self, msg: Odometry) -> None:

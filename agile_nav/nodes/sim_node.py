@@ -36,6 +36,9 @@ from agile_nav.sim.simulator import SimConfig, Simulator
 from agile_nav.sim.world import World
 
 
+RATE_WINDOW = 2.0  # wall seconds over which the achieved real-time factor is measured
+
+
 @dataclass
 class SimNodeConfig:
     world: str = field(default="corridor", metadata={"help": "world name (config/worlds) or YAML / nav2 map path"})
@@ -101,7 +104,7 @@ class SimNode(Node):
         self._next_presence_check = 0.0
         self._reported_collisions = 0
         self._reported_fall = False
-        self._rate_window: deque = deque(maxlen=200)  # (wall, sim) samples for the achieved RTF
+        self._rate_window: deque = deque()  # (wall, sim) samples of the last RATE_WINDOW wall seconds
         self._anchor = (time.monotonic(), self.sim.time)
         self._publish_state()
         self._publish_status()
@@ -156,7 +159,10 @@ class SimNode(Node):
         self.steps += 1
         self._publish_state()
         self._waiting_since = time.monotonic() if (wait and self.cfg.lockstep) else None
-        self._rate_window.append((time.monotonic(), self.sim.time))
+        now = time.monotonic()
+        self._rate_window.append((now, self.sim.time))
+        while now - self._rate_window[0][0] > RATE_WINDOW:
+            self._rate_window.popleft()
         self._check_events()
 
     def _publish_state(self) -> None:
@@ -277,7 +283,9 @@ class SimNode(Node):
                                                                         if st["damping_mode"] else "running")
         if self.startup_errors:
             message = "; ".join(self.startup_errors) + "; " + message
-        self.diag.set(level, message, **{k: v for k, v in st.items() if k != "collisions"})
+        values = {k: v for k, v in st.items() if k != "collisions"}
+        values["collisions"] = st["collision_count"]  # a count on /diagnostics; the list is on ~/status
+        self.diag.set(level, message, **values)
 
 
 def main(args=None) -> int:

@@ -59,6 +59,8 @@ class OccupancyGrid:
     """Log-odds occupancy over a fixed extent."""
 
     def __init__(self, cfg: MappingConfig):
+        if len(cfg.bounds) != 4:
+            raise ValueError(f"bounds must be [xmin, ymin, xmax, ymax], got {cfg.bounds!r}")
         xmin, ymin, xmax, ymax = (float(v) for v in cfg.bounds)
         if not (cfg.resolution > 0 and xmax > xmin and ymax > ymin):
             raise ValueError(f"bad grid: resolution {cfg.resolution}, bounds {cfg.bounds}")
@@ -174,6 +176,8 @@ class OccupancyGrid:
         k = k.astype(np.float32)
         col = (a_c[beam, 0] + k * step[beam, 0]).astype(np.int32)
         row = (a_c[beam, 1] + k * step[beam, 1]).astype(np.int32)
+        np.clip(col, 0, self.width - 1, out=col)  # float32 rounding at the far grid edge
+        np.clip(row, 0, self.height - 1, out=row)
         row *= np.int32(self.width)
         row += col
         return row

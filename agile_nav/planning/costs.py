@@ -32,7 +32,12 @@ class TrajectoryCost:
         self.footprint = footprint
         K = int(cfg.nto_samples_per_segment)
         if K < 2:
-            raise ValueError("samples_per_segment must be >= 2")
+            raise ValueError(f"nto_samples_per_segment must be >= 2, got {K}")
+        for name in ("nto_v_mx", "nto_v_my", "nto_v_max", "nto_w_max", "nto_a_max", "nto_w_dot_max", "nto_d_th"):
+            if not getattr(cfg, name) > 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(cfg, name)!r}")
+        if not 1 <= int(cfg.nto_energy_derivative) <= 4:
+            raise ValueError(f"nto_energy_derivative must be 1..4, got {cfg.nto_energy_derivative}")
         alpha = np.arange(K + 1) / K
         self.alpha = alpha
         self.weights = np.full(K + 1, 1.0 / K)
@@ -60,10 +65,10 @@ class TrajectoryCost:
         self.clear_required = footprint.margin + cfg.nto_clearance_extra
 
     # ---- sampling -------------------------------------------------------------------------------
-    def sample(self, coeffs: np.ndarray, T: np.ndarray) -> np.ndarray:
-        """Derivatives 0..3 at the samples: (N, 4, S, dim)."""
+    def sample(self, coeffs: np.ndarray, T: np.ndarray, Tpow: np.ndarray | None = None) -> np.ndarray:
+        """Derivatives 0..3 at the samples: (N, 4, S, dim). Tpow: T[:, None] ** k, if already at hand."""
         N = len(T)
-        scaled = coeffs * (T[:, None] ** self._k)[:, :, None]
+        scaled = coeffs * (T[:, None] ** self._k if Tpow is None else Tpow)[:, :, None]
         D = (self._A_stack @ scaled).reshape(N, 4, self.S, coeffs.shape[2])
         return D * (T[:, None] ** self._neg_d)[:, :, None, None]
 
@@ -86,7 +91,8 @@ class TrajectoryCost:
         J_time = cfg.nto_lambda_t * T.sum()
 
         # sampled terms: L(p, v, a) integrated with weights w_i * T_j
-        D = self.sample(coeffs, T)
+        Tpow = T[:, None] ** self._k
+        D = self.sample(coeffs, T, Tpow)
         p, v, a = D[:, 0], D[:, 1], D[:, 2]
         L, G, parts = self._integrand(p, v, a)           # G: (N, 3, S, dim) = dL/d(p, v, a)
         wt = self.weights * T[:, None]                   # (N, S) quadrature weight
@@ -98,7 +104,7 @@ class TrajectoryCost:
         # dJ/dc: sum_d T^(k-d) A_d^T G_d
         G *= (1.0 / T[:, None] ** self._d3)[:, :, None, None]
         H = self._A3T @ G.reshape(N, 3 * self.S, -1)
-        gc += H * (T[:, None] ** self._k)[:, :, None]
+        gc += H * Tpow[:, :, None]
 
         J = J_energy + J_time + J_samp
         if terms is not None:

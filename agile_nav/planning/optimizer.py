@@ -6,9 +6,10 @@ smooth, time-optimal 7th-order trajectory whose body-frame velocity stays inside
 the state (p, v, a, j) at t_now fixed, for the planner's 10 Hz loop. Both return an
 `OptimizationResult` whose trajectory has passed the dense feasibility check, or says that it did not.
 
-Steps: initial guess -> L-BFGS (or another solver, see `solver`) on x = [inner waypoints, log T] ->
-dense 0.01 s check -> repair (stretch the time of violating segments; re-optimize with heavier weights
-when clearance fails) -> check again.
+Steps: initial guess -> L-BFGS (or another solver, see `nto_solver`) on x = [inner waypoints, log T]
+-> dense 0.01 s check -> repair (clearance: re-optimize with heavier obstacle weights; speed limits:
+stretch the time of the violating segments, then re-optimize against tighter limits with heavier
+penalties) -> check again. Bad configuration raises ValueError; bad data gives ok=False with a reason.
 """
 from __future__ import annotations
 
@@ -43,7 +44,8 @@ class OptimizerConfig:
     nto_d_th: float = field(default=0.5, metadata={"help": "obstacle cost threshold on footprint clearance, m"})
     nto_energy_derivative: int = field(default=2, metadata={
         "help": "u in Eq. 4 is this derivative of [x, y, yaw] (2: acceleration, the paper's input)"})
-    nto_energy_yaw_weight: float = field(default=1.0, metadata={"help": "R entry of yaw (x and y have 1)"})
+    nto_energy_yaw_weight: float = field(default=10.0, metadata={
+        "help": "R entry of yaw (x and y have 1): 10 halves needless yaw wobble at ~0.1% duration"})
     nto_obstacle_speed_floor: float = field(default=0.1, metadata={
         "help": "m/s added (in quadrature) to the speed weighting Eq. 5 so slow parts keep a gradient"})
     # penalties of the inequality constraints
@@ -109,9 +111,10 @@ class NTOProblem:
     def __call__(self, x: np.ndarray):
         """(J, dJ/dx)."""
         self.evaluations += 1
-        q, T = self.unpack(x)
-        if not np.all(np.isfinite(T)) or np.any(T < 1e-4) or np.any(T > 1e4):
+        tau = x[self.nq:]
+        if not (tau.min() > -9.2 and tau.max() < 9.2):  # 1e-4 s < T < 1e4 s (and not NaN)
             return np.inf, np.zeros_like(x)
+        q, T = x[: self.nq].reshape(-1, 3), np.exp(tau)
         c = self.minco.solve(self.head, self.tail, q, T)
         J, gc, gT = self.cost(c, T)
         gq, gT, _, _ = self.minco.propagate_grad(gc, gT)

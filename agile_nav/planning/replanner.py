@@ -212,7 +212,6 @@ class Replanner:
         self.state, self.reason, self.level = IDLE, "no goal yet", "ok"
         self._last_replan = -math.inf
         self._last_window = -math.inf
-        self._window_map_version = -1
         self._fail_since: float | None = None
         self._last_retry = -math.inf
         self._new_plan = False
@@ -386,6 +385,12 @@ class Replanner:
         if target is None:
             return self._plan_failed(t, msg, brake_on_failure)
         plan, msg = self._plan_to(head, target)
+        if plan is None and not target.final and msg.startswith("search failed"):
+            # the coarse guidance saw a way the roadmap does not (e.g. a narrow known region): go half as far
+            near, _ = self._target_from(head[0], 0.5 * cfg.replanner_horizon)
+            if near is not None:
+                target = near
+                plan, msg = self._plan_to(head, target)
         slow = self._brake_profile(t) if plan is None and prefix is not None else None
         if slow is not None:  # too fast to turn onto a new plan: slow down along the reference first
             head = state_at(slow, t_start)
@@ -400,7 +405,6 @@ class Replanner:
         self.plan = TimedTrajectory(plan if prefix is None else concat(prefix, plan), t if prefix is not None else t_start)
         self._new_plan = True
         self._fail_since = None
-        self._window_map_version = self.map_version
         self._last_window = t
         kind = "goal" if target.final else "intermediate target toward the goal"
         self._set(FOLLOWING, f"{why}: planned to the {kind} ({msg})", "ok")
@@ -415,8 +419,11 @@ class Replanner:
         if not self.cfg.replanner_optimize:
             return found.trajectory, "search trajectory (KD-T)"
         _, tail, q, T = nto.initial_guess(found, self.nto_cfg)
-        # a few iterations first (window re-optimizations refine later); the full budget when that fails
-        budgets = sorted({self.cfg.replanner_replan_iterations, self.nto_cfg.nto_max_iterations})
+        # a few iterations (window re-optimizations refine later); the full budget only from rest, where
+        # a long cycle cannot put the reference behind the robot
+        budgets = [self.cfg.replanner_replan_iterations]
+        if not np.any(np.abs(head[1:]) > 1e-9):
+            budgets.append(self.nto_cfg.nto_max_iterations)
         for its in budgets:
             cfg = dataclasses.replace(self.nto_cfg, nto_max_iterations=its)
             res = nto.solve_and_repair(head, tail, q, T, self.edf, self.footprint, cfg)
@@ -424,11 +431,12 @@ class Replanner:
                 return res.trajectory, f"search {found.stats['search_ms']:.0f} ms, optimized ({its} iterations)"
         return None, f"optimizer failed: {res.reason}"  # never hand out a reference that fails the check
 
-    def _target_from(self, start_pose) -> tuple[Target | None, str]:
+    def _target_from(self, start_pose, horizon: float | None = None) -> tuple[Target | None, str]:
         if self._guidance is None:
             self._guidance = GoalGuidance(self.gridmap, self.edf, self.footprint, self.goal,
                                           self.cfg.replanner_guidance_cell, self.cfg.replanner_detour_factor)
-        tg = self._guidance.target(start_pose, self.cfg.replanner_horizon)
+        horizon = self.cfg.replanner_horizon if horizon is None else horizon
+        tg = self._guidance.target(start_pose, horizon, 1.5 * self.cfg.replanner_horizon)
         if tg is None:
             return None, "the start is not on free space of the map"
         if tg.final:  # the map may have changed since the goal was accepted

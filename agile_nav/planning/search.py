@@ -13,6 +13,7 @@ so the only yaw lower bound valid for every path is 0.
 from __future__ import annotations
 
 import heapq
+import itertools
 import math
 import time
 from dataclasses import dataclass, field
@@ -153,7 +154,7 @@ class KinodynamicSearch:
     def _search(self, start, v0, goal, plan_yaw, reason, stats, t0) -> SearchResult:
         cfg, rm = self.cfg, self.roadmap
         n_rm = rm.size
-        START, GOAL, NONE = n_rm, n_rm + 1, n_rm + 2  # NONE: the always-closed sentinel of the table
+        START, GOAL = n_rm, n_rm + 1  # n_rm + 2: the always-closed sentinel of the neighbour table
         xy = np.vstack([rm.flat_xy, start[:2], goal[:2], [0.0, 0.0]])
         h = np.hypot(xy[:, 0] - goal[0], xy[:, 1] - goal[1])
         state_p = np.zeros((n_rm + 3, 3))
@@ -197,8 +198,9 @@ class KinodynamicSearch:
             counts["expanded"] += 1
             counts["edges_generated"] += k
             push = heapq.heappush
-            for j, (fj, gj, cj) in enumerate(zip(f.tolist(), g.tolist(), idx.tolist())):
-                push(heap, (fj, -gj, cj, eid, j))  # ties: prefer the deeper node
+            # entries (f, -g, child, expansion, row): equal f prefers the deeper node
+            for entry in zip(f.tolist(), (-g).tolist(), idx.tolist(), itertools.repeat(eid, k), range(k)):
+                push(heap, entry)
 
         state_p[START], state_v[START] = start, v0
         closed[START] = True
