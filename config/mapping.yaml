@@ -1,4 +1,5 @@
 # mapping node (log-odds occupancy grid + signed EDF); also read offline with agile_nav.params.load_config.
+# For one known world set bounds to its extent (corridor: [-0.5, -4.5, 30.5, 4.5]): a 180 x 620 grid, EDF ~3 ms.
 mapping:
   ros__parameters:
     # MappingNodeConfig

@@ -27,10 +27,10 @@ odometry:
     lidar_extrinsic: [0.12, 0.0, 0.117, 0.0, 0.0, 0.0]  # pose of lidar_link in base_link [x, y, z, roll, pitch, yaw] (m, rad); default: the a1.xml site
     initial_pose: [0.0, 0.0, 0.0]  # base_link pose in odom at the first scan: [x, y, yaw] or [x, y, z, roll, pitch, yaw]
     min_points: 200  # scans with fewer valid points are skipped
-    translation_drift: 0.01  # position standard deviation gained per metre travelled (fraction of distance)
-    yaw_drift_per_m: 0.0017  # yaw standard deviation gained per metre travelled (rad/m)
+    translation_drift: 0.01  # position standard deviation gained per metre travelled (fraction; measured 0.4-0.8 % in the corridor)
+    yaw_drift_per_m: 0.0005  # yaw standard deviation gained per metre travelled (rad/m; measured 0.1-0.4 mrad/m)
     yaw_drift_per_rad: 0.01  # yaw standard deviation gained per radian turned
     position_sigma_min: 0.02  # floor of the position standard deviation (m)
     angle_sigma_min: 0.005  # floor of the roll/pitch/yaw standard deviation (rad)
-    scan_position_sigma: 0.01  # registration error of one scan (m), sets the twist covariance with the scan period
-    scan_angle_sigma: 0.002  # registration error of one scan (rad)
+    scan_position_sigma: 0.007  # registration error of one scan (m; measured 0.005-0.007 rms), sets the twist covariance
+    scan_angle_sigma: 0.0015  # registration error of one scan (rad; measured 0.0012 rms)

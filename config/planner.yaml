@@ -97,7 +97,7 @@ planner:
     replanner_reoptimize: true  # re-optimize the local window ahead every cycle
     replanner_reoptimize_period: 0.0  # at least this long (s) between window re-optimizations (0: every cycle)
     replanner_brake_deceleration: 1.6  # deceleration of a brake to a stop (m/s^2)
-    replanner_retry_period: 1.0  # after a failure, try again this often (s)
+    replanner_retry_period: 0.5  # after a failure, try again this often (s)
     replanner_retry_time: 10.0  # give a goal up after failing this long (s)
     replanner_reference_horizon: 3.0  # length of the published reference (s, >= 2)
     replanner_reference_dt: 0.05  # sampling step of the published reference (s)

@@ -80,7 +80,7 @@ def test_send_goal_times_out_without_subscriber():
     r = subprocess.run([str(ROS2RUN), "agile_nav", "send_goal", "1", "2", "0", "--topic",
                         "/nobody_listens_here", "--timeout", "1"], capture_output=True, text=True,
                        timeout=60)
-    assert r.returncode == 1 and "nobody subscribed" in r.stderr
+    assert r.returncode == 1 and "nobody has subscribed" in r.stderr
 
 
 def test_recorder_sigint_mid_stream_keeps_every_message(ros_context, executor, tmp_path, processes):
@@ -206,3 +206,14 @@ def test_int_accepted_for_float_parameter(ros_context):
     finally:
         node.destroy_node()
     assert np.isfinite(cfg.speed)
+
+
+def test_send_goal_waits_for_the_named_node(ros_context, executor):
+    node = make_node(ros_context, executor, "not_the_planner")
+    got = []
+    node.create_subscription(PoseStamped, "/goal_pose", got.append, 10)
+    proc = ros2run("send_goal", "1", "2", "0", "--wait-for", "planner", "--timeout", "2")
+    spin_until(executor, lambda: proc.poll() is not None, 30.0)
+    rc, out, err = stop_process(proc, timeout=5)
+    assert rc == 1 and "node 'planner' has not subscribed" in err
+    assert not got

@@ -387,3 +387,39 @@ def test_pose_buffer_interpolates_waits_and_explains():
     buf.add(0.1, base_pose(5.0, 0.0, 0.0))  # time went back (a sim reset): history restarts
     assert len(buf) == 1 and buf.latest_time == 0.1
     assert not buf.add(0.2, np.full((4, 4), np.nan))
+
+
+def test_timed_scan_of_a_turning_robot_is_placed_point_by_point():
+    """A scan fired over 0.1 s while the robot turns at 2 rad/s: with each point at its own time's
+    pose the walls stay sharp; with one pose for the whole scan they smear."""
+    rng = np.random.default_rng(10)
+    ext = pose_matrix(OdometryConfig().lidar_extrinsic)
+    pose_at = lambda t: base_pose(5.0, 0.0, 2.0 * t)  # noqa: E731
+    chunks, times = [], []
+    for k in range(10):
+        t = 0.01 * k + 0.005
+        chunks.append(scan_at(pose_at(t), ext, ROOM, rng, n=1000, noise=0.005))
+        times.append(np.full(len(chunks[-1]), t))
+    pts, times = np.vstack(chunks), np.concatenate(times)
+
+    def precision(m: LocalMapper) -> float:
+        g = m.grid
+        rows, cols = np.nonzero(g.occupied())
+        x = g.origin_xy[0] + (cols + 0.5) * g.resolution
+        y = g.origin_xy[1] + (rows + 0.5) * g.resolution
+        tol = g.resolution * 1.5
+        near = np.zeros(len(x), bool)
+        for b in ROOM:
+            near |= (x > b[0] - tol) & (x < b[3] + tol) & (y > b[1] - tol) & (y < b[4] + tol)
+        return float(near.mean())
+
+    timed = LocalMapper(MappingConfig(bounds=[-2.0, -4.0, 22.0, 4.0]))
+    assert timed.integrate_timed(pts, times, pose_at) is not None
+    single = LocalMapper(MappingConfig(bounds=[-2.0, -4.0, 22.0, 4.0]))
+    single.integrate(pts, pose_at(0.0))
+    assert timed.grid.occupied().sum() > 300
+    print(f"\nturning scan: {precision(timed):.3f} of occupied cells on a wall with per-point poses, "
+          f"{precision(single):.3f} with one pose")
+    assert precision(timed) > 0.97 and precision(single) < 0.8
+    # a pose the odometry cannot give: no update at all
+    assert timed.integrate_timed(pts, times, lambda t: None) is None

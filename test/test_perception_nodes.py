@@ -162,9 +162,11 @@ def test_mapping_node_qos_late_subscriber_and_bad_odometry(ros_context, executor
     bad = gt_odom_msg(lidar, path[0], 0.05)
     bad.pose.pose.position.x = float("nan")
     pub_odom.publish(bad)  # ignored with a warning
-    for k in range(8):
+    for k in range(9):
         t = 0.1 * (k + 1)
-        pub_points.publish(cloud_to_msg(scans[k], "lidar_link", t))  # the scan first: it waits for its pose
+        if k < 8:  # clouds with per-point times (0..0.09 s): each waits for the odometry covering it
+            times = np.linspace(0.0, 0.09, len(scans[k]))
+            pub_points.publish(cloud_to_msg(scans[k], "lidar_link", t, time=times))
         pub_odom.publish(gt_odom_msg(lidar, path[k], t))
         spin_until(executor, lambda: False, 0.03)
     assert spin_until(executor, lambda: mapping.integrated >= 8, 5.0), mapping.integrated

@@ -9,7 +9,7 @@ import pytest
 from agile_nav.planning.feasibility import check_trajectory
 from agile_nav.planning.gridmap import DistanceField, GridMap
 from agile_nav.planning.replanner import (FAILED, FOLLOWING, IDLE, PLANNING, REACHED, BrakeTrajectory,
-                                          Replanner, ReplannerConfig, RobotState, TimedTrajectory, crop,
+                                          Replanner, ReplannerConfig, RobotState, TimedTrajectory, as_polynomial, crop,
                                           state_at)
 from agile_nav.planning.trajectory import PiecewisePolynomial
 
@@ -84,6 +84,11 @@ def test_crop_and_brake_keep_the_reference_continuous():
     p = brake.evaluate(ts, 0)
     assert np.allclose(p[:, 1], 0.0) and np.all(np.diff(p[:, 0]) >= -1e-12)  # along the path, no reversing
     assert p[-1, 0] == pytest.approx(1.2 + 0.5 * 1.2 * (t_end - 1.0))
+    # as a polynomial prefix (what a replan during braking keeps): p, v, a, j exact at its knots
+    poly = as_polynomial(brake, 0.8, t_end)
+    ts = np.linspace(0.8, t_end, 97)
+    assert np.abs(poly.evaluate(ts - 0.8, 0) - brake.evaluate(ts, 0)).max() < 1e-4
+    assert np.abs(poly.evaluate(ts - 0.8, 1) - brake.evaluate(ts, 1)).max() < 1e-3
 
 
 # ---- the loop -----------------------------------------------------------------------------------

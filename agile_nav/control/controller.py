@@ -20,7 +20,7 @@ from agile_nav.control.srb_mpc import MpcSettings, SrbMpc, rotz, safety_value
 from agile_nav.control.state import RobotState
 from agile_nav.control.swing import SwingPlanner
 from agile_nav.control.wbc import WbcSettings, WholeBodyController
-from agile_nav.geometry import angle_diff, rpy_from_quat
+from agile_nav.geometry import angle_diff, rpy_from_quat, world_to_body_xy
 from agile_nav.robot import model as robot
 
 GRAVITY = np.array([0.0, 0.0, -9.81])
@@ -150,6 +150,8 @@ class Controller:
 
     # ---- the control step ---------------------------------------------------------------------------
     def update(self, t: float, state: RobotState, reference: ReferenceManager | None = None) -> JointCommand:
+        """One control period at time t: (MPC when due), swing targets, WBC, joint command.
+        `reference` replaces the controller's ReferenceManager when given."""
         if reference is not None:
             self.reference = reference
         if self.fallen or not state.is_finite():
@@ -171,9 +173,7 @@ class Controller:
         contacts = self.gait.contact()
         swing = ~contacts
         v_des = self.reference.twist
-        yaw = rpy[2]
-        c, s = np.cos(yaw), np.sin(yaw)
-        v_des_world = np.array([c * v_des[0] - s * v_des[1], s * v_des[0] + c * v_des[1]])
+        v_des_world = np.array(world_to_body_xy(v_des[0], v_des[1], -rpy[2]))  # body -> world
         g = self.gait.gait
         sw_pos, sw_vel, sw_acc = self.swing.update(
             swing, self.gait.swing_progress(), kin.feet, kin.hips, kin.com[:2], state.lin_vel[:2], v_des_world,

@@ -122,14 +122,15 @@ def _rmse(err, mask):
     return float(np.sqrt(np.mean(e ** 2))) if len(e) else float("nan")
 
 
-def run(profile: Profile, cfg: ControllerConfig | None = None, seed: int = 0, world: str = "open",
+def run(profile: Profile, cfg: ControllerConfig | None = None, seed: int = 0,
         sim_overrides: dict | None = None) -> dict:
+    """Closed loop for profile.duration (stops at a fall); returns the metrics dict."""
     from agile_nav.sim.simulator import SimConfig, Simulator
     from agile_nav.sim.world import World
 
     cfg = cfg or ControllerConfig()
     sim_cfg = SimConfig(seed=seed, lidar_rays=10, **(sim_overrides or {}))
-    sim = Simulator(sim_cfg, World.load(profile.world if world == "open" else world))
+    sim = Simulator(sim_cfg, World.load(profile.world))
     sim.reset(profile.start)
     ctl = Controller(cfg)
     ctl.set_gait_mode(profile.gait_mode)

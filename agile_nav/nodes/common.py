@@ -196,7 +196,10 @@ def run_node(factory: Callable[..., Node], args: list[str] | None = None) -> int
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except Exception as e:  # a start-up error: say it in one line, not a traceback wall
+    except Exception as e:
+        if not rclpy.ok():  # a callback racing the SIGINT shutdown (RCLError: context not valid)
+            return 0
+        # a start-up error: say it in one line, not a traceback wall
         name = node.get_name() if node is not None else getattr(factory, "__name__", "node")
         print(f"[{name}] fatal: {type(e).__name__}: {e}", file=sys.stderr)
         code = 1

@@ -2,8 +2,9 @@
 
 Subscribes  `points_topic` (sensor_msgs/PointCloud2 in `lidar_frame`, sensor-data QoS) and
             `odom_topic` (nav_msgs/Odometry: `/odom` from the odometry node or `/ground_truth/odom`);
-            each scan is integrated with the base pose interpolated at its stamp (scans wait briefly
-            for the odometry of their stamp, which lidar odometry publishes after the scan).
+            each scan is integrated with the base pose interpolated at its stamp, or, when the cloud
+            has per-point times, each point with the pose at its own time (scans wait briefly for the
+            odometry covering them, which lidar odometry publishes after the scan).
 Publishes   at `update_rate` (2 Hz, node clock: sim time under `use_sim_time`), when scans came in:
   `map_topic`     nav_msgs/OccupancyGrid, RELIABLE + TRANSIENT_LOCAL depth 1, frame `map_frame`,
                   -1 unknown, else the cell's occupancy probability in percent; stamp = newest scan.
@@ -97,7 +98,7 @@ class MappingNode(Node):
             self.cfg = MappingConfig()
             self.mapper = LocalMapper(self.cfg)
         self.poses = PoseBuffer()
-        self.pending: deque[tuple[float, np.ndarray]] = deque()
+        self.pending: deque[tuple[float, np.ndarray, np.ndarray | None]] = deque()
         self.map_pub = self.create_publisher(OccupancyGrid, self.ncfg.map_topic, LATCHED)
         self.edf_pub = self.create_publisher(Image, self.ncfg.edf_topic, LATCHED)
         self.marker_pub = self.create_publisher(MarkerArray, self.ncfg.markers_topic, 1)
@@ -141,30 +142,37 @@ class MappingNode(Node):
         if len(cloud.xyz) == 0:
             self._warn("scan skipped: no finite points")
             return
-        self.pending.append((stamp_to_sec(msg.header.stamp), cloud.xyz))
+        self.pending.append((stamp_to_sec(msg.header.stamp), cloud.xyz, cloud.time))
         while len(self.pending) > self.ncfg.max_pending_scans:
-            t, _ = self.pending.popleft()
+            t, _, _ = self.pending.popleft()
             self._warn(f"scan at {t:.3f} s skipped: no odometry for it on {self.ncfg.odom_topic}")
         self._drain()
 
     def _drain(self) -> None:
         while self.pending:
-            t, xyz = self.pending[0]
-            found = self.poses.lookup(t)
+            t, xyz, times = self.pending[0]
+            timed = times is not None and len(times) == len(xyz) and bool(np.all(np.isfinite(times)))
+            end = t + (float(times.max()) if timed else 0.0)
+            found = self.poses.lookup(end)  # wait until the odometry covers the whole scan
             if found.status == WAIT:
                 return
             self.pending.popleft()
             if found.pose is None:
                 self._warn(f"scan skipped: {found.status}")
                 continue
-            self._integrate(t, xyz, found.pose)
+            self._integrate(t, xyz, times if timed else None, found.pose)
 
-    def _integrate(self, t: float, xyz: np.ndarray, T: np.ndarray) -> None:
+    def _integrate(self, t: float, xyz: np.ndarray, times: np.ndarray | None, T_end: np.ndarray) -> None:
         t0 = time.perf_counter()
-        st = self.mapper.integrate(xyz, T)
+        st = None
+        if times is not None:  # each point with the pose at its own time
+            st = self.mapper.integrate_timed(xyz, times, lambda dt: self.poses.lookup(t + dt).pose)
+        if st is None:
+            st = self.mapper.integrate(xyz, T_end)
         self.integrate_ms.add(time.perf_counter() - t0)
         self.integrated += 1
-        self.last_scan_time, self.last_base, self.dirty = t, T, True
+        self.last_scan_time = t + (float(times.max()) if times is not None else 0.0)  # the map holds data up to here
+        self.last_base, self.dirty = T_end, True
         self.diag.values.update(integrated=self.integrated, pending=len(self.pending),
                                 outside_grid_points=self.mapper.outside_grid_total,
                                 **self.integrate_ms.summary("integrate"))

@@ -68,8 +68,8 @@ def node_commands(a, world, out: Path) -> dict[str, list[str]]:
         "mapping": ros2run_cmd("mapping", param_file=config_file("mapping"), params=[
             f"odom_topic:={odom_topic}"]),
         "planner": ros2run_cmd("planner", param_file=config_file("planner"), params=[
-            f"odom_topic:={odom_topic}", f"optimize:={str(optimize).lower()}",
-            f"plan_yaw:={str(plan_yaw).lower()}", *a.planner_param]),
+            f"odom_topic:={odom_topic}", f"replanner_optimize:={str(optimize).lower()}",
+            f"replanner_plan_yaw:={str(plan_yaw).lower()}", *a.planner_param]),
         "recorder": ros2run_cmd("recorder", param_file=config_file("recorder"), params=[
             f"output:={out / 'bag'}", "use_sim_time:=true"]),
     }
@@ -198,7 +198,8 @@ class Mission:
         print(f"[mission] all nodes ready; goal {self.goal} in world '{self.world.name}'", flush=True)
         gx, gy, gyaw = self.goal
         r = subprocess.run([str(ROOT / "scripts/ros2run"), "agile_nav", "send_goal", f"{gx}", f"{gy}",
-                            f"{gyaw}", "--timeout", "30"], capture_output=True, text=True)
+                            f"{gyaw}", "--timeout", "30", "--wait-for", "planner"],
+                           capture_output=True, text=True)
         if r.returncode != 0:
             return f"send_goal failed: {r.stderr.strip()}", False
         t_goal = self.status.sim_time

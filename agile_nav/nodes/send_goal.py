@@ -27,6 +27,8 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     p.add_argument("--topic", default="/goal_pose", help="topic (default: /goal_pose)")
     p.add_argument("--timeout", type=float, default=10.0,
                    help="seconds to wait for a subscriber (default: 10)")
+    p.add_argument("--wait-for", default="", metavar="NODE",
+                   help="wait until this node (e.g. planner) subscribes, not just anyone (a recorder)")
     args = p.parse_args(argv)
     bad = [n for n in ("x", "y", "yaw") if not math.isfinite(getattr(args, n))]
     if bad:
@@ -44,10 +46,18 @@ def main(argv: list[str] | None = None) -> int:
     try:
         pub = node.create_publisher(PoseStamped, args.topic, 10)
         deadline = time.monotonic() + args.timeout
-        while pub.get_subscription_count() == 0:
+        def subscribed() -> bool:
+            if not args.wait_for:
+                return pub.get_subscription_count() > 0
+            return any(i.node_name == args.wait_for
+                       for i in node.get_subscriptions_info_by_topic(args.topic))
+
+        while not subscribed():
             if time.monotonic() > deadline:
-                print(f"send_goal: nobody subscribed to {args.topic} within {args.timeout:g} s; "
-                      "is the planner running (same ROS_DOMAIN_ID)?", file=sys.stderr)
+                who = f"node {args.wait_for!r} has not" if args.wait_for else "nobody has"
+                print(f"send_goal: {who} subscribed to {args.topic} "
+                      f"within {args.timeout:g} s; is the planner running (same ROS_DOMAIN_ID)?",
+                      file=sys.stderr)
                 return 1
             rclpy.spin_once(node, timeout_sec=0.05)
         time.sleep(0.2)  # let discovery finish both ways, so the first sample is not dropped

@@ -232,9 +232,37 @@ class LocalMapper:
         """Add one scan (N, 3) in lidar_link taken with base_link at `map_from_base` (4x4)."""
         T = np.asarray(map_from_base, dtype=np.float64) @ self.base_from_lidar
         pts = np.asarray(points_lidar, dtype=np.float64).reshape(-1, 3)
-        pts_map = pts @ T[:3, :3].T + T[:3, 3]
+        return self._update(pts @ T[:3, :3].T + T[:3, 3], map_from_base)
+
+    def integrate_timed(self, points_lidar, times, pose_at, slices: int = 10) -> UpdateStats | None:
+        """Add a scan whose points were measured over time, each in lidar_link at its own time (a
+        spinning or rosette lidar on a moving robot): points are placed with the base pose
+        `pose_at(t)` (4x4 or None) at their time offset t, in `slices` time slices; beams start
+        at the lidar's pose in the middle of the scan. None when a pose is missing."""
+        pts = np.asarray(points_lidar, dtype=np.float64).reshape(-1, 3)
+        t = np.asarray(times, dtype=np.float64).reshape(-1)
+        if len(t) != len(pts) or not np.all(np.isfinite(t)):
+            return None
+        t0, t1 = (float(t.min()), float(t.max())) if len(t) else (0.0, 0.0)
+        edges = np.linspace(t0, t1, slices + 1)
+        which = np.clip(np.searchsorted(edges, t, side="right") - 1, 0, slices - 1)
+        pts_map = np.empty_like(pts)
+        for k in range(slices):
+            sel = which == k
+            if not sel.any():
+                continue
+            base = pose_at(0.5 * (edges[k] + edges[k + 1]))
+            if base is None:
+                return None
+            T = np.asarray(base, dtype=np.float64) @ self.base_from_lidar
+            pts_map[sel] = pts[sel] @ T[:3, :3].T + T[:3, 3]
+        mid = pose_at(0.5 * (t0 + t1))
+        return None if mid is None else self._update(pts_map, mid)
+
+    def _update(self, pts_map: np.ndarray, map_from_base: np.ndarray) -> UpdateStats:
+        origin = (np.asarray(map_from_base, dtype=np.float64) @ self.base_from_lidar)[:3, 3]
         trunk_z = float(map_from_base[2, 3])
-        st = self.grid.update(T[:3, 3], pts_map, (trunk_z + self.cfg.z_min, trunk_z + self.cfg.z_max),
+        st = self.grid.update(origin, pts_map, (trunk_z + self.cfg.z_min, trunk_z + self.cfg.z_max),
                               self.window(map_from_base[:2, 3]))
         self.scans += 1
         self.outside_grid_total += st.outside_grid

@@ -90,7 +90,8 @@ class GridMap:
     def resampled(self, resolution: float) -> "GridMap":
         """The same extent on cells of `resolution`; a new cell is occupied (unknown) when any source cell
         it overlaps is, so coarsening never removes an obstacle."""
-        if abs(resolution - self.resolution) < 1e-12:
+        # relative: OccupancyGrid stores the resolution as float32 (0.05 -> 0.0500000007)
+        if abs(resolution - self.resolution) <= 1e-6 * self.resolution:
             return self
         h, w = self.occupied.shape
         sx, sy = self.size_xy

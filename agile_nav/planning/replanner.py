@@ -6,7 +6,9 @@
      `frontier.GoalGuidance`);
   2. else check the remaining reference against the newest EDF: in collision -> replan from the
      reference `lead_time` ahead (the first `lead_time` seconds stay exactly as published, and p, v, a, j
-     are continuous after them); nothing safe -> brake along the current path to a stop;
+     are continuous after them); when no plan leaves that state (too fast to turn), try from the
+     reference slowed down along its path, then from a stop along it; nothing safe -> brake along the
+     current path to a stop, say so, retry every `retry_period` for `retry_time`;
   3. the robot drifted beyond a tolerance -> replan from the robot's own state;
   4. an intermediate target running out, or a better one on a grown map -> replan (receding horizon);
   5. otherwise re-optimize the local window ahead (`optimizer.reoptimize_window`);
@@ -72,7 +74,7 @@ class ReplannerConfig:
     replanner_reoptimize_period: float = field(default=0.0, metadata={
         "help": "at least this long (s) between window re-optimizations (0: every cycle)"})
     replanner_brake_deceleration: float = field(default=1.6, metadata={"help": "deceleration of a brake to a stop (m/s^2)"})
-    replanner_retry_period: float = field(default=1.0, metadata={"help": "after a failure, try again this often (s)"})
+    replanner_retry_period: float = field(default=0.5, metadata={"help": "after a failure, try again this often (s)"})
     replanner_retry_time: float = field(default=10.0, metadata={"help": "give a goal up after failing this long (s)"})
     replanner_reference_horizon: float = field(default=3.0, metadata={"help": "length of the published reference (s, >= 2)"})
     replanner_reference_dt: float = field(default=0.05, metadata={"help": "sampling step of the published reference (s)"})
@@ -182,10 +184,15 @@ def concat(first: PiecewisePolynomial, second: PiecewisePolynomial) -> Piecewise
                                np.concatenate([pad(first.coeffs), pad(second.coeffs)]))
 
 
-def connecting_segment(head: np.ndarray, tail: np.ndarray, duration: float) -> PiecewisePolynomial:
-    """The 7th-order segment with the given start and end states (p, v, a, j)."""
-    T = np.array([duration])
-    return PiecewisePolynomial(T, Minco(1, 3).solve(head, tail, np.zeros((0, 3)), T))
+def as_polynomial(plan, t0: float, t1: float, step: float = 0.1) -> PiecewisePolynomial:
+    """Any reference on [t0, t1] as 7th-order pieces of about `step` s matching its p, v, a, j at every
+    knot (exact for polynomials up to 7th order; a brake profile to well under a millimetre)."""
+    n = max(1, int(math.ceil((t1 - t0) / step - 1e-9)))
+    knots = np.linspace(t0, t1, n + 1)
+    states = [state_at(plan, k) for k in knots]
+    T = np.diff(knots)
+    coeffs = [Minco(1, 3).solve(a, b, np.zeros((0, 3)), T[i:i + 1])[0] for i, (a, b) in enumerate(zip(states[:-1], states[1:]))]
+    return PiecewisePolynomial(T, np.array(coeffs))
 
 
 # ---- the loop ---------------------------------------------------------------------------------
@@ -392,11 +399,16 @@ class Replanner:
                 target = near
                 plan, msg = self._plan_to(head, target)
         slow = self._brake_profile(t) if plan is None and prefix is not None else None
-        if slow is not None:  # too fast to turn onto a new plan: slow down along the reference first
-            head = state_at(slow, t_start)
-            plan, msg2 = self._plan_to(head, target)
-            if plan is not None:
-                prefix, msg = connecting_segment(state_at(slow, t), head, t_start - t), msg2 + ", after slowing down"
+        if slow is not None:
+            # too fast to turn onto a new plan: slow down along the reference first, or stop and go
+            for t_from, how in ((t_start, "after slowing down"), (slow.t_end, "after stopping")):
+                if how == "after stopping" and self._first_collision(t, slow) is not None:
+                    break
+                head = state_at(slow, t_from)
+                plan, msg2 = self._plan_to(head, target)
+                if plan is not None:
+                    prefix, msg = as_polynomial(slow, t, t_from), f"{msg2}, {how}"
+                    break
         stats["replan_ms"] = (time.perf_counter() - t_p0) * 1e3
         if plan is None:
             return self._plan_failed(t, msg, brake_on_failure)
@@ -463,7 +475,7 @@ class Replanner:
         """The reference on [t, t_start], exactly as published (polynomial) or matched to jerk (brake)."""
         if isinstance(self.plan, TimedTrajectory):
             return crop(self.plan.traj, t - self.plan.t0, t_start - self.plan.t0)
-        return connecting_segment(state_at(self.plan, t), state_at(self.plan, t_start), t_start - t)
+        return as_polynomial(self.plan, t, t_start)
 
     def _reoptimize_window(self, t: float, stats: dict) -> None:
         plan, t_start = self.plan, t + self.cfg.replanner_lead_time
@@ -480,12 +492,13 @@ class Replanner:
             self.counts["windows_rejected"] += 1
             self._last_window = t + 0.5  # do not retry a rejected window every cycle
 
-    def _first_collision(self, t: float) -> float | None:
-        """Absolute time of the first sample of the remaining reference in collision, or None."""
-        if self.plan is None or t >= self.plan.t_end:
+    def _first_collision(self, t: float, plan=None) -> float | None:
+        """Absolute time of the first sample of the remaining reference (or `plan`) in collision, or None."""
+        plan = self.plan if plan is None else plan
+        if plan is None or t >= plan.t_end:
             return None
-        ts = np.append(np.arange(t, self.plan.t_end, self.cfg.replanner_check_dt), self.plan.t_end)
-        p = self.plan.evaluate(ts, 0)
+        ts = np.append(np.arange(t, plan.t_end, self.cfg.replanner_check_dt), plan.t_end)
+        p = plan.evaluate(ts, 0)
         fp, edf = self.footprint, self.edf
         if fp.margin >= self.cfg.replanner_collision_clearance and fp.all_free(edf, p[:, 0], p[:, 1], p[:, 2]):
             return None

@@ -5,8 +5,8 @@
   foot 0.06 kg (12.776 kg in all). Joint limits hip +-46 deg, thigh -60..240 deg, calf -154.5..-52.5 deg.
 
   Kept deliberately plain so Pinocchio's MJCF parser reads it too: radians, explicit <inertial> on every
-  body, no default classes, no meshes, no actuators (the simulator applies joint torques through
-  qfrc_applied, like a motor driver).
+  body, no default classes, no meshes, no actuators (the simulator's scene adds one PD + feed-forward
+  motor per joint, agile_nav/sim/scene.py, so this file stays what Pinocchio reads).
   Geom group 1 = robot (the lidar ignores it), group 0 = world. Robot geoms have conaffinity 0, so the
   robot never collides with itself but does collide with the world (contype 1, conaffinity 1).
 -->

@@ -45,9 +45,6 @@ STAND_CALF = -1.6
 STANDING_Q = np.array([0.0, STAND_THIGH, STAND_CALF] * 4)
 STANDING_HEIGHT = 0.4 * float(np.cos(STAND_THIGH)) + FOOT_RADIUS
 
-# Lying on the belly with legs folded (for reset-lying tests and the damping mode's expected pose).
-LYING_Q = np.array([0.0, 1.2, -2.6] * 4)
-
 # Nominal foot positions in the trunk frame when standing (hip x, hip y + thigh offset, -height).
 HIP_OFFSETS = np.array([[0.1805, 0.047, 0.0], [0.1805, -0.047, 0.0],
                         [-0.1805, 0.047, 0.0], [-0.1805, -0.047, 0.0]])
