@@ -18,6 +18,8 @@ controller:
     mpc_period_stand: 0.02
     # MPC steps
     mpc_horizon: 10
+    # MPC steps while standing (all feet down: a short horizon suffices)
+    mpc_horizon_stand: 5
     # MPC step length [s]
     mpc_dt: 0.04
     # MPC state weights: roll pitch yaw, x y z, wx wy wz, vx vy vz

@@ -11,7 +11,7 @@ mapping:
     lidar_frame: "lidar_link"  # frame the clouds must be in
     map_frame: "map"  # frame_id of /map and /edf (the odometry frame, aligned with the map by its initial pose)
     update_rate: 2.0  # map + EDF publication rate (Hz)
-    max_pending_scans: 5  # scans kept while waiting for their odometry
+    max_pending_scans: 10  # scans kept while waiting for their odometry (1 s at 10 Hz)
     warn_period: 2.0  # at most one warning of each kind per this many seconds
     # MappingConfig
     resolution: 0.05  # grid cell size (m)

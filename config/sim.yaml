@@ -9,6 +9,7 @@ sim:
     # time
     lockstep: false
     lockstep_timeout: 0.1      # wall s
+    lockstep_start_timeout: 60.0  # wall s to hold sim time at start until a controller appears
     real_time_factor: 1.0      # when not in lockstep; <= 0: flat out
     # publishing
     imu_rate: 250.0

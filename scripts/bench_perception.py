@@ -2,11 +2,12 @@
 """Perception benchmark (not a test): odometry ms per scan and drift at 10k / 20k rays, mapping update ms,
 EDF ms, and map F1, on the simulator's lidar carried along a clear path through the `corridor` world.
 
-    .venv/bin/python scripts/bench_perception.py [--length 20] [--rays 10000 20000] [--voxel 0.2]
+    .venv/bin/python scripts/bench_perception.py [--length 20] [--rays 10000 20000] [--voxel 0.15]
 
 Wall-clock ms suffer from whatever else runs on the 2 cores; `cpu` is this process's CPU time per scan
-(KISS-ICP runs single-threaded here), the figure to compare between runs. Baseline in the same run: the kiss-icp library's KissICP with its default voxel (max_range / 100),
-registering the same scans in lidar_link. Targets: < 50 ms per 10k-ray scan; map + EDF < 20 ms.
+(KISS-ICP runs single-threaded here), the figure to compare between runs. Baseline in the same run:
+the kiss-icp library's KissICP with its default voxel (max_range / 100), registering the same scans
+in lidar_link. Targets: < 50 ms per 10k-ray scan; map + EDF < 20 ms.
 """
 from __future__ import annotations
 

@@ -8,7 +8,9 @@ scripts/setup.sh
 # shellcheck disable=SC1091
 source scripts/env.sh
 set +e
-python -m pytest test -ra --durations=15 "$@"
+# test paths given: run those; else the whole suite
+targets=(test); for a in "$@"; do case $a in -*) ;; *) [ -e "${a%%::*}" ] && targets=() ;; esac; done
+python -m pytest "${targets[@]}" -ra --durations=15 "$@"
 rc=$?
 set -e
 if [ "$rc" = 5 ]; then echo "scripts/test.sh: no test ran: failing" >&2; exit 1; fi

@@ -217,3 +217,24 @@ def test_send_goal_waits_for_the_named_node(ros_context, executor):
     rc, out, err = stop_process(proc, timeout=5)
     assert rc == 1 and "node 'planner' has not subscribed" in err
     assert not got
+
+
+def test_empty_list_parameter_default(ros_context):
+    import rclpy
+    from rclpy.parameter import Parameter
+
+    from agile_nav.nodes.common import declare_config
+
+    @dataclasses.dataclass
+    class Cfg:
+        extra: list = dataclasses.field(default_factory=list, metadata={"help": "extra values"})
+
+    node = rclpy.create_node("cfg_test3", context=ros_context)
+    node2 = rclpy.create_node("cfg_test4", context=ros_context,
+                              parameter_overrides=[Parameter("extra", value=[1.5, 2.5])])
+    try:
+        assert declare_config(node, Cfg).extra == []
+        assert declare_config(node2, Cfg).extra == [1.5, 2.5]
+    finally:
+        node.destroy_node()
+        node2.destroy_node()

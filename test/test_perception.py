@@ -423,3 +423,57 @@ def test_timed_scan_of_a_turning_robot_is_placed_point_by_point():
     assert precision(timed) > 0.97 and precision(single) < 0.8
     # a pose the odometry cannot give: no update at all
     assert timed.integrate_timed(pts, times, lambda t: None) is None
+
+
+def streamed_flight_errors(deskew: bool) -> tuple[float, float, float]:
+    """Odometry on the sim's streamed scans (each ray fired at its own time, as the sim node publishes
+    them) of a trunk flying at 1 m/s while turning at 0.5 rad/s (zero gravity, so the motion is exact).
+    Returns the translation (m) and yaw (deg) error of the motion between the 9th and the last estimate,
+    and the final yaw rate."""
+    import mujoco
+
+    from agile_nav.geometry import rpy_from_quat, yaw_from_quat
+    from agile_nav.robot import model as robot
+    from agile_nav.sim.simulator import SimConfig, Simulator
+    from agile_nav.sim.world import World
+    sim = Simulator(SimConfig(lidar_stream=True, command_timeout=0.0), World.load("corridor"))
+    m, d = sim.model, sim.data
+    m.opt.gravity[:] = 0.0
+    qa, va = m.jnt_qposadr[m.joint(robot.FREE_JOINT).id], m.jnt_dofadr[m.joint(robot.FREE_JOINT).id]
+    sim.reset((1.5, 0.0, 0.0))
+    d.qpos[qa + 2] += 0.03  # feet off the floor
+    d.qvel[va:va + 3] = (1.0, 0.0, 0.0)
+    d.qvel[va + 5] = 0.5
+    mujoco.mj_forward(m, d)
+    odo = LidarOdometry(OdometryConfig(deskew=deskew, initial_pose=[1.5, 0.0, float(d.qpos[qa + 2]), 0.0, 0.0, 0.0]))
+    truth, est = {}, []
+    while sim.time < 2.5:
+        sim.step()
+        bs = sim.base_state()
+        truth[round(sim.time, 3)] = (bs.pos[0], bs.pos[1], yaw_from_quat(*bs.quat))
+        scan = sim.pop_scan()
+        if scan is not None:
+            r = odo.register(scan.points, scan.stamp, scan.times, rpy_from_quat(*bs.quat)[:2])
+            end = scan.stamp + float(scan.times.max())
+            assert r.ok and r.estimate.stamp == pytest.approx(end if deskew else scan.stamp)
+            est.append(r.estimate)
+    assert not sim.collisions and len(est) >= 24
+    a, b = est[8], est[-1]  # after the start-up: the constant-velocity model starts from rest
+    shift = 0.0 if deskew else 0.05  # without deskew the pose is about the scan's middle
+    ta, tb = truth[round(a.stamp + shift, 3)], truth[round(b.stamp + shift, 3)]
+    rel = np.linalg.inv(a.pose) @ b.pose
+    c, s = np.cos(ta[2]), np.sin(ta[2])
+    rel_true = np.array([c * (tb[0] - ta[0]) + s * (tb[1] - ta[1]), -s * (tb[0] - ta[0]) + c * (tb[1] - ta[1])])
+    dyaw = np.arctan2(rel[1, 0], rel[0, 0]) - (tb[2] - ta[2])
+    return float(np.linalg.norm(rel[:2, 3] - rel_true)), float(np.rad2deg(dyaw)), float(b.angular_velocity[2])
+
+
+def test_deskew_of_streamed_scans_of_a_turning_robot():
+    """Deskewed estimates are stamped at the scans' ends and follow the true motion; without deskew the
+    same flight is several times worse."""
+    on_xy, on_yaw, on_rate = streamed_flight_errors(True)
+    off_xy, off_yaw, _ = streamed_flight_errors(False)
+    print(f"\nstreamed turning scans over 1.6 m: deskew {on_xy:.3f} m / {on_yaw:.2f} deg, "
+          f"no deskew {off_xy:.3f} m / {off_yaw:.2f} deg")
+    assert on_xy < 0.05 and abs(on_yaw) < 0.5 and on_rate == pytest.approx(0.5, abs=0.05)
+    assert off_xy > 2 * on_xy

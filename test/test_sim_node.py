@@ -86,8 +86,11 @@ def status_of(statuses):
 
 
 def test_topics_types_frames_and_rates_in_sim_time(ros_context, executor):
-    # lockstep with nobody publishing commands must not hang: it runs paced like free mode
-    sim = start_sim(ros_context, executor, lockstep=True)
+    # lockstep holds sim time at its start while no controller is there (so the robot cannot collapse
+    # before control starts), and after lockstep_start_timeout it runs paced like free mode: no hang
+    sim = start_sim(ros_context, executor, lockstep=True, lockstep_start_timeout=1.5)
+    spin_until(executor, lambda: False, 0.7)
+    assert sim.sim.time == 0.0 and sim.steps == 0
     node = make_node(ros_context, executor, "probe")
     clocks = collect(node, Clock, "/clock", DEEP)
     joints = collect(node, JointState, "/joint_states", DEEP)

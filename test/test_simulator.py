@@ -192,3 +192,17 @@ def test_bad_config_is_rejected():
         Simulator(SimConfig(physics_dt=0.0015, control_dt=0.002), World.load("open"))
     with pytest.raises(ValueError, match="kp"):
         Simulator(SimConfig(kp=[1.0, 2.0]), World.load("open"))
+
+
+def test_same_seed_same_run():
+    """Given the same commands, two simulators agree bit for bit (what lockstep relies on)."""
+    runs = []
+    for _ in range(2):
+        sim = Simulator(SimConfig(seed=3, lidar_rays=500, lidar_stream=True), World.load("doorway"))
+        rng = np.random.default_rng(1)
+        for _ in range(100):
+            sim.set_command(rm.STANDING_Q + rng.normal(0, 0.05, 12), ZERO, rng.normal(0, 1.0, 12))
+            sim.step()
+        runs.append((sim.data.qpos.copy(), sim.imu().linear_acceleration, sim.pop_scan().points))
+    for a, b in zip(*runs):
+        np.testing.assert_array_equal(a, b)

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import time
 from collections import deque
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
 
@@ -39,6 +39,7 @@ class ControllerConfig:
     mpc_period: float = _f(0.01, "MPC re-solve period [s] (0.01 = 100 Hz)")
     mpc_period_stand: float = _f(0.02, "MPC re-solve period while standing [s] (4 feet = twice the QP size; 0.04 oscillated)")
     mpc_horizon: int = _f(10, "MPC steps")
+    mpc_horizon_stand: int = _f(5, "MPC steps while standing (all feet down: a short horizon suffices)")
     mpc_dt: float = _f(0.04, "MPC step length [s]")
     mpc_weights: list = _f([20.0, 20.0, 10.0, 2.0, 2.0, 50.0, 0.5, 0.5, 0.5, 1.0, 1.0, 1.0],
                            "MPC state weights: roll pitch yaw, x y z, wx wy wz, vx vy vz")
@@ -113,6 +114,9 @@ class Controller:
             limit_blas_threads(1)
         self.model = RobotModel(cfg.mjcf_path or None)
         self.mpc = SrbMpc(self.model.mass, self.model.nominal_inertia, cfg.mpc_settings())
+        # standing: 4 feet double the QP, and a short horizon is plenty with all feet down
+        self.mpc_stand = SrbMpc(self.model.mass, self.model.nominal_inertia,
+                                replace(cfg.mpc_settings(), horizon=cfg.mpc_horizon_stand))
         self.wbc = WholeBodyController(cfg.wbc_settings(), self.model.joint_damping)
         self.reference = ReferenceManager(cfg.reference_settings())
         self.gait = GaitScheduler(trot(cfg.gait_period, cfg.gait_duty),
@@ -205,7 +209,8 @@ class Controller:
         fast = speed > cfg.fast_gait_speed or (self.gait.gait.name == "fast_trot" and speed > 0.8 * cfg.fast_gait_speed)
         self.gait.request(keep_walking, fast)
 
-        N, dt = cfg.mpc_horizon, cfg.mpc_dt
+        mpc = self.mpc_stand if self.gait.standing else self.mpc
+        N, dt = mpc.s.horizon, cfg.mpc_dt
         times = t + dt * np.arange(N + 1)
         pos, vel = ref.sample(times, rpy[2])
         contacts = self.gait.horizon(dt, N)
@@ -225,7 +230,7 @@ class Controller:
         com_path = kin.com + np.column_stack([pos[:N, :2] - pos[0, :2], np.zeros(N)])
         feet = feet_now[None, :, :] - com_path[:, None, :]
         legs = np.array([kin.J_feet[3 * i:3 * i + 3, 6 + 3 * i:9 + 3 * i] for i in range(4)])
-        self.plan = self.mpc.solve(t, x0, x_ref, contacts, feet, legs if self.cfg.mpc_torque_limits else None)
+        self.plan = mpc.solve(t, x0, x_ref, contacts, feet, legs if self.cfg.mpc_torque_limits else None)
         self.plan_time = t
         if not self.plan.ok:
             self.mpc_failures += 1
@@ -245,7 +250,7 @@ class Controller:
             f = np.zeros((4, 3))
             f[:, 2] = self.model.mass * 9.81 / 4
             return f
-        k = min(int((t - self.plan_time) / self.cfg.mpc_dt), self.cfg.mpc_horizon - 1)
+        k = min(int((t - self.plan_time) / self.cfg.mpc_dt), len(self.plan.forces) - 1)
         return self.plan.forces[k]
 
     def _base_acceleration(self, kin, f, state) -> np.ndarray:

@@ -58,7 +58,13 @@ def declare_config(node: Node, cls: type[T], prefix: str = "",
     values: dict[str, Any] = {}
     for f in dataclasses.fields(cls):
         default = getattr(defaults, f.name)
-        desc = ParameterDescriptor(description=f.metadata.get("help", ""), dynamic_typing=True)
+        help_text = f.metadata.get("help", "")
+        if isinstance(default, (list, tuple)) and not default:
+            # an empty list has no type rclpy can infer: declare it typed (rclpy forbids a type
+            # together with dynamic typing)
+            desc = ParameterDescriptor(description=help_text, type=_param_type(default))
+        else:
+            desc = ParameterDescriptor(description=help_text, dynamic_typing=True)
         name = prefix + f.name
         try:
             param = node.declare_parameter(name, _ros_value(default), desc)

@@ -55,7 +55,7 @@ class MappingNodeConfig:
     map_frame: str = field(default="map", metadata={
         "help": "frame_id of /map and /edf (the odometry frame, aligned with the map by its initial pose)"})
     update_rate: float = field(default=2.0, metadata={"help": "map + EDF publication rate (Hz)"})
-    max_pending_scans: int = field(default=5, metadata={"help": "scans kept while waiting for their odometry"})
+    max_pending_scans: int = field(default=10, metadata={"help": "scans kept while waiting for their odometry (1 s at 10 Hz)"})
     warn_period: float = field(default=2.0, metadata={"help": "at most one warning of each kind per this many seconds"})
 
 

@@ -11,7 +11,9 @@ Time. `lockstep: false`: the sim paces itself to `real_time_factor` (<= 0: as fa
 `lockstep: true`, while some node publishes /joint_commands: after publishing the state of time t
 (/clock, /joint_states stamped t) the sim waits for a command with header.stamp >= t, applies it and
 steps one control period; with no such command within `lockstep_timeout` (wall s) it steps with the
-last command and counts a miss. With nobody publishing commands it runs as if not in lockstep.
+last command and counts a miss. Until a first controller appears, sim time is held at its start
+(for at most `lockstep_start_timeout` wall seconds); with nobody publishing commands after that it runs
+as if not in lockstep.
 """
 from __future__ import annotations
 
@@ -47,6 +49,9 @@ class SimNodeConfig:
     start: list = field(default_factory=lambda: [0.0, 0.0, 0.0], metadata={"help": "[x, y, yaw] start pose"})
     lockstep: bool = field(default=False, metadata={"help": "step only once the controller's command for the period arrived"})
     lockstep_timeout: float = field(default=0.1, metadata={"help": "wall seconds to wait for a command in lockstep"})
+    lockstep_start_timeout: float = field(default=60.0, metadata={
+        "help": "lockstep: wall seconds to hold sim time at its start until a controller publishes "
+                "/joint_commands (then it runs free); the robot must not collapse before control starts"})
     real_time_factor: float = field(default=1.0, metadata={"help": "target sim/wall speed when not in lockstep; <= 0 = flat out"})
     imu_rate: float = field(default=250.0, metadata={"help": "IMU messages per sim second"})
     odom_rate: float = field(default=500.0, metadata={"help": "ground-truth odometry messages per sim second"})
@@ -106,6 +111,8 @@ class SimNode(Node):
         self._reported_fall = False
         self._rate_window: deque = deque()  # (wall, sim) samples of the last RATE_WINDOW wall seconds
         self._anchor = (time.monotonic(), self.sim.time)
+        self._created = time.monotonic()
+        self._next_hold_publish = 0.0
         self._publish_state()
         self._publish_status()
         self.create_timer(0.002, self._tick)
@@ -135,6 +142,12 @@ class SimNode(Node):
         if self.cfg.lockstep and now >= self._next_presence_check:
             self._controller_present = self.count_publishers("/joint_commands") > 0
             self._next_presence_check = now + 0.5
+        if (self.cfg.lockstep and not self._controller_present and self.steps == 0
+                and now - self._created < self.cfg.lockstep_start_timeout):
+            if now >= self._next_hold_publish:  # hold time still; repeat the state for late joiners
+                self._publish_state()
+                self._next_hold_publish = now + 0.1
+            return
         if self.cfg.lockstep and self._controller_present:
             if self._waiting_since is None:  # the state of this time is out: wait for its command
                 self._waiting_since = now

@@ -29,7 +29,8 @@ class MappingConfig:
     p_hit: float = field(default=0.7, metadata={"help": "occupancy probability of a cell holding a beam endpoint"})
     p_miss: float = field(default=0.4, metadata={"help": "occupancy probability of a cell a beam passes through"})
     p_min: float = field(default=0.12, metadata={"help": "lower clamp of the cell probability"})
-    p_max: float = field(default=0.95, metadata={"help": "upper clamp of the cell probability (bounds how long a removed obstacle lingers)"})
+    p_max: float = field(default=0.95, metadata={
+        "help": "upper clamp of the cell probability (bounds how long a removed obstacle lingers)"})
     occupied_threshold: float = field(default=0.5, metadata={
         "help": "cells above this probability are obstacles in the EDF (/map carries the probability itself)"})
     unknown_is_occupied: bool = field(default=False, metadata={"help": "treat never-observed cells as obstacles in the EDF"})
@@ -86,7 +87,8 @@ class OccupancyGrid:
         return x0, y0, x0 + self.width * self.resolution, y0 + self.height * self.resolution
 
     # ---- update ---------------------------------------------------------------------------------
-    def update(self, sensor_xyz, points_xyz, z_band: tuple[float, float], window: tuple[float, float, float, float]) -> UpdateStats:
+    def update(self, sensor_xyz, points_xyz, z_band: tuple[float, float],
+               window: tuple[float, float, float, float]) -> UpdateStats:
         """Integrate one scan: beams from `sensor_xyz` (3,) to `points_xyz` (N, 3), both in the map frame;
         only the parts of beams inside the height band `z_band` and the `window` (xmin, ymin, xmax, ymax)
         count."""
