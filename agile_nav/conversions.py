@@ -14,7 +14,7 @@ import numpy as np
 from builtin_interfaces.msg import Duration, Time
 from geometry_msgs.msg import Pose, PoseStamped, Quaternion, Transform, Twist
 from nav_msgs.msg import OccupancyGrid, Odometry, Path
-from sensor_msgs.msg import JointState, PointCloud2, PointField
+from sensor_msgs.msg import Image, JointState, PointCloud2, PointField
 from std_msgs.msg import Header
 from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectoryPoint
 
@@ -120,6 +120,16 @@ def cloud_from_msg(msg: PointCloud2) -> Cloud:
     return Cloud(xyz[keep], intensity, time)
 
 
+def cloud_in_frame(msg: PointCloud2, frame: str) -> Cloud:
+    """`cloud_from_msg` of a message that must be in `frame`; ValueError with the reason otherwise."""
+    if msg.header.frame_id != frame:
+        raise ValueError(f"cloud in frame '{msg.header.frame_id}', expected '{frame}'")
+    try:
+        return cloud_from_msg(msg)
+    except ValueError as e:
+        raise ValueError(f"malformed cloud: {e}") from None
+
+
 def cloud_to_msg(xyz: np.ndarray, frame_id: str, t: float, intensity: np.ndarray | None = None,
                  time: np.ndarray | None = None) -> PointCloud2:
     """Unorganised little-endian cloud: float32 x, y, z [, intensity] [, t (s from header stamp)]."""
@@ -192,6 +202,31 @@ def _as_bytes(seq) -> bytes:
         return memoryview(seq).tobytes()
     except TypeError:
         return np.asarray(list(seq), np.int8).tobytes()
+
+
+# ---------------------------------------------------------------- EDF (sensor_msgs/Image 32FC1)
+# The mapping node's /edf: signed distance in metres per cell of the /map grid with the same header,
+# row 0 = lowest y (the /map order, not image top-down order), little-endian float32.
+
+
+def edf_to_msg(values: np.ndarray, frame_id: str, t: float) -> Image:
+    """Signed distances (H, W) metres, row 0 = lowest y -> sensor_msgs/Image 32FC1."""
+    v = np.ascontiguousarray(values, dtype="<f4")
+    msg = Image(header=make_header(frame_id, t), height=v.shape[0], width=v.shape[1], encoding="32FC1",
+                is_bigendian=0, step=4 * v.shape[1])
+    msg.data = v.tobytes()
+    return msg
+
+
+def edf_from_msg(msg: Image) -> np.ndarray:
+    """sensor_msgs/Image 32FC1 from the mapping node -> (H, W) float32 metres, row 0 = lowest y."""
+    if msg.encoding != "32FC1":
+        raise ValueError(f"EDF image encoding is {msg.encoding!r}, expected '32FC1'")
+    if msg.step != 4 * msg.width or len(msg.data) != msg.step * msg.height:
+        raise ValueError(f"EDF image is {len(msg.data)} bytes, expected {msg.height} x {4 * msg.width}")
+    data = np.frombuffer(_as_bytes(msg.data) if not isinstance(msg.data, bytes) else msg.data,
+                         dtype=">f4" if msg.is_bigendian else "<f4")
+    return data.reshape(msg.height, msg.width).astype(np.float32)
 
 
 # ---------------------------------------------------------------- poses and paths

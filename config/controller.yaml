@@ -36,7 +36,7 @@ controller:
     torque_limit: 33.5
     # trunk height reference while walking/standing [m]
     body_height: 0.29
-    # trot cycle [s] (0.6 s as legged_control needs a longer horizon here)
+    # trot cycle [s]; legged_control's 0.6 s also works with mpc_dt 0.05, mpc_horizon 12
     gait_period: 0.4
     # trot stance fraction
     gait_duty: 0.5

@@ -113,7 +113,6 @@ def test_gait_period_change_keeps_phase():
     g.request(moving=True, fast=True)
     assert g.gait.name == "trot"   # switch waits for the half-cycle boundary
     for _ in range(100):
-        before = g.contact().copy()
         g.advance(0.002)
         if g.gait.name == "fast_trot":
             break
@@ -370,7 +369,9 @@ def test_closed_loop(name):
     elif name == "trot_in_place":
         assert m["rmse_lin"] <= 0.1 and m["rmse_wz"] <= 0.15 and m["foot_slip_m"] < 0.3
     elif name in ("forward", "lateral", "yaw", "forward_yaw"):
+        # gait-cycle mean of the body twist vs the command, and the raw (in-stride) twist too
         assert m["rmse_lin"] <= 0.1 and m["rmse_wz"] <= 0.15
+        assert m["rmse_lin_raw"] <= 0.1 and m["rmse_wz_raw"] <= 0.15
         assert m["min_height"] > 0.2
     elif name == "push":
         assert m["rmse_lin"] <= 0.15 and m["min_height"] > 0.2

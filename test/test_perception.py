@@ -68,17 +68,25 @@ def cell_of(grid: OccupancyGrid, x, y) -> tuple[int, int]:
 
 
 # ---------------------------------------------------------------- occupancy grid
+BOX = [[3.0, -0.5, 0.0, 3.4, 0.5, 1.0]]  # 1 m tall, its face 3 m in front of the robot at the origin
+
+
 @pytest.fixture
 def mapper():
     return LocalMapper(MappingConfig(bounds=[-2.0, -4.0, 10.0, 4.0]))
 
 
-def test_box_marked_free_space_cleared(mapper):
-    rng = np.random.default_rng(1)
-    box = np.array([[3.0, -0.5, 0.0, 3.4, 0.5, 1.0]])
+def scan_box(mapper: LocalMapper, scans: int, seed: int, boxes=BOX) -> np.ndarray:
+    """Integrate `scans` scans of `boxes` from the origin; returns the base pose used."""
+    rng = np.random.default_rng(seed)
     T = base_pose(0.0, 0.0, 0.0)
-    for _ in range(3):
-        mapper.integrate(scan_at(T, mapper.base_from_lidar, box, rng), T)
+    for _ in range(scans):
+        mapper.integrate(scan_at(T, mapper.base_from_lidar, boxes, rng), T)
+    return T
+
+
+def test_box_marked_free_space_cleared(mapper):
+    scan_box(mapper, 3, seed=1)
     g = mapper.grid
     occ = g.occupied()
     # the face towards the sensor is occupied, the space in front free, the box's shadow unknown
@@ -111,11 +119,8 @@ def test_height_band_ignores_ground_clutter_and_overhang(mapper):
 
 
 def test_log_odds_clamped_and_removed_obstacle_fades(mapper):
-    rng = np.random.default_rng(3)
-    box = [[3.0, -0.5, 0.0, 3.4, 0.5, 1.0]]
-    T = base_pose(0.0, 0.0, 0.0)
-    for _ in range(20):
-        mapper.integrate(scan_at(T, mapper.base_from_lidar, box, rng), T)
+    T = scan_box(mapper, 20, seed=3)
+    rng = np.random.default_rng(33)
     g = mapper.grid
     face = cell_of(g, 3.02, 0.0)
     assert g.log_odds[face] == pytest.approx(g.l_max, abs=1e-5)
@@ -161,11 +166,7 @@ def test_nan_points_and_empty_scan_are_harmless(mapper):
 
 
 def test_edf_signed_on_map_grid_and_ros_values(mapper):
-    rng = np.random.default_rng(5)
-    box = [[3.0, -0.5, 0.0, 3.4, 0.5, 1.0]]
-    T = base_pose(0.0, 0.0, 0.0)
-    for _ in range(3):
-        mapper.integrate(scan_at(T, mapper.base_from_lidar, box, rng), T)
+    scan_box(mapper, 3, seed=5)
     edf = mapper.distance_field()
     d, grad = edf.query(np.array([[2.0, 0.0], [3.1, 0.0]]))
     assert d[0] == pytest.approx(1.0, abs=0.08)  # the box face is at x = 3

@@ -18,7 +18,8 @@ from visualization_msgs.msg import MarkerArray
 from agile_nav.conversions import (OdomState, cloud_to_msg, grid_from_msg, odometry_to_msg, sec_to_stamp,
                                    stamp_to_sec)
 from agile_nav.nodes.common import diagnostic_values
-from agile_nav.nodes.mapping_node import MappingNode, edf_from_msg
+from agile_nav.conversions import edf_from_msg
+from agile_nav.nodes.mapping_node import MappingNode
 from agile_nav.nodes.odometry_node import OdometryNode
 from conftest import collect, make_node, spin_until, wait_for_subscribers
 

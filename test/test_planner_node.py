@@ -246,7 +246,7 @@ def test_bad_inputs_get_a_diagnostic_and_the_node_keeps_serving(ros_context, exe
 
 def test_edf_from_the_mapping_node_is_used_with_its_map(ros_context, executor):
     from sensor_msgs.msg import Image
-    from agile_nav.nodes.mapping_node import edf_to_msg
+    from agile_nav.conversions import edf_to_msg
     d = Drive(ros_context, executor, {"planner_edf_source": "edf"})
     edf_pub = d.io.create_publisher(Image, "/edf", LATCHED)
     gm = room((4.0, 2.0, 5.0, 4.0))

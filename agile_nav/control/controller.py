@@ -16,7 +16,7 @@ from agile_nav.control.blas import limit_blas_threads
 from agile_nav.control.gait import GaitScheduler, trot
 from agile_nav.control.reference import ReferenceManager, ReferenceSettings
 from agile_nav.control.robot_model import RobotModel
-from agile_nav.control.srb_mpc import MpcSettings, SrbMpc, rotz, safety_value
+from agile_nav.control.srb_mpc import MpcSettings, SrbMpc, safety_value
 from agile_nav.control.state import RobotState
 from agile_nav.control.swing import SwingPlanner
 from agile_nav.control.wbc import WbcSettings, WholeBodyController
@@ -49,7 +49,7 @@ class ControllerConfig:
     mpc_torque_limits: bool = _f(True, "fold joint torque limits into the MPC force bounds (current leg Jacobians)")
     torque_limit: float = _f(robot.TORQUE_LIMIT, "joint torque limit [N m]")
     body_height: float = _f(0.29, "trunk height reference while walking/standing [m]")
-    gait_period: float = _f(0.4, "trot cycle [s] (0.6 s as legged_control needs a longer horizon here)")
+    gait_period: float = _f(0.4, "trot cycle [s]; legged_control's 0.6 s also works with mpc_dt 0.05, mpc_horizon 12")
     gait_duty: float = _f(0.5, "trot stance fraction")
     fast_gait_period: float = _f(0.4, "fast (flying) trot cycle [s]")
     fast_gait_duty: float = _f(0.4, "fast trot stance fraction (< 0.5 gives a flight phase: flying trot)")

@@ -51,7 +51,7 @@ def world_clearance_fn(world_name: str):
 
 
 def markdown(m: dict, bag: str) -> str:
-    lines = [f"# agile_nav mission report", "", f"bag: `{bag}`", ""]
+    lines = ["# agile_nav mission report", "", f"bag: `{bag}`", ""]
     if m.get("missing_topics"):
         lines += [f"**missing topics:** {', '.join(m['missing_topics'])} (metrics that need them are "
                   "not computed)", ""]

@@ -14,7 +14,7 @@ Publishes   at `update_rate` (2 Hz, node clock: sim time under `use_sim_time`), 
                   signed distance in metres from that cell's centre to the nearest obstacle boundary
                   (negative inside obstacles; obstacle = probability > occupied_threshold; unknown cells
                   free unless unknown_is_occupied; beyond the grid edge is obstacle). Resolution and
-                  origin are those of the /map with the same stamp. `edf_to_msg` / `edf_from_msg` below.
+                  origin are those of the /map with the same stamp. `agile_nav.conversions.edf_to_msg` / `edf_from_msg`.
   `markers_topic` visualization_msgs/MarkerArray: the local window (LINE_STRIP) and its occupied cells
                   (CUBE_LIST).
   `/diagnostics`  integration and EDF ms, scans integrated / skipped, points outside the grid.
@@ -35,7 +35,8 @@ from sensor_msgs.msg import Image, PointCloud2
 from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker, MarkerArray
 
-from agile_nav.conversions import Grid, cloud_from_msg, grid_to_msg, make_header, odometry_from_msg, stamp_to_sec
+from agile_nav.conversions import (Grid, cloud_in_frame, edf_to_msg, grid_to_msg, make_header,
+                                  odometry_from_msg, stamp_to_sec)
 from agile_nav.geometry import rot_from_quat
 from agile_nav.nodes.common import OK, WARN, DiagnosticsPublisher, RateStats, declare_config, run_node
 from agile_nav.perception.occupancy import LocalMapper, MappingConfig, edf_on_grid
@@ -57,25 +58,6 @@ class MappingNodeConfig:
     update_rate: float = field(default=2.0, metadata={"help": "map + EDF publication rate (Hz)"})
     max_pending_scans: int = field(default=10, metadata={"help": "scans kept while waiting for their odometry (1 s at 10 Hz)"})
     warn_period: float = field(default=2.0, metadata={"help": "at most one warning of each kind per this many seconds"})
-
-
-def edf_to_msg(values: np.ndarray, frame_id: str, t: float) -> Image:
-    """Signed distances (H, W) metres, row 0 = lowest y -> sensor_msgs/Image 32FC1."""
-    v = np.ascontiguousarray(values, dtype="<f4")
-    msg = Image(header=make_header(frame_id, t), height=v.shape[0], width=v.shape[1], encoding="32FC1",
-                is_bigendian=0, step=4 * v.shape[1])
-    msg.data = v.tobytes()
-    return msg
-
-
-def edf_from_msg(msg: Image) -> np.ndarray:
-    """sensor_msgs/Image 32FC1 from the mapping node -> (H, W) float32 metres, row 0 = lowest y."""
-    if msg.encoding != "32FC1":
-        raise ValueError(f"EDF image encoding is {msg.encoding!r}, expected '32FC1'")
-    if msg.step != 4 * msg.width or len(msg.data) != msg.step * msg.height:
-        raise ValueError(f"EDF image is {len(msg.data)} bytes, expected {msg.height} x {4 * msg.width}")
-    data = np.frombuffer(bytes(msg.data), dtype=">f4" if msg.is_bigendian else "<f4")
-    return data.reshape(msg.height, msg.width).astype(np.float32)
 
 
 def pose_from_odometry(msg: Odometry) -> tuple[float, np.ndarray]:
@@ -131,13 +113,10 @@ class MappingNode(Node):
         self._drain()
 
     def _on_points(self, msg: PointCloud2) -> None:
-        if msg.header.frame_id != self.ncfg.lidar_frame:
-            self._warn(f"scan skipped: cloud in frame '{msg.header.frame_id}', expected '{self.ncfg.lidar_frame}'")
-            return
         try:
-            cloud = cloud_from_msg(msg)
+            cloud = cloud_in_frame(msg, self.ncfg.lidar_frame)
         except ValueError as e:
-            self._warn(f"scan skipped: malformed cloud: {e}")
+            self._warn(f"scan skipped: {e}")
             return
         if len(cloud.xyz) == 0:
             self._warn("scan skipped: no finite points")

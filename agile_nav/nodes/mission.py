@@ -55,8 +55,11 @@ def config_file(name: str) -> str | None:
 
 
 def node_commands(a, world, out: Path) -> dict[str, list[str]]:
+    from agile_nav.robot.model import STANDING_HEIGHT
     optimize, plan_yaw = PLANNER_MODES[a.planner]
     sx, sy, syaw = world.start
+    xmin, ymin, xmax, ymax = world.bounds  # the map grid covers the world, with a margin
+    bounds = f"[{xmin - 1.0}, {ymin - 1.0}, {xmax + 1.0}, {ymax + 1.0}]"
     odom_topic = "/ground_truth/odom" if a.state_source == "ground_truth" else "/odom"
     return {
         "sim": ros2run_cmd("sim", param_file=config_file("sim"), params=[
@@ -64,9 +67,9 @@ def node_commands(a, world, out: Path) -> dict[str, list[str]]:
         "controller": ros2run_cmd("controller", param_file=config_file("controller"), params=[
             f"state_source:={a.state_source}"]),
         "odometry": ros2run_cmd("odometry", param_file=config_file("odometry"), params=[
-            f"initial_pose:=[{sx}, {sy}, {syaw}]"]),
+            f"initial_pose:=[{sx}, {sy}, {STANDING_HEIGHT}, 0.0, 0.0, {syaw}]"]),
         "mapping": ros2run_cmd("mapping", param_file=config_file("mapping"), params=[
-            f"odom_topic:={odom_topic}"]),
+            f"odom_topic:={odom_topic}", f"bounds:={bounds}"]),
         "planner": ros2run_cmd("planner", param_file=config_file("planner"), params=[
             f"odom_topic:={odom_topic}", f"replanner_optimize:={str(optimize).lower()}",
             f"replanner_plan_yaw:={str(plan_yaw).lower()}", *a.planner_param]),

@@ -25,7 +25,8 @@ from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import Imu, PointCloud2
 from std_srvs.srv import Trigger
 
-from agile_nav.conversions import OdomState, cloud_from_msg, odometry_to_msg, quat_msg_to_wxyz, stamp_to_sec
+from agile_nav.conversions import (OdomState, cloud_in_frame, odometry_to_msg, quat_msg_to_wxyz,
+                                  stamp_to_sec)
 from agile_nav.geometry import rot_from_quat
 from agile_nav.nodes.common import ERROR, OK, WARN, DiagnosticsPublisher, RateStats, declare_config, run_node
 from agile_nav.perception.odometry import LidarOdometry, OdometryConfig, level_from_imu, pose_matrix
@@ -117,13 +118,10 @@ class OdometryNode(Node):
         self.diag.set(WARN, f"scan skipped: {reason}", skipped=self.skipped, last_skip_reason=reason)
 
     def _on_points(self, msg: PointCloud2) -> None:
-        if msg.header.frame_id != self.ncfg.lidar_frame:
-            self._skip(f"cloud in frame '{msg.header.frame_id}', expected '{self.ncfg.lidar_frame}'")
-            return
         try:
-            cloud = cloud_from_msg(msg)
+            cloud = cloud_in_frame(msg, self.ncfg.lidar_frame)
         except ValueError as e:
-            self._skip(f"malformed cloud: {e}")
+            self._skip(str(e))
             return
         stamp = stamp_to_sec(msg.header.stamp)
         last = self.odometry.last_stamp

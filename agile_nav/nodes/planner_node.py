@@ -37,7 +37,7 @@ from std_srvs.srv import Trigger
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 from visualization_msgs.msg import Marker, MarkerArray
 
-from agile_nav.conversions import (Reference, grid_from_msg, make_header, odometry_from_msg, path_to_msg,
+from agile_nav.conversions import (Reference, edf_from_msg, grid_from_msg, make_header, odometry_from_msg, path_to_msg,
                                    pose_to_xyyaw, reference_to_msg, stamp_to_sec)
 from agile_nav.nodes.common import ERROR, OK, STALE, WARN, DiagnosticsPublisher, RateStats, declare_config, run_node
 from agile_nav.planning.footprint import Footprint, FootprintConfig
@@ -169,7 +169,6 @@ class PlannerNode(Node):
         msg = self._pending_edf.get(t)
         if msg is None:
             return
-        from agile_nav.nodes.mapping_node import edf_from_msg  # the encoding's one decoder
         try:
             values = edf_from_msg(msg)
             if values.shape != grid.data.shape:

@@ -21,7 +21,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from agile_nav.bagio import BagWriter, QosSpec
-from agile_nav.nodes.common import OK, WARN, DiagnosticsPublisher, declare_config
+from agile_nav.nodes.common import OK, DiagnosticsPublisher, declare_config
 
 DEFAULT_TOPICS = [
     "/clock", "/points", "/imu", "/joint_states", "/joint_commands", "/ground_truth/odom", "/odom",
