@@ -1,7 +1,8 @@
 """Locomotion controller: unit tests of each piece, then closed-loop runs in MuJoCo through the harness.
 
-The closed-loop runs are the expensive part (about 2 s of wall time per simulated second on this
-machine); their durations are listed in CLOSED_LOOP below with the reason where shorter than the issue's.
+The closed-loop runs are the expensive part (0.8-2 s of wall time per simulated second on this shared
+machine, depending on its load); their durations are in CLOSED_LOOP below, shortened where the issue's
+would not fit this file's ~4 min budget.
 """
 from __future__ import annotations
 
@@ -345,13 +346,13 @@ from agile_nav.control.harness import load_controller_config, make_profile, run 
 # runs are reproducible with `python -m agile_nav.control.harness --profile NAME` (figures in the report).
 CLOSED_LOOP = {
     "stand": (10.0, 10.0),
-    "trot_in_place": (10.0, 30.0),
-    "forward": (8.0, 15.0),
-    "lateral": (8.0, 15.0),
-    "yaw": (8.0, 15.0),
-    "forward_yaw": (8.0, 15.0),
+    "trot_in_place": (12.0, 30.0),
+    "forward": (10.0, 15.0),
+    "lateral": (10.0, 15.0),
+    "yaw": (10.0, 15.0),
+    "forward_yaw": (10.0, 15.0),
     "push": (7.0, None),
-    "random": (24.0, 120.0),
+    "random": (30.0, 120.0),
     "plan_doorway": (None, None),
 }
 

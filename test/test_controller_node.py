@@ -1,9 +1,12 @@
 """The controller node driving the sim node in lockstep: it stands, then walks 2 m forward on /cmd_vel;
-bad input is rejected with a reason on /diagnostics and the robot keeps standing."""
+bad input is rejected with a reason on /diagnostics and the robot keeps standing; /trajectory is taken."""
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import Twist
 from rclpy.parameter import Parameter
+from trajectory_msgs.msg import MultiDOFJointTrajectory
+
+from agile_nav import conversions as conv
 
 from agile_nav.nodes.common import diagnostic_values
 from agile_nav.nodes.controller_node import ControllerNode
@@ -54,7 +57,7 @@ def test_lockstep_stand_then_walk_2m_forward(ros_context, executor):
     assert float(values["mpc_ms_p50"]) > 0 and values["state_source"] == "ground_truth"
 
 
-def test_bad_cmd_vel_stops_with_a_reason(ros_context, executor):
+def test_bad_input_is_rejected_and_a_trajectory_is_followed(ros_context, executor):
     sim, ctl = _start(ros_context, executor)
     probe = make_node(ros_context, executor, "probe")
     pub = probe.create_publisher(Twist, "/cmd_vel", 10)
@@ -68,3 +71,14 @@ def test_bad_cmd_vel_stops_with_a_reason(ros_context, executor):
                                             for s in _controller_diags(diags)), 20.0)
     assert spin_until(executor, lambda: sim.sim.time >= 1.0, 60.0)
     assert not sim.sim.fallen and np.all(ctl.controller.reference.cmd == 0.0)
+
+    # /trajectory: an empty one is rejected, a valid one (hold the start pose) is followed
+    traj_pub = probe.create_publisher(MultiDOFJointTrajectory, "/trajectory", 10)
+    traj_pub.publish(MultiDOFJointTrajectory())
+    assert spin_until(executor, lambda: ctl.rejected >= 2, 10.0)
+    t0 = sim.sim.time
+    ref = conv.Reference(t=np.array([t0, t0 + 1.0]), p=np.zeros((2, 3)), v=np.zeros((2, 3)), a=np.zeros((2, 3)))
+    traj_pub.publish(conv.reference_to_msg(ref))
+    assert spin_until(executor, lambda: ctl.controller.reference.mode == "trajectory", 20.0)
+    assert spin_until(executor, lambda: sim.sim.time >= t0 + 0.5, 60.0)
+    assert not sim.sim.fallen and np.hypot(*sim.sim.base_state()[0][:2]) < 0.05

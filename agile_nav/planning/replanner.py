@@ -33,9 +33,10 @@ from agile_nav.params import from_dict
 from agile_nav.planning.footprint import Footprint, FootprintConfig
 from agile_nav.planning.frontier import GoalGuidance, Target, nearest_free_pose
 from agile_nav.planning.gridmap import DistanceField, GridMap
-from agile_nav.planning.minco import NSTATE, Minco
+from agile_nav.planning.minco import NSTATE
+from agile_nav.planning.reference import BrakeTrajectory, TimedTrajectory, as_polynomial, state_at
 from agile_nav.planning.search import KinodynamicSearch, SearchConfig, SearchResult
-from agile_nav.planning.trajectory import PiecewisePolynomial
+from agile_nav.planning.trajectory import PiecewisePolynomial, concat, crop
 
 IDLE, PLANNING, FOLLOWING, REACHED, FAILED = "idle", "planning", "following", "reached", "failed"
 
@@ -101,98 +102,6 @@ class PlannerOutput:
     new_plan: bool  # a new plan (not a window re-optimization) was made this cycle
     goal: np.ndarray | None
     stats: dict = field(default_factory=dict)
-
-
-# ---- references in absolute time -------------------------------------------------------------
-class TimedTrajectory:
-    """A PiecewisePolynomial starting at absolute time t0; held at its end afterwards."""
-
-    def __init__(self, traj: PiecewisePolynomial, t0: float):
-        self.traj, self.t0 = traj, float(t0)
-
-    @property
-    def t_end(self) -> float:
-        return self.t0 + self.traj.duration
-
-    def evaluate(self, t, order: int) -> np.ndarray:
-        t = np.asarray(t, dtype=float).reshape(-1) - self.t0
-        out = self.traj.evaluate(t, order)
-        if order > 0:
-            out[(t < 0) | (t > self.traj.duration)] = 0.0  # at rest outside (every plan ends at rest)
-        return out
-
-
-class BrakeTrajectory:
-    """Follow `base`'s path from t_start with the time scaling tau' = 1 - smoothstep((t - t_start) / T):
-    p, v and a stay continuous at t_start and the robot is at rest on the path at t_start + T."""
-
-    def __init__(self, base, t_start: float, duration: float):
-        self.base, self.t_start, self.T = base, float(t_start), max(float(duration), 1e-3)
-
-    @property
-    def t_end(self) -> float:
-        return self.t_start + self.T
-
-    def evaluate(self, t, order: int) -> np.ndarray:
-        t = np.asarray(t, dtype=float).reshape(-1)
-        x = np.clip((t - self.t_start) / self.T, 0.0, 1.0)[:, None]
-        before = (t < self.t_start)[:, None]
-        tau = np.where(before, t[:, None], self.t_start + self.T * (x - x ** 3 + 0.5 * x ** 4))[:, 0]
-        s = 1.0 - (3 * x ** 2 - 2 * x ** 3)  # d tau / dt
-        s1 = -6 * x * (1 - x) / self.T
-        s2 = -(6 - 12 * x) / self.T ** 2
-        s = np.where(before, 1.0, s)
-        s1 = np.where(before, 0.0, s1)
-        s2 = np.where(before | (x >= 1.0), 0.0, s2)
-        d = [self.base.evaluate(tau, k) for k in range(order + 1)]
-        if order == 0:
-            return d[0]
-        if order == 1:
-            return d[1] * s
-        if order == 2:
-            return d[2] * s ** 2 + d[1] * s1
-        return d[3] * s ** 3 + 3 * d[2] * s * s1 + d[1] * s2
-
-
-def state_at(plan, t: float) -> np.ndarray:
-    """(4, 3) p, v, a, j of a reference at absolute time t."""
-    return np.vstack([plan.evaluate([t], k) for k in range(NSTATE)])
-
-
-def crop(traj: PiecewisePolynomial, a: float, b: float) -> PiecewisePolynomial:
-    """The part of `traj` on [a, b] (local times) as a trajectory starting at 0 (Taylor-shifted)."""
-    a, b = max(0.0, a), min(traj.duration, b)
-    i0 = int(traj.segment_index([a])[0])
-    i1 = max(i0, int(traj.segment_index([b])[0]))
-    if i1 > i0 and b - traj.knot_times[i1] < 1e-9:
-        i1 -= 1  # b on a knot: the next segment contributes nothing
-    coeffs = traj.coeffs[i0:i1 + 1].copy()
-    shift = a - traj.knot_times[i0]
-    n = coeffs.shape[1]
-    binom = np.array([[math.comb(i, k) * shift ** (i - k) if i >= k else 0.0 for i in range(n)] for k in range(n)])
-    coeffs[0] = binom @ coeffs[0]
-    starts = traj.knot_times[i0:i1 + 1].copy()
-    ends = traj.knot_times[i0 + 1:i1 + 2].copy()
-    starts[0], ends[-1] = a, b
-    return PiecewisePolynomial(np.maximum(ends - starts, 0.0), coeffs)
-
-
-def concat(first: PiecewisePolynomial, second: PiecewisePolynomial) -> PiecewisePolynomial:
-    n = max(first.order, second.order) + 1
-    pad = lambda c: np.concatenate([c, np.zeros((c.shape[0], n - c.shape[1], c.shape[2]))], axis=1)
-    return PiecewisePolynomial(np.concatenate([first.durations, second.durations]),
-                               np.concatenate([pad(first.coeffs), pad(second.coeffs)]))
-
-
-def as_polynomial(plan, t0: float, t1: float, step: float = 0.1) -> PiecewisePolynomial:
-    """Any reference on [t0, t1] as 7th-order pieces of about `step` s matching its p, v, a, j at every
-    knot (exact for polynomials up to 7th order; a brake profile to well under a millimetre)."""
-    n = max(1, int(math.ceil((t1 - t0) / step - 1e-9)))
-    knots = np.linspace(t0, t1, n + 1)
-    states = [state_at(plan, k) for k in knots]
-    T = np.diff(knots)
-    coeffs = [Minco(1, 3).solve(a, b, np.zeros((0, 3)), T[i:i + 1])[0] for i, (a, b) in enumerate(zip(states[:-1], states[1:]))]
-    return PiecewisePolynomial(T, np.array(coeffs))
 
 
 # ---- the loop ---------------------------------------------------------------------------------

@@ -116,3 +116,29 @@ class PiecewisePolynomial:
     def __repr__(self) -> str:
         return (f"PiecewisePolynomial(segments={self.num_segments}, order={self.order}, "
                 f"duration={self.duration:.3f} s)")
+
+
+def crop(traj: PiecewisePolynomial, a: float, b: float) -> PiecewisePolynomial:
+    """The part of `traj` on [a, b] (local times) as a trajectory starting at 0 (Taylor-shifted)."""
+    a, b = max(0.0, a), min(traj.duration, b)
+    i0 = int(traj.segment_index([a])[0])
+    i1 = max(i0, int(traj.segment_index([b])[0]))
+    if i1 > i0 and b - traj.knot_times[i1] < 1e-9:
+        i1 -= 1  # b on a knot: the next segment contributes nothing
+    coeffs = traj.coeffs[i0:i1 + 1].copy()
+    shift = a - traj.knot_times[i0]
+    n = coeffs.shape[1]
+    binom = np.array([[math.comb(i, k) * shift ** (i - k) if i >= k else 0.0 for i in range(n)] for k in range(n)])
+    coeffs[0] = binom @ coeffs[0]
+    starts = traj.knot_times[i0:i1 + 1].copy()
+    ends = traj.knot_times[i0 + 1:i1 + 2].copy()
+    starts[0], ends[-1] = a, b
+    return PiecewisePolynomial(np.maximum(ends - starts, 0.0), coeffs)
+
+
+def concat(first: PiecewisePolynomial, second: PiecewisePolynomial) -> PiecewisePolynomial:
+    """`second` appended after `first` (time 0 of `second` at the end of `first`), padded to the higher order."""
+    n = max(first.order, second.order) + 1
+    pad = lambda c: np.concatenate([c, np.zeros((c.shape[0], n - c.shape[1], c.shape[2]))], axis=1)
+    return PiecewisePolynomial(np.concatenate([first.durations, second.durations]),
+                               np.concatenate([pad(first.coeffs), pad(second.coeffs)]))
