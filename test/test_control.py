@@ -341,18 +341,16 @@ def test_state_source_and_controller_fall_to_damping():
 # ------------------------------------------------------------------------------- closed loop (MuJoCo)
 from agile_nav.control.harness import load_controller_config, make_profile, run  # noqa: E402
 
-# name: (duration s, issue's duration s)
-# Shortened where the (second figure) would not fit the ~4 min budget of this file; the full-length
-# runs are reproducible with `python -m agile_nav.control.harness --profile NAME` (figures in the report).
+# name: (duration s, issue's duration s): the full durations (about 2 min wall in all here)
 CLOSED_LOOP = {
     "stand": (10.0, 10.0),
-    "trot_in_place": (12.0, 30.0),
-    "forward": (10.0, 15.0),
-    "lateral": (10.0, 15.0),
-    "yaw": (10.0, 15.0),
-    "forward_yaw": (10.0, 15.0),
+    "trot_in_place": (30.0, 30.0),
+    "forward": (15.0, 15.0),
+    "lateral": (15.0, 15.0),
+    "yaw": (15.0, 15.0),
+    "forward_yaw": (15.0, 15.0),
     "push": (7.0, None),
-    "random": (30.0, 120.0),
+    "random": (120.0, 120.0),
     "plan_doorway": (None, None),
 }
 

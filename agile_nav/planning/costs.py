@@ -63,6 +63,8 @@ class TrajectoryCost:
         self._inv_v2 = 1.0 / np.square([cfg.nto_v_max, cfg.nto_v_max, cfg.nto_w_max])
         self._inv_a2 = 1.0 / np.square([cfg.nto_a_max, cfg.nto_a_max, cfg.nto_w_dot_max])
         self.clear_required = footprint.margin + cfg.nto_clearance_extra
+        self._s2 = (1.0 - cfg.nto_constraint_margin) ** 2
+        self._ix, self._iy = 1.0 / cfg.nto_v_mx ** 2, 1.0 / cfg.nto_v_my ** 2
 
     # ---- sampling -------------------------------------------------------------------------------
     def sample(self, coeffs: np.ndarray, T: np.ndarray, Tpow: np.ndarray | None = None) -> np.ndarray:
@@ -94,7 +96,8 @@ class TrajectoryCost:
         Tpow = T[:, None] ** self._k
         D = self.sample(coeffs, T, Tpow)
         p, v, a = D[:, 0], D[:, 1], D[:, 2]
-        L, G, parts = self._integrand(p, v, a)           # G: (N, 3, S, dim) = dL/d(p, v, a)
+        parts = {} if terms is not None else None
+        L, G = self._integrand(p, v, a, parts)           # G: (N, 3, S, dim) = dL/d(p, v, a)
         wt = self.weights * T[:, None]                   # (N, S) quadrature weight
         J_samp = float((L * wt).sum())
         G *= wt[:, None, :, None]
@@ -114,59 +117,110 @@ class TrajectoryCost:
                 terms[name] = float((val * wt).sum())
         return J, gc, gT
 
-    def _integrand(self, p, v, a):
-        """Per-sample cost L (N, S), its gradient G (N, 3, S, 3) w.r.t. (p, v, a), and the parts of L."""
+    def lower_bound(self, coeffs: np.ndarray, T: np.ndarray) -> float:
+        """A lower bound of the cost J, much cheaper: energy, time and the box-bound penalties (every
+        other term is >= 0). What the line search needs to reject the huge trial steps, whose cost is
+        almost all |v| and |a| penalty."""
         cfg = self.cfg
-        s2 = (1.0 - cfg.nto_constraint_margin) ** 2
+        TQ = T[:, None, None] ** self._eExp
+        e_seg = np.einsum("nkd,nkd->n", coeffs * self.R, (self._eFn * TQ) @ coeffs)
+        D = self.sample(coeffs, T)
+        wt = self.weights * T[:, None]
+        J = cfg.nto_lambda_s * e_seg.sum() + cfg.nto_lambda_t * T.sum()
+        for _, _, pen, _ in self._box_penalties(D[:, 1], D[:, 2], with_grad=False):
+            if pen is not None:
+                J += float((pen * wt).sum())
+        return J
+
+    def _box_penalties(self, v, a, with_grad: bool):
+        """Box bounds per axis: |v_xy| <= v_max, |w| <= w_max, |a_xy| <= a_max, |w_dot| <= w_dot_max:
+        (name, derivative index, per-sample penalty (N, S) or None where no sample violates (exactly
+        zero), its gradient w.r.t. v or a (or None))."""
+        cfg = self.cfg
+        for name, i, X, inv, rho in (("velocity", 1, v, self._inv_v2, cfg.nto_rho_velocity),
+                                     ("acceleration", 2, a, self._inv_a2, cfg.nto_rho_acceleration)):
+            h = X * X * inv - self._s2
+            if not h.max() > 0.0:  # every hinge inactive: zero penalty and gradient, skip the work
+                yield name, i, None, None
+                continue
+            pen, dpen = hinge_sq(h)
+            yield name, i, rho * pen.sum(axis=-1), ((2.0 * rho) * dpen * X * inv if with_grad else None)
+
+    def _integrand(self, p, v, a, parts: dict | None = None):
+        """Per-sample cost L (N, S) and its gradient G (N, 3, S, 3) w.r.t. (p, v, a); the parts of L go
+        into `parts` when given. A term whose hinge is inactive at every sample is exactly zero with a zero
+        gradient, and is skipped."""
+        cfg = self.cfg
         G = np.zeros((p.shape[0], 3) + p.shape[1:])
         Gp, Gv = G[:, 0], G[:, 1]
-        parts = {}
+        shp = p.shape[:-1]
         vx, vy, th = v[..., 0], v[..., 1], p[..., 2]
         c, s = np.cos(th), np.sin(th)
         vbx = c * vx + s * vy
         vby = c * vy - s * vx
 
         # ellipse (Eq. 7): e = vbx^2/vmx^2 + vby^2/vmy^2 <= 1; d vbx/d th = vby, d vby/d th = -vbx
-        ix, iy = 1.0 / cfg.nto_v_mx ** 2, 1.0 / cfg.nto_v_my ** 2
-        pen, dpen = hinge_sq(vbx * vbx * ix + vby * vby * iy - s2)
-        L = parts["ellipse"] = cfg.nto_rho_ellipse * pen
-        gx = (2.0 * cfg.nto_rho_ellipse * ix) * dpen * vbx          # dL/d vbx
-        gy = (2.0 * cfg.nto_rho_ellipse * iy) * dpen * vby          # dL/d vby
-
+        ix, iy = self._ix, self._iy
+        e = vbx * vbx * ix + vby * vby * iy - self._s2
+        active = e.max() > 0.0
+        if active:
+            pen, dpen = hinge_sq(e)
+            L = cfg.nto_rho_ellipse * pen
+            gx = (2.0 * cfg.nto_rho_ellipse * ix) * dpen * vbx          # dL/d vbx
+            gy = (2.0 * cfg.nto_rho_ellipse * iy) * dpen * vby          # dL/d vby
+        else:
+            L = np.zeros(shp)
+        if parts is not None:
+            parts["ellipse"] = L
         # lateral body velocity when yaw follows the direction of travel (NOY-T)
         if cfg.nto_tie_yaw_to_heading:
-            parts["heading"] = cfg.nto_rho_heading * iy * vby * vby
-            L = L + parts["heading"]
-            gy = gy + (2.0 * cfg.nto_rho_heading * iy) * vby
-        Gv[..., 0] = gx * c - gy * s
-        Gv[..., 1] = gx * s + gy * c
-        Gp[..., 2] = gx * vby - gy * vbx
+            heading = cfg.nto_rho_heading * iy * vby * vby
+            if parts is not None:
+                parts["heading"] = heading
+            L = L + heading
+            gh = (2.0 * cfg.nto_rho_heading * iy) * vby
+            if active:
+                gy = gy + gh
+            else:
+                active, gx, gy = True, np.zeros(shp), 0.0 + gh
+        if active:
+            Gv[..., 0] = gx * c - gy * s
+            Gv[..., 1] = gx * s + gy * c
+            Gp[..., 2] = gx * vby - gy * vbx
 
-        # box bounds per axis: |v_xy| <= v_max, |w| <= w_max, |a_xy| <= a_max, |w_dot| <= w_dot_max
-        for name, i, X, inv, rho in (("velocity", 1, v, self._inv_v2, cfg.nto_rho_velocity),
-                                     ("acceleration", 2, a, self._inv_a2, cfg.nto_rho_acceleration)):
-            pen, dpen = hinge_sq(X * X * inv - s2)
-            parts[name] = rho * pen.sum(axis=-1)
-            L = L + parts[name]
-            G[:, i] += (2.0 * rho) * dpen * X * inv
+        for name, i, pen, grad in self._box_penalties(v, a, with_grad=True):
+            if parts is not None:
+                parts[name] = np.zeros(shp) if pen is None else pen
+            if pen is not None:
+                L = L + pen
+                G[:, i] += grad
 
         # obstacles, per footprint circle: Eq. 5 cost f_d(clearance) |v| and the hard clearance penalty
-        shp = p.shape[:-1]
         clear, cgrad = self.footprint.circle_clearance(self.edf, p[..., 0].ravel(), p[..., 1].ravel(),
-                                                       th.ravel(), with_grad=True)
+                                                       th.ravel(), with_grad=True, cos_sin=(c.ravel(), s.ravel()))
         dth = cfg.nto_d_th
-        h = np.maximum(dth - clear, 0.0) * (1.0 / dth)
-        speed = np.sqrt(vx * vx + vy * vy + cfg.nto_obstacle_speed_floor ** 2).reshape(-1)
-        fsum = (h * h * h).sum(axis=1)
-        parts["obstacle"] = (cfg.nto_lambda_c * fsum * speed).reshape(shp)
-        L = L + parts["obstacle"]
-        g_speed = (cfg.nto_lambda_c * fsum / speed).reshape(shp)
-        Gv[..., 0] += g_speed * vx
-        Gv[..., 1] += g_speed * vy
-        pen, dpen = hinge_sq((self.clear_required - clear) * (1.0 / dth))
-        parts["clearance"] = (cfg.nto_rho_clearance * pen.sum(axis=1)).reshape(shp)
-        L = L + parts["clearance"]
-        # d/d clearance of both terms
-        g_clear = (-3.0 * cfg.nto_lambda_c / dth) * h * h * speed[:, None] - (cfg.nto_rho_clearance / dth) * dpen
-        Gp += np.einsum("mk,mkd->md", g_clear, cgrad).reshape(Gp.shape)
-        return L, G, parts
+        c_min = clear.min()
+        g_clear = None
+        if c_min < dth:  # else f_d is 0 at every sample
+            h = np.maximum(dth - clear, 0.0) * (1.0 / dth)
+            speed = np.sqrt(vx * vx + vy * vy + cfg.nto_obstacle_speed_floor ** 2).reshape(-1)
+            fsum = (h * h * h).sum(axis=1)
+            obstacle = (cfg.nto_lambda_c * fsum * speed).reshape(shp)
+            L = L + obstacle
+            g_speed = (cfg.nto_lambda_c * fsum / speed).reshape(shp)
+            Gv[..., 0] += g_speed * vx
+            Gv[..., 1] += g_speed * vy
+            g_clear = (-3.0 * cfg.nto_lambda_c / dth) * h * h * speed[:, None]
+        if parts is not None:
+            parts["obstacle"] = obstacle if g_clear is not None else np.zeros(shp)
+        if c_min < self.clear_required:  # else the clearance hinge is 0 at every sample
+            pen, dpen = hinge_sq((self.clear_required - clear) * (1.0 / dth))
+            clearance = (cfg.nto_rho_clearance * pen.sum(axis=1)).reshape(shp)
+            L = L + clearance
+            g_pen = (cfg.nto_rho_clearance / dth) * dpen
+            g_clear = -g_pen if g_clear is None else g_clear - g_pen
+        if parts is not None:
+            parts["clearance"] = clearance if c_min < self.clear_required else np.zeros(shp)
+        if g_clear is not None:  # d/d clearance of both terms
+            Gp += np.einsum("mk,mkd->md", g_clear, cgrad).reshape(Gp.shape)
+        return L, G

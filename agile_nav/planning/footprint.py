@@ -38,13 +38,11 @@ class Footprint:
         reach = np.sqrt(2.0) * np.hypot(circles[:, 0], circles[:, 1])
         self.outer_radius = float(np.max(reach + circles[:, 2]))
         self.inner_radius = float(max(0.0, np.max(circles[:, 2] - reach)))
-        # [cos, sin] @ _rot_x + [-sin, cos] @ _rot_y = R(yaw) b for every circle, interleaved (x0, y0, x1, ...)
-        k = len(circles)
-        self._rot_x = np.zeros((2, 2 * k))
-        self._rot_y = np.zeros((2, 2 * k))
-        self._rot_x[0, 0::2], self._rot_x[1, 1::2] = circles[:, 0], circles[:, 0]  # bx (c, s)
-        self._rot_y[0, 0::2], self._rot_y[1, 1::2] = circles[:, 1], circles[:, 1]  # by (-s, c)
+        # cos * _rot_c + sin * _rot_s = R(yaw) b for every circle, interleaved (x0, y0, x1, ...)
+        self._rot_c = np.column_stack([circles[:, 0], circles[:, 1]]).ravel()  # (bx, by)
+        self._rot_s = np.column_stack([-circles[:, 1], circles[:, 0]]).ravel()  # (-by, bx)
         self._need = circles[:, 2] + self.margin
+        self._outer_need = self.outer_radius + self.margin
 
     @classmethod
     def from_rectangle(cls, length: float = 0.5, width: float = 0.3, n_circles: int = 3,
@@ -64,25 +62,32 @@ class Footprint:
 
     def centers_world(self, x, y, yaw) -> np.ndarray:
         """(N, K, 2) world positions of the circle centres for N poses."""
-        x, y, yaw = (np.asarray(a, dtype=float).reshape(-1) for a in (x, y, yaw))
-        c, s = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
+        yaw = np.asarray(yaw, dtype=float).reshape(-1)
+        return self._centers(x, y, np.cos(yaw)[:, None], np.sin(yaw)[:, None])
+
+    def _centers(self, x, y, c, s) -> np.ndarray:
+        """centers_world from cos and sin of the yaws (N, 1) each."""
+        x, y = (np.asarray(a, dtype=float).reshape(-1) for a in (x, y))
         bx, by = self.circles[:, 0][None, :], self.circles[:, 1][None, :]
         out = np.empty((len(x), len(self.circles), 2))
         out[:, :, 0] = x[:, None] + c * bx - s * by
         out[:, :, 1] = y[:, None] + s * bx + c * by
         return out
 
-    def circle_clearance(self, edf: DistanceField, x, y, yaw, with_grad: bool = False):
-        """Per-circle clearance (N, K) = EDF(centre) - r; with `with_grad`, also d/d(x, y, yaw) (N, K, 3)."""
+    def circle_clearance(self, edf: DistanceField, x, y, yaw, with_grad: bool = False, cos_sin=None):
+        """Per-circle clearance (N, K) = EDF(centre) - r; with `with_grad`, also d/d(x, y, yaw) (N, K, 3).
+        cos_sin: (cos(yaw), sin(yaw)) (N,) each, when the caller has them already."""
         yaw = np.asarray(yaw, dtype=float).reshape(-1)
-        centers = self.centers_world(x, y, yaw)
+        if cos_sin is None:
+            cos_sin = np.cos(yaw), np.sin(yaw)
+        c, s = cos_sin[0][:, None], cos_sin[1][:, None]
+        centers = self._centers(x, y, c, s)
         n, k = centers.shape[:2]
         if not with_grad:
             return edf.distance(centers.reshape(-1, 2)).reshape(n, k) - self.circles[:, 2][None, :]
         d, g = edf.query(centers.reshape(-1, 2))
         clear = d.reshape(n, k) - self.circles[:, 2][None, :]
         g = g.reshape(n, k, 2)
-        c, s = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
         bx, by = self.circles[:, 0][None, :], self.circles[:, 1][None, :]
         dcx = -s * bx - c * by  # d(centre)/d(yaw)
         dcy = c * bx - s * by
@@ -108,19 +113,24 @@ class Footprint:
         return self.clearance(edf, x, y, yaw) >= self.margin
 
     def all_free(self, edf: DistanceField, x, y, yaw) -> bool:
-        """True when every pose is free (same answer as `is_free(...).all()`, cheaper). Screens with the
-        EDF's lower bound: at the body origin (clearing the outer radius means free at any yaw), then at the
-        circle centres; only circles the bound cannot clear get the bilinear distance."""
-        xy = np.column_stack([np.asarray(x, dtype=float).reshape(-1), np.asarray(y, dtype=float).reshape(-1)])
-        near = edf.lower_bound(xy) < self.outer_radius + self.margin
+        """True when every pose is free (same answer as `is_free(...).all()`, cheaper); see `all_free_poses`."""
+        x, y, yaw = (np.asarray(a, dtype=float).reshape(-1) for a in (x, y, yaw))
+        return self.all_free_poses(edf, np.column_stack([x, y, yaw]))
+
+    def all_free_poses(self, edf: DistanceField, poses: np.ndarray) -> bool:
+        """`all_free` of poses (N, 3) [x, y, yaw]. Screens with the EDF's lower bound: at the body origin
+        (clearing the outer radius means free at any yaw), then at the circle centres; only circles the
+        bound cannot clear get the bilinear distance."""
+        poses = np.asarray(poses, dtype=float)
+        near = edf.lower_bound(poses[:, :2]) < self._outer_need
         if not near.any():
             return True
-        yaw = np.asarray(yaw, dtype=float).reshape(-1)[near]
-        c, s = np.cos(yaw), np.sin(yaw)
-        # circle centres (n * K, 2): p + R(yaw) b, as one product with [c, s] rows
-        rot = np.stack([c, s], axis=1) @ self._rot_x + np.stack([-s, c], axis=1) @ self._rot_y  # (n, 2K)
+        p = poses[near]
+        yaw = p[:, 2]
+        c, s = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
         k = len(self.circles)
-        centers = rot.reshape(-1, k, 2) + xy[near][:, None, :]  # (n, K, 2)
+        # circle centres (n, K, 2): p + R(yaw) b
+        centers = (c * self._rot_c + s * self._rot_s).reshape(-1, k, 2) + p[:, None, :2]
         unsure = edf.lower_bound(centers.reshape(-1, 2)).reshape(-1, k) < self._need
         if not unsure.any():
             return True

@@ -248,6 +248,7 @@ class DistanceField:
         self._lower_pad_w = self._lower.shape[1] + 2
         self._lower_clip = np.array([self._lower.shape[1] + 1, self._lower.shape[0] + 1], dtype=np.intp)
         self._lower_shift = self._origin * self._inv_res + 0.5 - 1.0  # uv - 1 -> padded index
+        self._corners = None
 
     @classmethod
     def from_gridmap(cls, gm: GridMap) -> "DistanceField":
@@ -295,19 +296,26 @@ class DistanceField:
             return -math.inf
         return float(self._lower_flat[i * self._lower_w + j])
 
+    def _corner_table(self) -> np.ndarray:
+        """(H * W, 4) the 4 samples d00, d01, d10, d11 of the interpolation cell at each flat index, so a
+        query gathers once instead of four times (built on the first query)."""
+        if self._corners is None:
+            f = self._flat
+            k = np.arange(len(f))
+            top = len(f) - 1
+            self._corners = np.stack([f, f[np.minimum(k + self._dj, top)], f[np.minimum(k + self._di, top)],
+                                      f[np.minimum(k + (self._di + self._dj), top)]], axis=1)
+        return self._corners
+
     def _interpolate(self, xy, with_grad: bool):
         xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
         uv = (xy - self._origin) * self._inv_res - 0.5  # continuous (col, row) of the cell centres
-        uvc = np.clip(uv, 0.0, self._uvmax)
+        uvc = np.minimum(np.maximum(uv, 0.0), self._uvmax)  # = np.clip, without its overhead
         ij = np.minimum(uvc.astype(np.intp), self._ijmax)  # the last index pulled back so +1 stays inside
         frac = uvc - ij
         fx, fy = frac[:, 0], frac[:, 1]
         k = ij[:, 1] * self._w + ij[:, 0]
-        f = self._flat
-        d00 = f[k]
-        d01 = f[k + self._dj]
-        d10 = f[k + self._di]
-        d11 = f[k + (self._di + self._dj)]
+        d00, d01, d10, d11 = self._corner_table()[k].T
         a = d01 - d00
         b = d11 - d10
         low = d00 + fx * a

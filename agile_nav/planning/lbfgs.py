@@ -2,6 +2,10 @@
 
 Lewis & Overton (2013) showed this line search keeps BFGS working on functions that are only piecewise
 smooth, which is what the hinge penalties of the NTO are; it needs no interpolation, so it is also cheap.
+
+An optional `lower_bound(x) <= f(x)` that is cheaper than `fun` lets the line search reject a trial step
+whose bound already fails the sufficient-decrease test without the full evaluation; the accepted steps,
+and so the result, are the same as without it (rejected trials still count as evaluations).
 """
 from __future__ import annotations
 
@@ -21,7 +25,7 @@ class LbfgsResult:
 
 def lbfgs(fun, x0: np.ndarray, max_iterations: int = 200, memory: int = 8, g_tol: float = 1e-5,
           f_rel_tol: float = 1e-6, past: int = 3, c1: float = 1e-4, c2: float = 0.9,
-          max_linesearch: int = 40, max_evaluations: int | None = None) -> LbfgsResult:
+          max_linesearch: int = 40, max_evaluations: int | None = None, lower_bound=None) -> LbfgsResult:
     """Minimise fun(x) -> (f, g). Stops when ||g||_inf <= g_tol * max(1, ||x||_inf), when the cost
     decreased by less than f_rel_tol (relative) over the last `past` iterations, at max_iterations, or
     after max_evaluations calls of fun (default 3 per iteration: bounds the time of hard problems)."""
@@ -57,12 +61,19 @@ def lbfgs(fun, x0: np.ndarray, max_iterations: int = 200, memory: int = 8, g_tol
             gd = g @ d
         # Lewis-Overton weak Wolfe line search
         lo, hi, t = 0.0, np.inf, 1.0
-        accepted = False
+        accepted = screened = False
         for _ in range(max(1, min(max_linesearch, max_evaluations - nev))):
             xn = x + t * d
-            fn, gn = fun(xn)
             nev += 1
-            if not np.isfinite(fn) or fn > f + c1 * t * gd:
+            threshold = f + c1 * t * gd
+            # the bound's own rounding is far below 1e-9 relative: a screened step fails the test for sure
+            screened = lower_bound is not None and lower_bound(xn) * (1.0 - 1e-9) > threshold
+            if screened:
+                hi = t
+                t = 0.5 * (lo + hi)
+                continue
+            fn, gn = fun(xn)
+            if not np.isfinite(fn) or fn > threshold:
                 hi = t
             elif gn @ d < c2 * gd:
                 lo = t
@@ -70,6 +81,8 @@ def lbfgs(fun, x0: np.ndarray, max_iterations: int = 200, memory: int = 8, g_tol
                 accepted = True
                 break
             t = 0.5 * (lo + hi) if np.isfinite(hi) else 2.0 * lo
+        if screened:  # the last trial was only bounded: its value decides below
+            fn, gn = fun(xn)
         if not accepted and not (np.isfinite(fn) and fn < f):  # else take the progress we have
             return LbfgsResult(x, f, it, nev, "evaluation limit" if nev >= max_evaluations else "line search failed")
         s, y = xn - x, gn - g

@@ -120,6 +120,14 @@ class NTOProblem:
         gq, gT, _, _ = self.minco.propagate_grad(gc, gT)
         return J, np.concatenate([gq.ravel(), gT * T])
 
+    def lower_bound(self, x: np.ndarray) -> float:
+        """A cheap lower bound of J(x) (see TrajectoryCost.lower_bound), for the line search."""
+        tau = x[self.nq:]
+        if not (tau.min() > -9.2 and tau.max() < 9.2):
+            return np.inf
+        T = np.exp(tau)
+        return self.cost.lower_bound(self.minco.solve(self.head, self.tail, x[: self.nq].reshape(-1, 3), T), T)
+
     def terms(self, x: np.ndarray) -> dict:
         q, T = self.unpack(x)
         out = {}
@@ -135,7 +143,7 @@ def run_solver(problem: NTOProblem, x0: np.ndarray, cfg: OptimizerConfig) -> tup
     """Minimise `problem` from x0 with cfg.nto_solver; returns x and solver stats."""
     if cfg.nto_solver == "lbfgs":
         r = lbfgs(problem, x0, max_iterations=cfg.nto_max_iterations, memory=cfg.nto_lbfgs_memory,
-                  g_tol=cfg.nto_g_tol, f_rel_tol=cfg.nto_f_rel_tol)
+                  g_tol=cfg.nto_g_tol, f_rel_tol=cfg.nto_f_rel_tol, lower_bound=problem.lower_bound)
         return r.x, {"iterations": r.iterations, "solver_reason": r.reason, "cost": float(r.f)}
     if cfg.nto_solver == "scipy_lbfgsb":
         from scipy.optimize import minimize

@@ -409,7 +409,7 @@ class Replanner:
         ts = np.append(np.arange(t, plan.t_end, self.cfg.replanner_check_dt), plan.t_end)
         p = plan.evaluate(ts, 0)
         fp, edf = self.footprint, self.edf
-        if fp.margin >= self.cfg.replanner_collision_clearance and fp.all_free(edf, p[:, 0], p[:, 1], p[:, 2]):
+        if fp.margin >= self.cfg.replanner_collision_clearance and fp.all_free_poses(edf, p):
             return None
         clear = fp.clearance(edf, p[:, 0], p[:, 1], p[:, 2])
         bad = np.flatnonzero(clear < self.cfg.replanner_collision_clearance)

@@ -265,8 +265,7 @@ class KinodynamicSearch:
         if not plan_yaw:  # check the yaw the output will have: the travel-direction cubic
             coeffs = coeffs.copy()
             coeffs[:, 2] = obvp.heading_cubic(coeffs[None], np.array([T]))[0]
-        p = obvp.sample_edge(coeffs, T, self.cfg.search_collision_dt)
-        return self.footprint.all_free(self.edf, p[:, 0], p[:, 1], p[:, 2])
+        return fp.all_free_poses(self.edf, obvp.sample_edge(coeffs, T, self.cfg.search_collision_dt))
 
     def _build_result(self, goal_node, start_node, arrival, expansions, state_p, state_v, g_closed,
                       plan_yaw, reason, stats, t0, tree) -> SearchResult:
