@@ -14,12 +14,15 @@ optimizer on the full map, `plan_on_map`).
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
+# one BLAS thread (set before numpy is imported): CPU time below is then this thread's, like the wall time
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from agile_nav.geometry import world_to_body_xy  # noqa: E402
@@ -60,17 +63,22 @@ def run(world: World, params: dict, radius: float, unknown_occupied: bool, map_p
     ok, msg = rp.set_goal(*world.goal)
     assert ok, msg
     cyc, win, rep, driven = [], [], [], []
+    cyc_cpu, win_cpu, rep_cpu = [], [], []
     t, last_map, out = 0.0, 0.0, None
     while t <= t_max:
         if t - last_map >= map_period - 1e-9:
             reveal(robot.x, robot.y)
             last_map = t
+        c0 = time.process_time()
         out = rp.step(t, robot)
+        cyc_cpu.append((time.process_time() - c0) * 1e3)
         cyc.append(out.stats["cycle_ms"])
         if "window_ms" in out.stats:
             win.append(out.stats["window_ms"])
+            win_cpu.append(out.stats["window_cpu_ms"])
         if "replan_ms" in out.stats:
             rep.append(out.stats["replan_ms"])
+            rep_cpu.append(out.stats["replan_cpu_ms"])
         if out.state == REACHED or (out.state == FAILED and rp.goal is None):
             break
         t = round(t + 0.1, 10)
@@ -86,7 +94,8 @@ def run(world: World, params: dict, radius: float, unknown_occupied: bool, map_p
     vbx, vby = world_to_body_xy(d[:, 3], d[:, 4], d[:, 2])
     v_mx, v_my = float(params.get("nto_v_mx", 2.4)), float(params.get("nto_v_my", 1.2))
     ell = (vbx / v_mx) ** 2 + (vby / v_my) ** 2
-    return {"cycle": cyc, "window": win, "replan": rep, "state": out.state, "reason": out.reason, "t": t,
+    return {"cycle": cyc, "window": win, "replan": rep, "cycle_cpu": cyc_cpu, "window_cpu": win_cpu,
+            "replan_cpu": rep_cpu, "state": out.state, "reason": out.reason, "t": t,
             "min_clear": float(clear.min()), "max_ellipse": float(ell.max()), "counts": out.stats}
 
 
@@ -128,15 +137,18 @@ def main() -> int:
         print(f"  cycle time        {stats(r['cycle'])}")
         print(f"  window re-opt     {stats(r['window'])}")
         print(f"  replan            {stats(r['replan'])}")
+        print(f"  cycle CPU         {stats(r['cycle_cpu'])}")
+        print(f"  window re-opt CPU {stats(r['window_cpu'])}")
+        print(f"  replan CPU        {stats(r['replan_cpu'])}")
         print(f"  events: plans {c['plans']}, collision replans {c['replans_collision']}, horizon replans "
               f"{c['replans_horizon']}, drift {c['replans_drift']}, windows {c['windows']} "
               f"(rejected {c['windows_rejected']}), brakes {c['brakes']}, failed plans {c['failed_plans']}")
         print(f"  outcome: {r['state']} at t = {r['t']:.1f} s ({r['reason']}); min clearance on the true map "
               f"{r['min_clear']:.3f} m; max ellipse {r['max_ellipse']:.3f}")
         p95 = np.percentile(r["cycle"], 95)
-        print(f"  ratio p95 cycle / baseline median: {p95 / np.median(base):.3f}; targets: p95 < 100 ms "
-              f"({'met' if p95 < 100 else 'NOT met'}), window median < 30 ms "
-              f"({'met' if r['window'] and np.median(r['window']) < 30 else 'NOT met'})")
+        w95 = np.percentile(r["window"], 95) if r["window"] else np.inf
+        print(f"  ratio p95 cycle / baseline median: {p95 / np.median(base):.3f}; targets (wall): cycle p95 < 100 ms "
+              f"({'met' if p95 < 100 else 'NOT met'}), window p95 < 30 ms ({'met' if w95 < 30 else 'NOT met'})")
     return 0
 
 

@@ -20,6 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
+# one BLAS thread (set before numpy is imported): CPU time below is then this thread's, like the wall time
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from agile_nav.geometry import angle_diff  # noqa: E402
@@ -60,10 +62,10 @@ def path_duration(states: np.ndarray, cfg: SearchConfig) -> float:
 def run_ours(ks: KinodynamicSearch, world: World, repeats: int):
     wall, cpu, res = [], [], None
     for _ in range(repeats):
-        t0, c0 = time.perf_counter(), time.thread_time()
+        t0, c0 = time.perf_counter(), time.process_time()
         res = ks.plan(world.start, world.goal)
         wall.append((time.perf_counter() - t0) * 1e3)
-        cpu.append((time.thread_time() - c0) * 1e3)
+        cpu.append((time.process_time() - c0) * 1e3)
     return (res.ok, float(np.median(wall)), res.trajectory.duration if res.ok else math.nan,
             float(np.median(cpu)), res)
 
@@ -95,12 +97,12 @@ def run_ompl(planner_name: str, edf, fp: Footprint, world: World, budget: float,
     si.setStateValidityCheckingResolution(0.01 / space.getMaximumExtent())  # about 1 cm between checks
     planner = {"RRTConnect": og.RRTConnect, "RRT*": og.RRTstar, "PRM*": og.PRMstar}[planner_name](si)
     ss.setPlanner(planner)
-    t0, c0 = time.perf_counter(), time.thread_time()
+    t0, c0 = time.perf_counter(), time.process_time()
     status = ss.solve(budget)
     ok = ss.haveExactSolutionPath()
     if ok and simplify:
         ss.simplifySolution()
-    ms, cpu_ms = (time.perf_counter() - t0) * 1e3, (time.thread_time() - c0) * 1e3
+    ms, cpu_ms = (time.perf_counter() - t0) * 1e3, (time.process_time() - c0) * 1e3
     if not ok:
         return False, ms, math.nan, cpu_ms
     path = ss.getSolutionPath()
@@ -159,7 +161,7 @@ def main(argv=None) -> int:
             print(f"{'':<11} {pname:<20} {int(ok):>3} {ms:>8.1f} {dur:>7.2f}")
         sys.stdout.flush()
 
-    print(f"\nms = wall clock (median of --repeats for ours), cpu = this thread's CPU time (less sensitive "
+    print(f"\nms = wall clock (median of --repeats for ours), cpu = process CPU time (less sensitive "
           f"to other load); dur = trajectory duration (s),\nduration = sum over segments of max(|dxy| / {SearchConfig().search_v_ref}, |dyaw| / "
           f"{SearchConfig().search_w_ref}); RRT*/PRM* time = their {args.ompl_time} s budget")
     print(f"{'group / planner':<22} {'success':>7} {'ms med':>9} {'ms p95':>9} {'cpu med':>9} {'cpu p95':>9} "

@@ -8,6 +8,7 @@ the same validation and are rejected with a reason.
 from __future__ import annotations
 
 import dataclasses
+import os
 import sys
 import time
 from typing import Any, Callable, TypeVar
@@ -190,14 +191,28 @@ class Stopwatch:
         self.seconds = time.perf_counter() - self.t0
 
 
-def run_node(factory: Callable[..., Node], args: list[str] | None = None) -> int:
+def make_executor(kind: str | None = None, context=None):
+    """`events` (rclpy's EventsExecutor: about 6x less CPU per message here, measured with raw
+    500 Hz JointState) or `single` (SingleThreadedExecutor); default from AGILE_NAV_EXECUTOR, else
+    single: the sim's 2 ms wall timer stalled under the EventsExecutor in a separate process."""
+    kind = kind or os.environ.get("AGILE_NAV_EXECUTOR", "single")
+    if kind == "events":
+        from rclpy.experimental import EventsExecutor
+        return EventsExecutor(context=context)
+    if kind != "single":
+        raise ValueError(f"executor {kind!r} is not 'events' or 'single'")
+    return SingleThreadedExecutor(context=context)
+
+
+def run_node(factory: Callable[..., Node], args: list[str] | None = None,
+             executor: str | None = None) -> int:
     """main() body: init, spin, clean shutdown on SIGINT/SIGTERM; returns the exit code."""
     rclpy.init(args=args if args is not None else sys.argv)
     node = None
     code = 0
     try:
         node = factory()
-        executor = SingleThreadedExecutor()
+        executor = make_executor(executor)
         executor.add_node(node)
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):

@@ -85,6 +85,9 @@ class Mission:
         self.world = World.load(a.world)
         self.goal = tuple(a.goal) if a.goal else tuple(self.world.goal)
         self.out = Path(a.out or ROOT / "runs" / f"{self.world.name}_{time.strftime('%Y%m%d_%H%M%S')}")
+        if (self.out / "bag").exists():
+            raise FileExistsError(f"{self.out / 'bag'} exists already; choose another --out "
+                                  "(a recorded mission is never overwritten)")
         self.procs: dict[str, subprocess.Popen] = {}
         self.status = Status()
 
@@ -130,7 +133,8 @@ class Mission:
         from nav_msgs.msg import Odometry
         from rosgraph_msgs.msg import Clock
 
-        from agile_nav.conversions import odometry_from_msg, stamp_to_sec
+        from agile_nav.conversions import stamp_to_sec
+        from agile_nav.nodes.common import make_executor
         rclpy.init(args=[])
         self.node = rclpy.create_node("mission_monitor")
         st = self.status
@@ -148,22 +152,34 @@ class Mission:
                     st.planner_state = vals.get("state", st.planner_state)
                     st.planner_reason = vals.get("reason", s.message)
 
-        def on_clock(msg):
-            st.sim_time = stamp_to_sec(msg.clock)
-
-        def on_odom(msg):
-            o = odometry_from_msg(msg)
-            st.pose = (o.pos[0], o.pos[1], o.yaw)
-
+        # 500 Hz topics: keep the newest bytes, decode only when the loop looks (refresh)
+        self._latest = {}
+        self._decoders = {"/clock": (Clock, lambda m: setattr(st, "sim_time", stamp_to_sec(m.clock))),
+                          "/ground_truth/odom": (Odometry, self._on_odom)}
         self.node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 50)
-        self.node.create_subscription(Clock, "/clock", on_clock, 10)
-        self.node.create_subscription(Odometry, "/ground_truth/odom", on_odom, 10)
+        for topic, (cls, _) in self._decoders.items():
+            self.node.create_subscription(cls, topic, lambda d, t=topic: self._latest.__setitem__(t, d),
+                                          10, raw=True)
+        self.executor = make_executor("events")
+        self.executor.add_node(self.node)
+
+    def _on_odom(self, msg):
+        from agile_nav.conversions import odometry_from_msg
+        o = odometry_from_msg(msg)
+        self.status.pose = (o.pos[0], o.pos[1], o.yaw)
+
+    def refresh(self):
+        from rclpy.serialization import deserialize_message
+        for topic, data in list(self._latest.items()):
+            cls, apply = self._decoders[topic]
+            apply(deserialize_message(data, cls))
+        self._latest.clear()
 
     def spin(self, seconds: float):
-        import rclpy
         end = time.monotonic() + seconds
         while time.monotonic() < end:
-            rclpy.spin_once(self.node, timeout_sec=0.05)
+            self.executor.spin_once(timeout_sec=0.05)
+        self.refresh()
 
     def wait_ready(self, timeout: float) -> list[str]:
         """Nodes that have not said anything but 'starting' (STALE) on /diagnostics by the timeout."""

@@ -16,12 +16,11 @@ import time
 from dataclasses import dataclass, field
 
 import rclpy
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from agile_nav.bagio import BagWriter, QosSpec
-from agile_nav.nodes.common import OK, DiagnosticsPublisher, declare_config
+from agile_nav.nodes.common import OK, DiagnosticsPublisher, declare_config, make_executor
 
 DEFAULT_TOPICS = [
     "/clock", "/points", "/imu", "/joint_states", "/joint_commands", "/ground_truth/odom", "/odom",
@@ -133,7 +132,7 @@ def main(args=None) -> int:
         print(f"[recorder] fatal: {e}", file=sys.stderr)
         rclpy.shutdown()
         return 1
-    executor = SingleThreadedExecutor()
+    executor = make_executor("events")  # recording is per-message work: the cheaper executor
     executor.add_node(node)
     try:
         while not stop["now"] and rclpy.ok():

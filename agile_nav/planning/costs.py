@@ -117,20 +117,22 @@ class TrajectoryCost:
                 terms[name] = float((val * wt).sum())
         return J, gc, gT
 
-    def lower_bound(self, coeffs: np.ndarray, T: np.ndarray) -> float:
+    def lower_bound(self, coeffs: np.ndarray, T: np.ndarray, stop_above: float = np.inf) -> float:
         """A lower bound of the cost J, much cheaper: energy, time and the box-bound penalties (every
         other term is >= 0). What the line search needs to reject the huge trial steps, whose cost is
-        almost all |v| and |a| penalty."""
+        almost all |v| and |a| penalty. Returns early (energy and time only) once above `stop_above`."""
         cfg = self.cfg
         TQ = T[:, None, None] ** self._eExp
         e_seg = np.einsum("nkd,nkd->n", coeffs * self.R, (self._eFn * TQ) @ coeffs)
+        J = cfg.nto_lambda_s * e_seg.sum() + cfg.nto_lambda_t * T.sum()
+        if J > stop_above:
+            return float(J)
         D = self.sample(coeffs, T)
         wt = self.weights * T[:, None]
-        J = cfg.nto_lambda_s * e_seg.sum() + cfg.nto_lambda_t * T.sum()
         for _, _, pen, _ in self._box_penalties(D[:, 1], D[:, 2], with_grad=False):
             if pen is not None:
                 J += float((pen * wt).sum())
-        return J
+        return float(J)
 
     def _box_penalties(self, v, a, with_grad: bool):
         """Box bounds per axis: |v_xy| <= v_max, |w| <= w_max, |a_xy| <= a_max, |w_dot| <= w_dot_max:

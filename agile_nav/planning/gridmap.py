@@ -246,6 +246,7 @@ class DistanceField:
         self._lower_max = (self._lower.shape[1] - 1, self._lower.shape[0] - 1)
         self._lower_pad = np.pad(self._lower, 1, constant_values=-np.inf).ravel()
         self._lower_pad_w = self._lower.shape[1] + 2
+        self._lower_stride = np.array([1, self._lower_pad_w], dtype=np.intp)  # (col, row) -> flat index
         self._lower_clip = np.array([self._lower.shape[1] + 1, self._lower.shape[0] + 1], dtype=np.intp)
         self._lower_shift = self._origin * self._inv_res + 0.5 - 1.0  # uv - 1 -> padded index
         self._corners = None
@@ -282,10 +283,14 @@ class DistanceField:
     def lower_bound(self, xy) -> np.ndarray:
         """(N,) a lower bound of `distance(xy)`, cheaper; points off the interpolation grid get -inf."""
         xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
-        # one -inf ring around the table catches everything off the grid (and NaN) after the clip
-        ij = np.floor(xy * self._inv_res - self._lower_shift).astype(np.intp)
-        ij = np.maximum(np.minimum(ij, self._lower_clip, out=ij), 0, out=ij)  # ufuncs: np.clip costs more
-        return self._lower_pad[ij[:, 1] * self._lower_pad_w + ij[:, 0]]
+        # one -inf ring around the table catches everything off the grid (and NaN) after the clip; index 0
+        # is that ring, so truncation toward zero (astype) does what floor would: (-1, 0) -> 0 either way
+        u = xy * self._inv_res
+        u -= self._lower_shift
+        ij = u.astype(np.intp)
+        np.minimum(ij, self._lower_clip, out=ij)  # ufuncs: np.clip costs more
+        np.maximum(ij, 0, out=ij)
+        return self._lower_pad[ij @ self._lower_stride]
 
     def lower_bound_at(self, x: float, y: float) -> float:
         """Scalar `lower_bound` in plain Python (no array overhead)."""

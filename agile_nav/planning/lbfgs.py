@@ -3,9 +3,10 @@
 Lewis & Overton (2013) showed this line search keeps BFGS working on functions that are only piecewise
 smooth, which is what the hinge penalties of the NTO are; it needs no interpolation, so it is also cheap.
 
-An optional `lower_bound(x) <= f(x)` that is cheaper than `fun` lets the line search reject a trial step
-whose bound already fails the sufficient-decrease test without the full evaluation; the accepted steps,
-and so the result, are the same as without it (rejected trials still count as evaluations).
+An optional `lower_bound(x, stop_above) <= f(x)` that is cheaper than `fun` lets the line search reject a
+trial step whose bound already fails the sufficient-decrease test without the full evaluation (the bound
+may stop refining once above `stop_above`); the accepted steps, and so the result, are the same as without
+it (rejected trials still count as evaluations).
 """
 from __future__ import annotations
 
@@ -67,7 +68,7 @@ def lbfgs(fun, x0: np.ndarray, max_iterations: int = 200, memory: int = 8, g_tol
             nev += 1
             threshold = f + c1 * t * gd
             # the bound's own rounding is far below 1e-9 relative: a screened step fails the test for sure
-            screened = lower_bound is not None and lower_bound(xn) * (1.0 - 1e-9) > threshold
+            screened = lower_bound is not None and lower_bound(xn, threshold * 1.000001) * (1.0 - 1e-9) > threshold
             if screened:
                 hi = t
                 t = 0.5 * (lo + hi)

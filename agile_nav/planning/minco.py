@@ -107,17 +107,24 @@ class Minco:
         self.coeffs = None
         (self._band_r, self._band_c, self._is_var, self._const, self._var_seg, self._var_k, self._var_i,
          self.wp_rows, self._tr_rows, self._tr_seg, self._tr_k) = _pattern(n_seg)
+        # flat indices: the band matrix entries that depend on T, and where they come from in
+        # derivative_rows(T, NCOEF) (N, 9, 8); the constant entries are written once into a template
+        ncol = self.n
+        self._ab_template = np.zeros((2 * KL + KU + 1, ncol))
+        const = ~self._is_var
+        self._ab_template[self._band_r[const], self._band_c[const]] = self._const[const]
+        self._ab_var = self._band_r[self._is_var] * ncol + self._band_c[self._is_var]
+        self._B_var = (self._var_seg * (NCOEF + 1) + self._var_k) * NCOEF + self._var_i
+        self._B = None
 
     def solve(self, head: np.ndarray, tail: np.ndarray, q: np.ndarray, T: np.ndarray) -> np.ndarray:
         """Coefficients (N, 8, dim) for start/end states head, tail (4, dim), inner waypoints q (N-1, dim)
         and durations T (N,)."""
         T = np.asarray(T, float)
         N, dim = self.n_seg, self.dim
-        B = derivative_rows(T, NCOEF - 1)
-        vals = self._const.copy()
-        vals[self._is_var] = B[self._var_seg, self._var_k, self._var_i]
-        ab = np.zeros((2 * KL + KU + 1, self.n))
-        ab[self._band_r, self._band_c] = vals
+        B = derivative_rows(T, NCOEF)  # rows 0..7 fill M; row 8 serves propagate_grad
+        ab = self._ab_template.copy()
+        ab.reshape(-1)[self._ab_var] = B.reshape(-1)[self._B_var]
         lu, piv, info = lapack.dgbtrf(ab, KL, KU, overwrite_ab=1)
         if info != 0:
             raise np.linalg.LinAlgError(f"MINCO system singular (info {info}); durations {T}")
@@ -126,7 +133,7 @@ class Minco:
         rhs[self.wp_rows] = q
         rhs[self.n - NSTATE:] = tail
         c, info = lapack.dgbtrs(lu, KL, KU, rhs, piv)
-        self._lu, self._piv, self.T = lu, piv, T
+        self._lu, self._piv, self.T, self._B = lu, piv, T, B
         self.coeffs = c.reshape(N, NCOEF, dim)
         return self.coeffs
 
@@ -137,7 +144,7 @@ class Minco:
             raise RuntimeError("call solve() first")
         G, info = lapack.dgbtrs(self._lu, KL, KU, grad_c.reshape(self.n, self.dim), self._piv, trans=1)
         # dM/dT_j c: row holding B[j, k, :] contributes B[j, k+1, :] . c_j (the (k+1)-th derivative at T_j)
-        D = np.einsum("jki,jid->jkd", derivative_rows(self.T, NCOEF)[:, 1:], self.coeffs)  # D[j, k] = p^(k+1)
+        D = np.einsum("jki,jid->jkd", self._B[:, 1:], self.coeffs)  # D[j, k] = p^(k+1)
         contrib = np.einsum("rd,rd->r", G[self._tr_rows], D[self._tr_seg, self._tr_k])
         gT = np.asarray(grad_T, float) - np.bincount(self._tr_seg, contrib, minlength=self.n_seg)
         return G[self.wp_rows], gT, G[:NSTATE], G[self.n - NSTATE:]

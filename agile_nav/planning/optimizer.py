@@ -120,13 +120,14 @@ class NTOProblem:
         gq, gT, _, _ = self.minco.propagate_grad(gc, gT)
         return J, np.concatenate([gq.ravel(), gT * T])
 
-    def lower_bound(self, x: np.ndarray) -> float:
+    def lower_bound(self, x: np.ndarray, stop_above: float = np.inf) -> float:
         """A cheap lower bound of J(x) (see TrajectoryCost.lower_bound), for the line search."""
         tau = x[self.nq:]
         if not (tau.min() > -9.2 and tau.max() < 9.2):
             return np.inf
         T = np.exp(tau)
-        return self.cost.lower_bound(self.minco.solve(self.head, self.tail, x[: self.nq].reshape(-1, 3), T), T)
+        return self.cost.lower_bound(self.minco.solve(self.head, self.tail, x[: self.nq].reshape(-1, 3), T), T,
+                                     stop_above)
 
     def terms(self, x: np.ndarray) -> dict:
         q, T = self.unpack(x)

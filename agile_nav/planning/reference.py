@@ -25,10 +25,16 @@ class TimedTrajectory:
         return self.t0 + self.traj.duration
 
     def evaluate(self, t, order: int) -> np.ndarray:
+        return self.evaluate_orders(t, (order,))[0]
+
+    def evaluate_orders(self, t, orders) -> list[np.ndarray]:
         t = np.asarray(t, dtype=float).reshape(-1) - self.t0
-        out = self.traj.evaluate(t, order)
-        if order > 0:
-            out[(t < 0) | (t > self.traj.duration)] = 0.0  # at rest outside (every plan ends at rest)
+        out = self.traj.evaluate_orders(t, orders)
+        outside = (t < 0) | (t > self.traj.duration)
+        if outside.any():
+            for order, d in zip(orders, out):
+                if order > 0:
+                    d[outside] = 0.0  # at rest outside (every plan ends at rest)
         return out
 
 
@@ -44,6 +50,9 @@ class BrakeTrajectory:
         return self.t_start + self.T
 
     def evaluate(self, t, order: int) -> np.ndarray:
+        return self.evaluate_orders(t, (order,))[0]
+
+    def evaluate_orders(self, t, orders) -> list[np.ndarray]:
         t = np.asarray(t, dtype=float).reshape(-1)
         x = np.clip((t - self.t_start) / self.T, 0.0, 1.0)[:, None]
         before = (t < self.t_start)[:, None]
@@ -54,19 +63,15 @@ class BrakeTrajectory:
         s = np.where(before, 1.0, s)
         s1 = np.where(before, 0.0, s1)
         s2 = np.where(before | (x >= 1.0), 0.0, s2)
-        d = [self.base.evaluate(tau, k) for k in range(order + 1)]
-        if order == 0:
-            return d[0]
-        if order == 1:
-            return d[1] * s
-        if order == 2:
-            return d[2] * s ** 2 + d[1] * s1
-        return d[3] * s ** 3 + 3 * d[2] * s * s1 + d[1] * s2
+        d = self.base.evaluate_orders(tau, range(max(orders) + 1))
+        by_order = (lambda: d[0], lambda: d[1] * s, lambda: d[2] * s ** 2 + d[1] * s1,
+                    lambda: d[3] * s ** 3 + 3 * d[2] * s * s1 + d[1] * s2)
+        return [by_order[min(k, 3)]() for k in orders]
 
 
 def state_at(plan, t: float) -> np.ndarray:
     """(4, 3) p, v, a, j of a reference at absolute time t."""
-    return np.vstack([plan.evaluate([t], k) for k in range(NSTATE)])
+    return np.vstack(plan.evaluate_orders([t], range(NSTATE)))
 
 
 def as_polynomial(plan, t0: float, t1: float, step: float = 0.1) -> PiecewisePolynomial:

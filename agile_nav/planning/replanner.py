@@ -177,7 +177,7 @@ class Replanner:
 
     # ---- the cycle ----------------------------------------------------------------------------
     def step(self, t: float, robot: RobotState | None) -> PlannerOutput:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         self._new_plan = False
         stats: dict = {"event": "none"}
         if self.goal is not None and (robot is None or self.edf is None):
@@ -186,6 +186,7 @@ class Replanner:
         elif self.goal is not None:
             self._cycle(t, robot, stats)
         stats["cycle_ms"] = (time.perf_counter() - t0) * 1e3
+        stats["cycle_cpu_ms"] = (time.thread_time() - c0) * 1e3  # this thread's CPU: less noisy on a shared machine
         stats.update(self.counts)
         return PlannerOutput(self.state, self.reason, self.level, self._reference(t), self.waypoints,
                              self._new_plan, None if self.goal is None else self.goal.copy(), stats)
@@ -278,7 +279,7 @@ class Replanner:
     def _replan(self, t: float, robot: RobotState, why: str, stats: dict, from_robot: bool,
                 brake_on_failure: bool = False) -> None:
         cfg = self.cfg
-        t_p0 = time.perf_counter()
+        t_p0, c_p0 = time.perf_counter(), time.thread_time()
         self._last_replan = t
         stats["event"] = "replan"
         stats["replan_reason"] = why
@@ -319,6 +320,7 @@ class Replanner:
                     prefix, msg = as_polynomial(slow, t, t_from), f"{msg2}, {how}"
                     break
         stats["replan_ms"] = (time.perf_counter() - t_p0) * 1e3
+        stats["replan_cpu_ms"] = (time.thread_time() - c_p0) * 1e3
         if plan is None:
             return self._plan_failed(t, msg, brake_on_failure)
         self.counts["plans"] += 1
@@ -391,9 +393,11 @@ class Replanner:
         if plan.t_end - t_start < 2 * self.nto_cfg.nto_min_segment_duration:
             return
         self._last_window = t
+        c0 = time.thread_time()
         res = nto.reoptimize_window(plan.traj, t_start - plan.t0, self.edf, self.footprint, self.nto_cfg)
         stats["event"] = "window"
         stats["window_ms"] = float(res.stats.get("optimize_ms", 0.0))
+        stats["window_cpu_ms"] = (time.thread_time() - c0) * 1e3
         if res.ok and res.trajectory is not None:
             self.plan = TimedTrajectory(concat(self._prefix(t, t_start), res.trajectory), t)
             self.counts["windows"] += 1
@@ -461,7 +465,7 @@ class Replanner:
             return None
         n = int(math.ceil(self.cfg.replanner_reference_horizon / self.cfg.replanner_reference_dt - 1e-9))
         ts = t + np.arange(n + 1) * self.cfg.replanner_reference_dt
-        return ts, self.plan.evaluate(ts, 0), self.plan.evaluate(ts, 1), self.plan.evaluate(ts, 2)
+        return (ts, *self.plan.evaluate_orders(ts, (0, 1, 2)))
 
     def trajectory_samples(self, t: float, dt: float = 0.1) -> np.ndarray | None:
         """(N, 3) the rest of the reference, for /trajectory_path and markers."""

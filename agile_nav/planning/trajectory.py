@@ -10,6 +10,18 @@ import math
 import numpy as np
 
 
+_POWERS = [np.arange(n, dtype=float) for n in range(17)]  # exponents 0..n-1 of the local time
+_FACTORS: dict[tuple[int, int], np.ndarray] = {}
+
+
+def _falling_factors(n: int, order: int) -> np.ndarray:
+    """(n - order,) i! / (i - order)! for i = order..n-1 (cached)."""
+    f = _FACTORS.get((n, order))
+    if f is None:
+        f = _FACTORS[(n, order)] = np.array([math.perm(i + order, order) for i in range(n - order)], dtype=float)
+    return f
+
+
 class PiecewisePolynomial:
     def __init__(self, durations, coeffs):
         durations = np.asarray(durations, dtype=float).reshape(-1)
@@ -46,26 +58,36 @@ class PiecewisePolynomial:
     def segment_index(self, t) -> np.ndarray:
         """Segment of each time (times outside [0, duration] map to the first/last segment)."""
         t = np.asarray(t, dtype=float).reshape(-1)
-        return np.clip(np.searchsorted(self.knot_times, t, side="right") - 1, 0, self.num_segments - 1)
+        seg = np.searchsorted(self.knot_times, t, side="right") - 1
+        return np.minimum(np.maximum(seg, 0, out=seg), self.num_segments - 1, out=seg)  # = np.clip, cheaper
 
     def evaluate(self, t, order: int = 0) -> np.ndarray:
         """(N, dims) `order`-th time derivative at times t; t is clamped to [0, duration]."""
-        t = np.clip(np.asarray(t, dtype=float).reshape(-1), 0.0, self.duration)
+        return self.evaluate_orders(t, (order,))[0]
+
+    def evaluate_orders(self, t, orders) -> list[np.ndarray]:
+        """[evaluate(t, k) for k in orders], sharing the segment lookup and the powers of the local time."""
+        t = np.asarray(t, dtype=float).reshape(-1)
+        t = np.minimum(np.maximum(t, 0.0), self.duration)
         seg = self.segment_index(t)
         tau = t - self.knot_times[seg]
         n = self.order + 1
-        if order >= n:
-            return np.zeros((len(t), self.dims))
-        powers = np.arange(n - order)
-        # d^order/dtau^order tau^i = i! / (i - order)! tau^(i - order)
-        factor = np.array([math.perm(i + order, order) for i in powers], dtype=float)
-        c = self.coeffs[seg, order:, :] * factor[None, :, None]  # (N, n - order, dims)
-        basis = tau[:, None] ** powers[None, :]
-        return np.einsum("nk,nkd->nd", basis, c)
+        basis = tau[:, None] ** (_POWERS[n] if n < len(_POWERS) else np.arange(n, dtype=float))[None, :]
+        coeffs = self.coeffs[seg]  # (N, n, dims)
+        out = []
+        for order in orders:
+            if order >= n:
+                out.append(np.zeros((len(t), self.dims)))
+                continue
+            # d^order/dtau^order tau^i = i! / (i - order)! tau^(i - order)
+            c = coeffs[:, order:, :] * _falling_factors(n, order)[None, :, None]  # (N, n - order, dims)
+            out.append(np.einsum("nk,nkd->nd", basis[:, :n - order], c))
+        return out
 
     def sample(self, t) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Position, velocity, acceleration (N, dims) at times t."""
-        return self.evaluate(t, 0), self.evaluate(t, 1), self.evaluate(t, 2)
+        p, v, a = self.evaluate_orders(t, (0, 1, 2))
+        return p, v, a
 
     def sample_jerk(self, t) -> np.ndarray:
         return self.evaluate(t, 3)
