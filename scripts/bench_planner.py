@@ -75,10 +75,10 @@ def run(world: World, params: dict, radius: float, unknown_occupied: bool, map_p
         cyc.append(out.stats["cycle_ms"])
         if "window_ms" in out.stats:
             win.append(out.stats["window_ms"])
-            win_cpu.append(out.stats["window_cpu_ms"])
+            win_cpu.append(out.stats.get("window_cpu_ms", np.nan))
         if "replan_ms" in out.stats:
             rep.append(out.stats["replan_ms"])
-            rep_cpu.append(out.stats["replan_cpu_ms"])
+            rep_cpu.append(out.stats.get("replan_cpu_ms", np.nan))
         if out.state == REACHED or (out.state == FAILED and rp.goal is None):
             break
         t = round(t + 0.1, 10)

@@ -253,3 +253,19 @@ def test_drift_replans_from_the_robot_and_cancel_brakes_to_a_stand():
     assert out.state == IDLE and out.goal is None
     ts, p, v, a = out.reference
     assert np.allclose(v[-1], 0.0) and np.allclose(v[0, :2], (robot.vx, robot.vy), atol=1e-9)
+
+
+def test_goal_moved_while_its_area_was_unseen_returns_to_the_requested_goal():
+    """A goal first judged on a map where something (here: unseen space marked occupied) covers it is
+    moved aside; once the map shows it free, the planner goes to the goal that was asked for."""
+    rp = Replanner(fast_config())
+    rp.set_map(room())
+    ok, msg = rp.set_goal(8.0, 3.0, 0.0)
+    assert ok and "moved" not in msg
+    rp.set_map(room(boxes=[(8.2, 2.6, 9.0, 3.4)]))  # e.g. unknown cells in front of the goal
+    t, robot, out = drive(rp, RobotState(1.0, 3.0, 0.0), 0.0, 3.0)
+    assert rp.goal[0] < 8.0 - 0.05  # moved off the covered goal
+    rp.set_map(room())  # the space turns out free
+    t, robot, out = drive(rp, robot, t, 20.0, until=lambda o: o.state == REACHED)
+    assert out.state == REACHED
+    assert np.hypot(robot.x - 8.0, robot.y - 3.0) < 0.2 and np.allclose(rp.goal, [8.0, 3.0, 0.0])

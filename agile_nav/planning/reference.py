@@ -2,7 +2,8 @@
 
 `TimedTrajectory` is a PiecewisePolynomial placed at an absolute start time; `BrakeTrajectory` slows any
 reference down to a stop along its own path; `state_at` reads p, v, a, j of either; `as_polynomial`
-turns any of them into 7th-order pieces (to prefix a new plan with exactly what was published).
+turns any of them into 7th-order pieces (to prefix a new plan with exactly what was published);
+`sample_reference` is what gets published and `first_collision` checks it against a new EDF.
 """
 from __future__ import annotations
 
@@ -83,3 +84,27 @@ def as_polynomial(plan, t0: float, t1: float, step: float = 0.1) -> PiecewisePol
     T = np.diff(knots)
     coeffs = [Minco(1, 3).solve(a, b, np.zeros((0, 3)), T[i:i + 1])[0] for i, (a, b) in enumerate(zip(states[:-1], states[1:]))]
     return PiecewisePolynomial(T, np.array(coeffs))
+
+
+def sample_reference(plan, t: float, horizon: float, dt: float):
+    """(t (N,), p, v, a (N, 3)) of a reference from t over `horizon` s every `dt` s, or None without one."""
+    if plan is None:
+        return None
+    n = int(math.ceil(horizon / dt - 1e-9))
+    ts = t + np.arange(n + 1) * dt
+    return (ts, *plan.evaluate_orders(ts, (0, 1, 2)))
+
+
+def first_collision(plan, t: float, edf, footprint, clearance: float, dt: float) -> float | None:
+    """Absolute time of the first sample (every dt from t to the end) of `plan` whose footprint clearance is
+    below `clearance`, or None. The EDF lower-bound screen (`Footprint.all_free_poses`) answers the usual
+    case, a reference in free space, without the exact clearance of every sample."""
+    if plan is None or t >= plan.t_end:
+        return None
+    ts = np.append(np.arange(t, plan.t_end, dt), plan.t_end)
+    p = plan.evaluate(ts, 0)
+    if footprint.margin >= clearance and footprint.all_free_poses(edf, p):
+        return None
+    clear = footprint.clearance(edf, p[:, 0], p[:, 1], p[:, 2])
+    bad = np.flatnonzero(clear < clearance)
+    return float(ts[bad[0]]) if len(bad) else None

@@ -34,7 +34,8 @@ from agile_nav.planning.footprint import Footprint, FootprintConfig
 from agile_nav.planning.frontier import GoalGuidance, Target, nearest_free_pose
 from agile_nav.planning.gridmap import DistanceField, GridMap
 from agile_nav.planning.minco import NSTATE
-from agile_nav.planning.reference import BrakeTrajectory, TimedTrajectory, as_polynomial, state_at
+from agile_nav.planning.reference import (BrakeTrajectory, TimedTrajectory, as_polynomial, first_collision,
+                                          sample_reference, state_at)
 from agile_nav.planning.search import KinodynamicSearch, SearchConfig, SearchResult
 from agile_nav.planning.trajectory import PiecewisePolynomial, concat, crop
 
@@ -120,6 +121,7 @@ class Replanner:
         self._search: KinodynamicSearch | None = None
         self._guidance: GoalGuidance | None = None
         self.goal: np.ndarray | None = None  # goal in use (moved out of collision if needed)
+        self.requested_goal: np.ndarray | None = None  # the goal as asked for
         self._goal_pending = False
         self._goal_unchecked = False
         self.plan = None  # TimedTrajectory | BrakeTrajectory | None
@@ -147,6 +149,7 @@ class Replanner:
         goal = np.array([x, y, yaw], dtype=float)
         if not np.all(np.isfinite(goal)):
             return False, f"goal rejected: not finite ({x}, {y}, {yaw})"
+        requested = goal.copy()  # what the user asked for; the goal in use may be moved off it
         msg = "goal accepted"
         if self.edf is not None and self._inside_map(goal) and not self._unknown_at(goal):
             moved = nearest_free_pose(self.edf, self.footprint, goal, self.cfg.replanner_goal_snap_radius)
@@ -159,7 +162,7 @@ class Replanner:
         elif self.edf is None:
             msg = "goal accepted; waiting for a map"
         self._goal_unchecked = self.edf is None
-        self.goal, self._goal_pending = goal, True
+        self.goal, self.requested_goal, self._goal_pending = goal, requested, True
         self._guidance = None
         self._fail_since = None
         self.state, self.reason, self.level = PLANNING, msg, "ok" if "moved" not in msg else "warn"
@@ -236,7 +239,15 @@ class Replanner:
             self._replan(t, robot, f"robot drifted {err_p:.2f} m / {err_y:.2f} rad from the reference", stats,
                          from_robot=True)
             return
-        # 6. reached, or the final reference ended elsewhere
+        # 6. a goal moved off the requested one (e.g. still unknown space then) is free now: go there
+        if self.target is not None and self.target.final and self.requested_goal is not None \
+                and np.hypot(*(self.goal[:2] - self.requested_goal[:2])) > 1e-9 \
+                and t - self._last_replan >= cfg.replanner_min_replan_interval \
+                and self.footprint.is_free(self.edf, *self.requested_goal)[0]:
+            self.goal = self.requested_goal.copy()
+            self._replan(t, robot, "the requested goal is free on the current map", stats, from_robot=False)
+            return
+        # 7. reached, or the final reference ended elsewhere
         if self.target is not None and self.target.final and t >= self.plan.t_end:
             e_p = float(np.hypot(robot.x - self.goal[0], robot.y - self.goal[1]))
             e_y = abs(float(angle_diff(robot.yaw, self.goal[2])))
@@ -301,6 +312,7 @@ class Replanner:
         target, msg = self._target_from(head[0])
         if target is None:
             return self._plan_failed(t, msg, brake_on_failure)
+        target_note = msg if msg.startswith("goal moved") else ""
         plan, msg = self._plan_to(head, target)
         if plan is None and not target.final and msg.startswith("search failed"):
             # the coarse guidance saw a way the roadmap does not (e.g. a narrow known region): go half as far
@@ -330,7 +342,8 @@ class Replanner:
         self._fail_since = None
         self._last_window = t
         kind = "goal" if target.final else "intermediate target toward the goal"
-        self._set(FOLLOWING, f"{why}: planned to the {kind} ({msg})", "ok")
+        self._set(FOLLOWING, f"{why}: planned to the {kind} ({msg}{'; ' + target_note if target_note else ''})",
+                  "warn" if target_note else "ok")
 
     def _plan_to(self, head: np.ndarray, target: Target):
         """(PiecewisePolynomial from head to target | None, message)."""
@@ -362,13 +375,15 @@ class Replanner:
         tg = self._guidance.target(start_pose, horizon, 1.5 * self.cfg.replanner_horizon)
         if tg is None:
             return None, "the start is not on free space of the map"
-        if tg.final:  # the map may have changed since the goal was accepted
-            free = nearest_free_pose(self.edf, self.footprint, self.goal, self.cfg.replanner_goal_snap_radius)
+        if tg.final:  # the map may have changed since the goal was accepted: snap the requested goal anew
+            free = nearest_free_pose(self.edf, self.footprint, self.requested_goal,
+                                     self.cfg.replanner_goal_snap_radius)
             if free is None:
                 return None, (f"goal in collision: no free pose within {self.cfg.replanner_goal_snap_radius} m "
                               "of it on the current map")
+            moved = float(np.hypot(*(free[:2] - self.requested_goal[:2])))
             self.goal = tg.pose = free
-            return tg, "goal"
+            return tg, "goal" if moved < 1e-9 else f"goal moved {moved:.2f} m out of collision on the current map"
         if np.hypot(*(tg.pose[:2] - np.asarray(start_pose)[:2])) < 2 * self.cfg.replanner_guidance_cell:
             return None, "no reachable point closer to the goal on the map"
         free = nearest_free_pose(self.edf, self.footprint, tg.pose, self.cfg.replanner_goal_snap_radius)
@@ -407,17 +422,8 @@ class Replanner:
 
     def _first_collision(self, t: float, plan=None) -> float | None:
         """Absolute time of the first sample of the remaining reference (or `plan`) in collision, or None."""
-        plan = self.plan if plan is None else plan
-        if plan is None or t >= plan.t_end:
-            return None
-        ts = np.append(np.arange(t, plan.t_end, self.cfg.replanner_check_dt), plan.t_end)
-        p = plan.evaluate(ts, 0)
-        fp, edf = self.footprint, self.edf
-        if fp.margin >= self.cfg.replanner_collision_clearance and fp.all_free_poses(edf, p):
-            return None
-        clear = fp.clearance(edf, p[:, 0], p[:, 1], p[:, 2])
-        bad = np.flatnonzero(clear < self.cfg.replanner_collision_clearance)
-        return float(ts[bad[0]]) if len(bad) else None
+        return first_collision(self.plan if plan is None else plan, t, self.edf, self.footprint,
+                               self.cfg.replanner_collision_clearance, self.cfg.replanner_check_dt)
 
     # ---- failure and braking ------------------------------------------------------------------
     def _plan_failed(self, t: float, msg: str, brake: bool) -> None:
@@ -461,11 +467,7 @@ class Replanner:
 
     # ---- output -------------------------------------------------------------------------------
     def _reference(self, t: float):
-        if self.plan is None:
-            return None
-        n = int(math.ceil(self.cfg.replanner_reference_horizon / self.cfg.replanner_reference_dt - 1e-9))
-        ts = t + np.arange(n + 1) * self.cfg.replanner_reference_dt
-        return (ts, *self.plan.evaluate_orders(ts, (0, 1, 2)))
+        return sample_reference(self.plan, t, self.cfg.replanner_reference_horizon, self.cfg.replanner_reference_dt)
 
     def trajectory_samples(self, t: float, dt: float = 0.1) -> np.ndarray | None:
         """(N, 3) the rest of the reference, for /trajectory_path and markers."""
@@ -478,7 +480,8 @@ class Replanner:
         if self.plan is None:
             return None
         ts = np.arange(t, max(self.plan.t_end, t) + 1e-9, dt)
-        return self.plan.evaluate(ts, 0), self.plan.evaluate(ts, 1)
+        p, v = self.plan.evaluate_orders(ts, (0, 1))
+        return p, v
 
     def _unknown_at(self, pose) -> bool:
         """The pose lies on a cell never observed (its collision is judged once the map shows it)."""
