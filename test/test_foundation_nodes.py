@@ -215,7 +215,7 @@ def test_send_goal_waits_for_the_named_node(ros_context, executor):
     proc = ros2run("send_goal", "1", "2", "0", "--wait-for", "planner", "--timeout", "2")
     spin_until(executor, lambda: proc.poll() is not None, 30.0)
     rc, out, err = stop_process(proc, timeout=5)
-    assert rc == 1 and "node 'planner' has not subscribed" in err
+    assert rc == 1 and "node(s) 'planner' have not subscribed" in err
     assert not got
 
 

@@ -217,7 +217,7 @@ class Mission:
         print(f"[mission] all nodes ready; goal {self.goal} in world '{self.world.name}'", flush=True)
         gx, gy, gyaw = self.goal
         r = subprocess.run([str(ROOT / "scripts/ros2run"), "agile_nav", "send_goal", f"{gx}", f"{gy}",
-                            f"{gyaw}", "--timeout", "30", "--wait-for", "planner"],
+                            f"{gyaw}", "--timeout", "30", "--wait-for", "planner,recorder"],
                            capture_output=True, text=True)
         if r.returncode != 0:
             return f"send_goal failed: {r.stderr.strip()}", False

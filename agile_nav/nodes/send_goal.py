@@ -27,8 +27,8 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     p.add_argument("--topic", default="/goal_pose", help="topic (default: /goal_pose)")
     p.add_argument("--timeout", type=float, default=10.0,
                    help="seconds to wait for a subscriber (default: 10)")
-    p.add_argument("--wait-for", default="", metavar="NODE",
-                   help="wait until this node (e.g. planner) subscribes, not just anyone (a recorder)")
+    p.add_argument("--wait-for", default="", metavar="NODE[,NODE]",
+                   help="wait until these nodes (e.g. planner,recorder) subscribe, not just anyone")
     args = p.parse_args(argv)
     bad = [n for n in ("x", "y", "yaw") if not math.isfinite(getattr(args, n))]
     if bad:
@@ -46,15 +46,17 @@ def main(argv: list[str] | None = None) -> int:
     try:
         pub = node.create_publisher(PoseStamped, args.topic, 10)
         deadline = time.monotonic() + args.timeout
-        def subscribed() -> bool:
-            if not args.wait_for:
-                return pub.get_subscription_count() > 0
-            return any(i.node_name == args.wait_for
-                       for i in node.get_subscriptions_info_by_topic(args.topic))
+        wanted = {n.strip() for n in args.wait_for.split(",") if n.strip()}
 
-        while not subscribed():
+        def missing() -> set[str]:
+            if not wanted:
+                return set() if pub.get_subscription_count() > 0 else {"anyone"}
+            return wanted - {i.node_name for i in node.get_subscriptions_info_by_topic(args.topic)}
+
+        while missing():
             if time.monotonic() > deadline:
-                who = f"node {args.wait_for!r} has not" if args.wait_for else "nobody has"
+                who = (f"node(s) {', '.join(repr(n) for n in sorted(missing()))} have not" if wanted
+                       else "nobody has")
                 print(f"send_goal: {who} subscribed to {args.topic} "
                       f"within {args.timeout:g} s; is the planner running (same ROS_DOMAIN_ID)?",
                       file=sys.stderr)

@@ -250,6 +250,7 @@ class DistanceField:
         self._lower_clip = np.array([self._lower.shape[1] + 1, self._lower.shape[0] + 1], dtype=np.intp)
         self._lower_shift = self._origin * self._inv_res + 0.5 - 1.0  # uv - 1 -> padded index
         self._corners = None
+        self._stride = np.array([1, w], dtype=np.intp)  # (col, row) -> flat index
 
     @classmethod
     def from_gridmap(cls, gm: GridMap) -> "DistanceField":
@@ -319,8 +320,7 @@ class DistanceField:
         ij = np.minimum(uvc.astype(np.intp), self._ijmax)  # the last index pulled back so +1 stays inside
         frac = uvc - ij
         fx, fy = frac[:, 0], frac[:, 1]
-        k = ij[:, 1] * self._w + ij[:, 0]
-        d00, d01, d10, d11 = self._corner_table()[k].T
+        d00, d01, d10, d11 = self._corner_table()[ij @ self._stride].T
         a = d01 - d00
         b = d11 - d10
         low = d00 + fx * a
@@ -331,10 +331,10 @@ class DistanceField:
             grad = np.empty((len(d), 2))
             grad[:, 0] = (a + fy * (b - a)) * self._inv_res
             grad[:, 1] = (high - low) * self._inv_res
-        off = uv - uvc
-        outside = off.any(axis=1)
-        if outside.any():
-            e = off[outside] * self.resolution
+        clipped = uv != uvc
+        if clipped.any():
+            outside = clipped.any(axis=1)
+            e = (uv[outside] - uvc[outside]) * self.resolution
             dist = np.hypot(e[:, 0], e[:, 1])
             d[outside] = np.minimum(d[outside], 0.0) - dist
             if with_grad:

@@ -67,8 +67,11 @@ def lbfgs(fun, x0: np.ndarray, max_iterations: int = 200, memory: int = 8, g_tol
             xn = x + t * d
             nev += 1
             threshold = f + c1 * t * gd
-            # the bound's own rounding is far below 1e-9 relative: a screened step fails the test for sure
-            screened = lower_bound is not None and lower_bound(xn, threshold * 1.000001) * (1.0 - 1e-9) > threshold
+            # bound only where a rejection is likely (the uncurved first step, or bisecting after a too-long
+            # step): a step that is accepted would pay for the bound on top of the evaluation. The bound's
+            # own rounding is far below 1e-9 relative, so a screened step fails the test for sure.
+            screened = (lower_bound is not None and (not S or np.isfinite(hi))
+                        and lower_bound(xn, threshold * 1.000001) * (1.0 - 1e-9) > threshold)
             if screened:
                 hi = t
                 t = 0.5 * (lo + hi)

@@ -90,10 +90,9 @@ def free_end_xy_arc_length(dp_xy, v0_xy, T) -> np.ndarray:
     T = np.asarray(T, dtype=float)
     v0_xy = np.asarray(v0_xy, dtype=float)
     a = (dp_xy - v0_xy * T[:, None]) * (-3.0 / T)[:, None]
-    v0x, v0y = (v0_xy[:, 0:1], v0_xy[:, 1:2]) if v0_xy.ndim == 2 else (v0_xy[0], v0_xy[1])
-    vx = v0x + a[:, 0:1] * _GL_Q
-    vy = v0y + a[:, 1:2] * _GL_Q
-    return T * (np.sqrt(vx * vx + vy * vy) @ _GL_W)
+    v = v0_xy[..., None] + a[:, :, None] * _GL_Q  # (E, 2, 8): both axes in one pass
+    v *= v
+    return T * (np.sqrt(v.sum(axis=1)) @ _GL_W)
 
 
 def bezier_points(coeffs, T: float) -> np.ndarray:
