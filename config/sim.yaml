@@ -14,6 +14,7 @@ sim:
     # publishing
     imu_rate: 250.0
     odom_rate: 500.0           # = joint_state_rate: the controller waits for odometry of each state's stamp
+    clock_rate: 500.0          # /clock per sim second; 500 = every control period
     joint_state_rate: 500.0
     world_frame: world
     max_steps_per_tick: 50

@@ -55,6 +55,9 @@ class SimNodeConfig:
     real_time_factor: float = field(default=1.0, metadata={"help": "target sim/wall speed when not in lockstep; <= 0 = flat out"})
     imu_rate: float = field(default=250.0, metadata={"help": "IMU messages per sim second"})
     odom_rate: float = field(default=500.0, metadata={"help": "ground-truth odometry messages per sim second"})
+    clock_rate: float = field(default=500.0, metadata={
+        "help": "/clock messages per sim second (500 = every control period); every node with "
+                "use_sim_time decodes each one, so a lower rate saves CPU in a large graph"})
     joint_state_rate: float = field(default=500.0, metadata={"help": "joint states per sim second (lockstep: every period)"})
     world_frame: str = field(default="world", metadata={"help": "frame of the ground-truth pose"})
     max_steps_per_tick: int = field(default=50, metadata={"help": "control periods per timer tick, at most"})
@@ -82,7 +85,8 @@ class SimNode(Node):
         dt = sim_cfg.control_dt
         self._every = {name: max(1, int(round(1.0 / (rate * dt)))) if rate > 0 else 0
                        for name, rate in (("imu", self.cfg.imu_rate), ("odom", self.cfg.odom_rate),
-                                          ("joints", self.cfg.joint_state_rate))}
+                                          ("joints", self.cfg.joint_state_rate),
+                                          ("clock", self.cfg.clock_rate))}
         if self.cfg.lockstep:
             self._every["joints"] = 1  # the controller answers every state
         self._instant_lidar_every = int(round(1.0 / (sim_cfg.lidar_rate * dt)))
@@ -184,7 +188,8 @@ class SimNode(Node):
         if self._every["joints"] and k % self._every["joints"] == 0:
             q, dq, tau = sim.joint_state()
             self.pub_joints.publish(conv.joint_state_to_msg(robot.JOINT_NAMES, t, q, dq, tau))
-        self.pub_clock.publish(Clock(clock=conv.sec_to_stamp(t)))
+        if self._every["clock"] and k % self._every["clock"] == 0:
+            self.pub_clock.publish(Clock(clock=conv.sec_to_stamp(t)))
         if self._every["odom"] and k % self._every["odom"] == 0:
             pos, quat, v_world, w_body = sim.base_state()
             v_body = rot_from_quat(*quat).T @ v_world

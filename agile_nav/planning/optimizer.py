@@ -23,7 +23,7 @@ from agile_nav.planning.costs import TrajectoryCost
 from agile_nav.planning.feasibility import FeasibilityReport, check_trajectory
 from agile_nav.planning.lbfgs import lbfgs
 from agile_nav.planning.minco import NCOEF, NSTATE, Minco, derivatives_at_end
-from agile_nav.planning.trajectory import PiecewisePolynomial
+from agile_nav.planning.trajectory import PiecewisePolynomial, concat
 
 SOLVERS = ("lbfgs", "nlopt_mma", "nlopt_lbfgs", "scipy_lbfgsb")
 
@@ -339,13 +339,11 @@ def reoptimize_window(trajectory: PiecewisePolynomial, t_now: float, edf, footpr
                                                nto_f_rel_tol=cfg.nto_window_f_rel_tol))
     res.stats.update(t_offset=t_now, window_segments=len(T), window_feasible=res.ok)
     if res.trajectory is not None and end < trajectory.num_segments:
-        rest = trajectory.coeffs[end:]
-        if rest.shape[1] < NCOEF:  # e.g. the cubic search trajectory: pad to 7th order
-            rest = np.concatenate([rest, np.zeros((len(rest), NCOEF - rest.shape[1], 3))], axis=1)
-        if rest.shape[1] > NCOEF:
-            raise ValueError(f"cannot splice a window into a trajectory of order {rest.shape[1] - 1} > {NCOEF - 1}")
-        res.trajectory = PiecewisePolynomial(np.concatenate([res.trajectory.durations, trajectory.durations[end:]]),
-                                             np.concatenate([res.trajectory.coeffs, rest]))
+        if trajectory.coeffs.shape[1] > NCOEF:
+            raise ValueError(f"cannot splice a window into a trajectory of order {trajectory.order} > {NCOEF - 1}")
+        # a lower-order rest (e.g. the cubic search trajectory) is padded to 7th order
+        rest = PiecewisePolynomial(trajectory.durations[end:], trajectory.coeffs[end:])
+        res.trajectory = concat(res.trajectory, rest)
         # what is handed out is the spliced trajectory: check all of it (the map may have changed beyond
         # the window too), so the planner knows when only a global replan helps
         rep = check_trajectory(res.trajectory, edf, footprint, cfg, start_state=head)
