@@ -87,7 +87,7 @@ controller:
     # h_s weight lambda_theta on yaw rate squared
     safety_ltheta: 0.3
     # h_s threshold h_th
-    safety_threshold: 1.9
+    safety_threshold: 3.0      # planar speed alone up to 1.73 m/s; 1.5 m/s leaves 1.58 rad/s
     # trunk below this height = fallen [m]
     fall_height: 0.14
     # roll or pitch beyond this = fallen [rad]

@@ -29,7 +29,8 @@ PAPER = {
 }
 LABEL = {"full": "NO-T (proposed)", "search-only": "KD-T (search only)", "no-yaw": "NOY-T (no yaw)"}
 RUNS = [("corridor", "full"), ("doorway", "full"), ("doorway", "search-only"), ("doorway", "no-yaw")]
-CORRIDOR_PARAMS = ["search_v_ref:=1.5", "search_w_ref:=1.0"]
+# Table I: v_ref 1.5 m/s, w_ref 1.0 rad/s; the per-axis speed bound of the NTO follows v_ref
+CORRIDOR_PARAMS = ["search_v_ref:=1.5", "search_w_ref:=1.0", "nto_v_max:=1.5"]
 
 
 def run(world: str, planner: str, timeout: float) -> dict:

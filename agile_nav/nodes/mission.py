@@ -63,7 +63,7 @@ def node_commands(a, world, out: Path) -> dict[str, list[str]]:
     odom_topic = "/ground_truth/odom" if a.state_source == "ground_truth" else "/odom"
     return {
         "sim": ros2run_cmd("sim", param_file=config_file("sim"), params=[
-            f"world:={a.world}", "lockstep:=true"]),
+            f"world:={a.world}", "lockstep:=true", *a.sim_param]),
         "controller": ros2run_cmd("controller", param_file=config_file("controller"), params=[
             f"state_source:={a.state_source}"]),
         "odometry": ros2run_cmd("odometry", param_file=config_file("odometry"), params=[
@@ -289,6 +289,8 @@ def parse_args(argv):
     p.add_argument("--out", help="output directory (default runs/<world>_<time>)")
     p.add_argument("--planner-param", nargs="*", default=[], metavar="NAME:=VALUE",
                    help="extra planner parameters, e.g. search_v_ref:=1.5")
+    p.add_argument("--sim-param", nargs="*", default=[], metavar="NAME:=VALUE",
+                   help="extra sim parameters, e.g. lidar_rays:=20000")
     a = p.parse_args(argv)
     if a.goal and not all(math.isfinite(v) for v in a.goal):
         p.error("--goal needs finite numbers")
