@@ -1,7 +1,9 @@
 #!/usr/bin/env python3
 """The paper's experiments through the whole ROS graph: the corridor mission (Table I: v_ref 1.5 m/s,
 w_ref 1.0 rad/s) and the doorway mission (Fig. 6 parameters) for NO-T, KD-T and NOY-T, with one
-comparison table beside the paper's own numbers. The table and figures go into `docs/experiments/`
+comparison table beside the paper's own numbers. The corridor is driven on the mapping node's map (6 m perception, unknown
+space = obstacle); the doorway missions get the world's map (`--known-map`), as Fig. 6 is about
+tracking a planned trajectory through the door. The table and figures go into `docs/experiments/`
 and, between the markers `<!-- experiments:begin -->` / `<!-- experiments:end -->`, into README.md.
 
     scripts/experiments.py [--only corridor|doorway] [--timeout SIM_S] [--no-readme]
@@ -33,7 +35,7 @@ RUNS = [("corridor", "full"), ("doorway", "full"), ("doorway", "search-only"), (
 CORRIDOR_PARAMS = ["search_v_ref:=1.5", "search_w_ref:=1.0", "nto_v_max:=1.5"]
 
 
-def run(world: str, planner: str, timeout: float) -> dict:
+def run(world: str, planner: str, timeout: float, known_map: bool) -> dict:
     out = OUT / f"{world}_{planner}"
     if out.exists():
         shutil.rmtree(out)
@@ -41,6 +43,8 @@ def run(world: str, planner: str, timeout: float) -> dict:
            str(timeout), "--out", str(out)]
     if world == "corridor":
         cmd += ["--planner-param", *CORRIDOR_PARAMS]
+    elif known_map:  # Fig. 6 is about tracking a planned trajectory through the door: a known map
+        cmd += ["--known-map"]
     print("$", " ".join(cmd), flush=True)
     r = subprocess.run(cmd)
     rep = out / "report" / "report.json"
@@ -96,15 +100,24 @@ def write_readme(md: str, figures: list[str]) -> None:
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--only", choices=["corridor", "doorway"])
+    p.add_argument("--unknown-doorway", action="store_true",
+                   help="doorway missions on the mapping node's map too (no --known-map)")
     p.add_argument("--timeout", type=float, default=150.0)
     p.add_argument("--no-readme", action="store_true")
     a = p.parse_args(argv)
     OUT.mkdir(parents=True, exist_ok=True)
     results = {}
+    saved = OUT / "results.json"
+    if a.only and saved.exists():  # keep the other world's rows from the last full run
+        for key, m in json.loads(saved.read_text()).items():
+            world, planner = key.split("/")
+            if world != a.only:
+                results[(world, planner)] = m
     for world, planner in RUNS:
         if a.only and world != a.only:
             continue
-        results[(world, planner)] = run(world, planner, a.timeout)
+        results[(world, planner)] = run(world, planner, a.timeout, not a.unknown_doorway)
+    results = {k: results[k] for k in RUNS if k in results}
     md = table(results)
     (OUT / "table.md").write_text(md + "\n")
     (OUT / "results.json").write_text(json.dumps({f"{w}/{p}": m for (w, p), m in results.items()},
@@ -115,9 +128,9 @@ def main(argv=None) -> int:
         f = OUT / f"{world}_{planner}" / "report" / "path.png"
         if f.exists():
             figures.append(str(f.relative_to(ROOT)))
-        bag = OUT / f"{world}_{planner}" / "bag"
-        if bag.exists():
-            shutil.rmtree(bag)
+        for bulky in ("bag", "logs"):  # keep the reports in the repo, not the bags and node logs
+            if (OUT / f"{world}_{planner}" / bulky).exists():
+                shutil.rmtree(OUT / f"{world}_{planner}" / bulky)
     print(md)
     if not a.no_readme:
         write_readme(md, figures)

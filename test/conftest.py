@@ -10,6 +10,7 @@ to wait for discovery and messages. Serves in-process node tests and `ros2 run` 
 """
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import subprocess
@@ -63,10 +64,12 @@ def ros_context():
             rclpy.shutdown(context=ctx)
 
 
-@pytest.fixture
-def executor(ros_context):
-    from rclpy.executors import SingleThreadedExecutor
-    ex = SingleThreadedExecutor(context=ros_context)
+@contextlib.contextmanager
+def managed_executor(ctx, kind: str = "single"):
+    """An executor (`single` or `events`, see agile_nav.nodes.common.make_executor) whose nodes are
+    destroyed afterwards."""
+    from agile_nav.nodes.common import make_executor
+    ex = make_executor(kind, context=ctx)
     try:
         yield ex
     finally:
@@ -74,6 +77,12 @@ def executor(ros_context):
             ex.remove_node(n)
             n.destroy_node()
         ex.shutdown()
+
+
+@pytest.fixture
+def executor(ros_context):
+    with managed_executor(ros_context) as ex:
+        yield ex
 
 
 def make_node(ctx, executor, name: str, **kwargs):

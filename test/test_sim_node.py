@@ -17,7 +17,7 @@ from std_srvs.srv import Trigger
 from agile_nav import conversions as conv
 from agile_nav.nodes.sim_node import SimNode
 from agile_nav.robot import model as rm
-from conftest import collect, make_node, spin_until
+from conftest import collect, make_node, managed_executor, spin_until
 
 DEEP = QoSProfile(depth=2000)
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -26,15 +26,8 @@ LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability
 @pytest.fixture
 def executor(ros_context):
     """rclpy's EventsExecutor: ~3x the lockstep round trips per second of the SingleThreadedExecutor."""
-    from rclpy.experimental import EventsExecutor
-    ex = EventsExecutor(context=ros_context)
-    try:
+    with managed_executor(ros_context, "events") as ex:
         yield ex
-    finally:
-        for n in list(ex.get_nodes()):
-            ex.remove_node(n)
-            n.destroy_node()
-        ex.shutdown()
 
 
 @pytest.fixture

@@ -3,7 +3,7 @@ reports on /diagnostics, send the goal, watch, stop cleanly, record, report.
 
     python -m agile_nav.nodes.mission [--world corridor] [--goal X Y YAW]
         [--state-source ground_truth|odometry] [--planner full|search-only|no-yaw]
-        [--timeout SIM_SECONDS] [--wall-timeout SECONDS] [--out DIR]
+        [--timeout SIM_SECONDS] [--wall-timeout SECONDS] [--out DIR] [--known-map]
 
 Stops on: goal reached, fall, collision, planner failure, timeout. The recorder is stopped with
 SIGINT first so its bag closes; every node is stopped (SIGINT, then SIGKILL) also on Ctrl-C or an
@@ -71,6 +71,7 @@ def node_commands(a, world, out: Path) -> dict[str, list[str]]:
         "mapping": ros2run_cmd("mapping", param_file=config_file("mapping"), params=[
             f"odom_topic:={odom_topic}", f"bounds:={bounds}"]),
         "planner": ros2run_cmd("planner", param_file=config_file("planner"), params=[
+            *([f"static_map:={world.write_nav2_map(out / 'known_map.yaml')}"] if a.known_map else []),
             f"odom_topic:={odom_topic}", f"replanner_optimize:={str(optimize).lower()}",
             f"replanner_plan_yaw:={str(plan_yaw).lower()}", *a.planner_param]),
         "recorder": ros2run_cmd("recorder", param_file=config_file("recorder"), params=[
@@ -289,6 +290,8 @@ def parse_args(argv):
     p.add_argument("--out", help="output directory (default runs/<world>_<time>)")
     p.add_argument("--planner-param", nargs="*", default=[], metavar="NAME:=VALUE",
                    help="extra planner parameters, e.g. search_v_ref:=1.5")
+    p.add_argument("--known-map", action="store_true",
+                   help="give the planner the world's own map (a known environment) instead of /map")
     p.add_argument("--sim-param", nargs="*", default=[], metavar="NAME:=VALUE",
                    help="extra sim parameters, e.g. lidar_rays:=20000")
     a = p.parse_args(argv)
