@@ -33,6 +33,9 @@ LABEL = {"full": "NO-T (proposed)", "search-only": "KD-T (search only)", "no-yaw
 RUNS = [("corridor", "full"), ("doorway", "full"), ("doorway", "search-only"), ("doorway", "no-yaw")]
 # Table I: v_ref 1.5 m/s, w_ref 1.0 rad/s; the per-axis speed bound of the NTO follows v_ref
 CORRIDOR_PARAMS = ["search_v_ref:=1.5", "search_w_ref:=1.0", "nto_v_max:=1.5"]
+# Fig. 6: v_ref 0.8 m/s, w_ref 1.2 rad/s; v_mx 2.4, v_my 1.2, v_max 1.2, w_max 1.8, a_max 1.6 and
+# w_dot_max 2.4 are config/planner.yaml's defaults already
+DOORWAY_PARAMS = ["search_v_ref:=0.8", "search_w_ref:=1.2"]
 
 
 def run(world: str, planner: str, timeout: float, known_map: bool) -> dict:
@@ -43,8 +46,10 @@ def run(world: str, planner: str, timeout: float, known_map: bool) -> dict:
            str(timeout), "--out", str(out)]
     if world == "corridor":
         cmd += ["--planner-param", *CORRIDOR_PARAMS]
-    elif known_map:  # Fig. 6 is about tracking a planned trajectory through the door: a known map
-        cmd += ["--known-map"]
+    else:
+        cmd += ["--planner-param", *DOORWAY_PARAMS]
+        if known_map:  # Fig. 6 is about tracking a planned trajectory through the door: a known map
+            cmd += ["--known-map"]
     print("$", " ".join(cmd), flush=True)
     r = subprocess.run(cmd)
     rep = out / "report" / "report.json"

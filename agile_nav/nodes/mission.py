@@ -64,8 +64,11 @@ def node_commands(a, world, out: Path) -> dict[str, list[str]]:
     return {
         "sim": ros2run_cmd("sim", param_file=config_file("sim"), params=[
             f"world:={a.world}", "lockstep:=true", *a.sim_param]),
+        # The controller's state stays the sim's: it stands in for the robot's own leg + IMU estimator
+        # (lidar odometry at 10 Hz is no state for a 500 Hz balance loop); --state-source chooses what
+        # mapping and planning navigate on.
         "controller": ros2run_cmd("controller", param_file=config_file("controller"), params=[
-            f"state_source:={a.state_source}"]),
+            "state_source:=ground_truth"]),
         "odometry": ros2run_cmd("odometry", param_file=config_file("odometry"), params=[
             f"initial_pose:=[{sx}, {sy}, {STANDING_HEIGHT}, 0.0, 0.0, {syaw}]"]),
         "mapping": ros2run_cmd("mapping", param_file=config_file("mapping"), params=[
@@ -279,7 +282,8 @@ def parse_args(argv):
     p.add_argument("--world", default="corridor", help="world name in config/worlds or a YAML path")
     p.add_argument("--goal", nargs=3, type=float, metavar=("X", "Y", "YAW"),
                    help="goal pose (default: the world's goal)")
-    p.add_argument("--state-source", choices=["ground_truth", "odometry"], default="ground_truth")
+    p.add_argument("--state-source", choices=["ground_truth", "odometry"], default="ground_truth",
+                   help="pose that mapping and planning navigate on: the sim's ground truth or /odom")
     p.add_argument("--planner", choices=list(PLANNER_MODES), default="full",
                    help="full (NO-T), search-only (KD-T) or no-yaw (NOY-T)")
     p.add_argument("--timeout", type=float, default=120.0, help="sim seconds from the goal (default 120)")
