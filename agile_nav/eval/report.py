@@ -65,7 +65,8 @@ def markdown(m: dict, bag: str) -> str:
             ("path length [m]", m.get("path_length_m")),
             ("final position error [m]", m.get("final_position_error_m")),
             ("final yaw error [rad]", m.get("final_yaw_error_rad")),
-            ("planner final state", m.get("planner_final_state"))]
+            ("planner final state", m.get("planner_final_state")),
+            ("odometry error at the end [m]", m.get("odometry_final_error_m"))]
     for group in ("controller", "planner", "odometry"):
         for k, v in sorted((m.get(group) or {}).items()):
             rows.append((f"{group} {k}", v))
