@@ -10,8 +10,10 @@ from conftest import ROOT
 
 
 def agile_nav_processes() -> list[str]:
+    """Node processes of this checkout's install tree (not those of another checkout on the machine)."""
     out = subprocess.run(["ps", "-eo", "pid,args"], capture_output=True, text=True).stdout
-    return [line for line in out.splitlines() if "lib/agile_nav/" in line and "ps -eo" not in line]
+    mine = str(ROOT / "install" / "agile_nav" / "lib" / "agile_nav")
+    return [line for line in out.splitlines() if mine in line]
 
 
 @pytest.fixture
