@@ -11,7 +11,7 @@ from conftest import ROOT
 
 def agile_nav_processes() -> list[str]:
     """Node processes of this checkout's install tree (not those of another checkout on the machine)."""
-    out = subprocess.run(["ps", "-eo", "pid,args"], capture_output=True, text=True).stdout
+    out = subprocess.run(["ps", "-ww", "-eo", "pid,args"], capture_output=True, text=True).stdout  # untruncated
     mine = str(ROOT / "install" / "agile_nav" / "lib" / "agile_nav")
     return [line for line in out.splitlines() if mine in line]
 
