@@ -2,6 +2,7 @@
 import ast
 import dataclasses
 import math
+import shutil
 import signal
 import subprocess
 import time
@@ -238,3 +239,19 @@ def test_empty_list_parameter_default(ros_context):
     finally:
         node.destroy_node()
         node2.destroy_node()
+
+
+def test_setup_without_python312_says_so_and_exits_2(tmp_path):
+    """On a PATH with no python3.12 (and no pyenv), setup.sh stops before touching anything."""
+    bin_dir = tmp_path / "bin"
+    bin_dir.mkdir()
+    for tool in ("bash", "env", "dirname", "cat", "sha256sum", "cut", "ls", "grep", "sort", "touch"):
+        src = shutil.which(tool)
+        if src:
+            (bin_dir / tool).symlink_to(src)
+    if (bin_dir / "python3.12").exists():
+        pytest.skip("python3.12 is on the minimal PATH")
+    r = subprocess.run([str(ROOT / "scripts/setup.sh")], capture_output=True, text=True, timeout=60,
+                       env={"PATH": str(bin_dir), "HOME": str(tmp_path)})
+    assert r.returncode == 2
+    assert "needs Python 3.12" in r.stderr and r.stderr.count("\n") == 1
