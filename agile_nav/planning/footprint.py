@@ -123,15 +123,16 @@ class Footprint:
         bound cannot clear get the bilinear distance."""
         poses = np.asarray(poses, dtype=float)
         near = edf.lower_bound(poses[:, :2]) < self._outer_need
-        if not near.any():
+        n_near = np.count_nonzero(near)  # (cheaper than .any() on small arrays)
+        if not n_near:
             return True
-        p = poses[near]
+        p = poses if n_near == len(poses) else poses[near]
         yaw = p[:, 2]
         c, s = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
         k = len(self.circles)
         # circle centres (n, K, 2): p + R(yaw) b
         centers = (c * self._rot_c + s * self._rot_s).reshape(-1, k, 2) + p[:, None, :2]
         unsure = edf.lower_bound(centers.reshape(-1, 2)).reshape(-1, k) < self._need
-        if not unsure.any():
+        if not np.count_nonzero(unsure):
             return True
         return bool(np.all(edf.distance(centers[unsure]) >= self._need[np.nonzero(unsure)[1]]))

@@ -89,10 +89,15 @@ def free_end_xy_arc_length(dp_xy, v0_xy, T) -> np.ndarray:
     v(s T) = v0 + a (s^2 / 2 - s), a = -3 (dp - v0 T) / T. dp_xy (E, 2), v0_xy (2,) or (E, 2), T (E,)."""
     T = np.asarray(T, dtype=float)
     v0_xy = np.asarray(v0_xy, dtype=float)
-    a = (dp_xy - v0_xy * T[:, None]) * (-3.0 / T)[:, None]
-    v = v0_xy[..., None] + a[:, :, None] * _GL_Q  # (E, 2, 8): both axes in one pass
+    a = dp_xy - v0_xy * T[:, None]
+    a *= (-3.0 / T)[:, None]
+    v = a[:, :, None] * _GL_Q  # (E, 2, 8): both axes in one pass
+    v += v0_xy[..., None]
     v *= v
-    return T * (np.sqrt(v.sum(axis=1)) @ _GL_W)
+    speed = v[:, 0]
+    speed += v[:, 1]
+    np.sqrt(speed, out=speed)
+    return T * (speed @ _GL_W)
 
 
 def bezier_points(coeffs, T: float) -> np.ndarray:
@@ -112,7 +117,7 @@ def sample_edge(coeffs, T: float, dt: float) -> np.ndarray:
     if basis is None:
         s = np.linspace(0.0, 1.0, n + 1)
         basis = _SAMPLE_BASIS[n] = s[:, None] ** np.arange(4)[None, :]
-    return basis @ (coeffs * np.array([1.0, T, T * T, T * T * T])[:, None])
+    return basis @ (coeffs * np.array([[1.0], [T], [T * T], [T * T * T]]))
 
 
 def heading_cubic(coeffs, T) -> np.ndarray:

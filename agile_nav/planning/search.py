@@ -156,7 +156,10 @@ class KinodynamicSearch:
         n_rm = rm.size
         START, GOAL = n_rm, n_rm + 1  # n_rm + 2: the always-closed sentinel of the neighbour table
         xy = np.vstack([rm.flat_xy, start[:2], goal[:2], [0.0, 0.0]])
-        h = np.hypot(xy[:, 0] - goal[0], xy[:, 1] - goal[1])
+        # per state [x, y, h]: one gather per expansion for the targets and their heuristic
+        xyh = np.empty((n_rm + 3, 3))
+        xyh[:, :2] = xy
+        xyh[:, 2] = np.hypot(xy[:, 0] - goal[0], xy[:, 1] - goal[1])
         state_p = np.zeros((n_rm + 3, 3))
         state_v = np.zeros((n_rm + 3, 3))
         closed = np.ones(n_rm + 3, dtype=bool)
@@ -189,12 +192,13 @@ class KinodynamicSearch:
             k = len(idx)
             if k == 0:
                 return
-            p1, T, dyaw, length = connect(state_p[n], state_v[n], xy[idx], inv_v, inv_w, last_is_goal=to_goal,
-                                          goal_yaw=goal[2] if plan_yaw else None)
+            targets = xyh[idx]
+            p1, T, dyaw, length = connect(state_p[n], state_v[n], targets[:, :2], inv_v, inv_w,
+                                          last_is_goal=to_goal, goal_yaw=goal[2] if plan_yaw else None)
             g = g_n + lam * dyaw * dyaw + length
-            f = g + h[idx]
+            f = g + targets[:, 2]
             eid = len(expansions)
-            expansions.append((n, p1, T))
+            expansions.append((n, p1, T.tolist()))
             counts["expanded"] += 1
             counts["edges_generated"] += k
             push = heapq.heappush
@@ -220,17 +224,20 @@ class KinodynamicSearch:
                 break
             counts["iterations"] += 1
             parent, p1_all, T_all = expansions[eid]
-            T = float(T_all[j])
-            coeffs = edge_coeffs(state_p[parent], state_v[parent], p1_all[j], T, at_rest=c == GOAL)
+            T = T_all[j]
+            p1 = p1_all[j]
+            rows = _edge_rows(state_p[parent].tolist(), state_v[parent].tolist(), p1.tolist(), T, c == GOAL)
             counts["edges_checked"] += 1
-            if not self._edge_free(coeffs, T, plan_yaw):
+            if not self._edge_free(rows, T, plan_yaw):
                 counts["edges_in_collision"] += 1
                 continue
             closed[c] = True
             g_closed[c] = -neg_g
-            arrival[c] = (eid, j, coeffs)
-            state_p[c] = p1_all[j]
-            state_v[c] = coeffs[1] + (2.0 * T) * coeffs[2] + (3.0 * T * T) * coeffs[3]
+            arrival[c] = (eid, j, np.array(rows))
+            state_p[c] = p1
+            _, c1, c2, c3 = rows
+            t2, t3 = 2.0 * T, 3.0 * T * T
+            state_v[c] = [v + t2 * a + t3 * b for v, a, b in zip(c1, c2, c3)]
             if c == GOAL:
                 break
             expand(c, -neg_g)
@@ -249,21 +256,22 @@ class KinodynamicSearch:
                                   reason, stats, t0, tree)
 
     # ---- pieces ---------------------------------------------------------------------------------
-    def _edge_free(self, coeffs, T: float, plan_yaw: bool) -> bool:
+    def _edge_free(self, rows, T: float, plan_yaw: bool) -> bool:
         # The xy curve lies in the hull of its Bezier control points: when the EDF at their centre clears
         # that hull's radius (times the EDF's sqrt(2) Lipschitz bound) plus the footprint's outer radius,
         # every pose on the edge is free at any yaw and the 0.01 s sampling can be skipped.
-        (x0, y0, _), (x1, y1, _), (x2, y2, _), (x3, y3, _) = coeffs.tolist()
+        # rows: the cubic coefficients (4, 3) as nested lists (see _edge_rows)
+        (x0, y0, _), (x1, y1, _), (x2, y2, _), (x3, y3, _) = rows
         t3 = T / 3.0
         bx = (x0, x0 + x1 * t3, x0 + 2 * x1 * t3 + x2 * T * t3, x0 + T * (x1 + T * (x2 + T * x3)))
         by = (y0, y0 + y1 * t3, y0 + 2 * y1 * t3 + y2 * T * t3, y0 + T * (y1 + T * (y2 + T * y3)))
         cx, cy = 0.5 * (min(bx) + max(bx)), 0.5 * (min(by) + max(by))
-        spread = math.sqrt(max((px - cx) ** 2 + (py - cy) ** 2 for px, py in zip(bx, by)))
+        spread = math.sqrt(max([(px - cx) ** 2 + (py - cy) ** 2 for px, py in zip(bx, by)]))
         fp = self.footprint
         if self.edf.lower_bound_at(cx, cy) >= 1.4142135623730951 * spread + fp.outer_radius + fp.margin:
             return True
+        coeffs = np.array(rows)
         if not plan_yaw:  # check the yaw the output will have: the travel-direction cubic
-            coeffs = coeffs.copy()
             coeffs[:, 2] = obvp.heading_cubic(coeffs[None], np.array([T]))[0]
         return fp.all_free_poses(self.edf, obvp.sample_edge(coeffs, T, self.cfg.search_collision_dt))
 
@@ -309,17 +317,24 @@ def connect(p_n, v_n, targets_xy, inv_v: float, inv_w: float, last_is_goal: bool
     (Alg. 1 l. 21); with last_is_goal the last target is the goal: it takes goal_yaw (if given) and its
     edge ends at rest."""
     k = len(targets_xy)
+    yaw0 = float(p_n[2])
     d = targets_xy - p_n[:2]
-    dist = np.sqrt(np.einsum("ij,ij->i", d, d))
-    dyaw = (np.arctan2(d[:, 1], d[:, 0]) - (p_n[2] - np.pi)) % (2 * np.pi) - np.pi
+    dx, dy = d.T
+    dist = np.sqrt(dx * dx + dy * dy)
+    dyaw = np.arctan2(dy, dx)
+    dyaw -= yaw0 - math.pi
+    dyaw %= 2 * math.pi
+    dyaw -= math.pi
     if dist.min() < 1e-9:
         dyaw[dist < 1e-9] = 0.0  # a target on top of the parent keeps its yaw
     if last_is_goal and goal_yaw is not None:
-        dyaw[-1] = wrap_angle(goal_yaw - p_n[2])
+        dyaw[-1] = wrap_angle(goal_yaw - yaw0)
     p1 = np.empty((k, 3))
     p1[:, :2] = targets_xy
-    p1[:, 2] = p_n[2] + dyaw
-    T = np.maximum(np.maximum(dist * inv_v, np.abs(dyaw) * inv_w), 1e-3)
+    np.add(dyaw, yaw0, out=p1[:, 2])
+    T = dist * inv_v
+    np.maximum(T, np.abs(dyaw) * inv_w, out=T)
+    np.maximum(T, 1e-3, out=T)
     length = obvp.free_end_xy_arc_length(d, v_n[:2], T)
     if last_is_goal:
         c = edge_coeffs(p_n, v_n, p1[-1], T[-1], at_rest=True)
@@ -328,20 +343,23 @@ def connect(p_n, v_n, targets_xy, inv_v: float, inv_w: float, last_is_goal: bool
 
 
 def edge_coeffs(p_n, v_n, p1, T: float, at_rest: bool = False) -> np.ndarray:
-    """Cubic coefficients (4, 3) of one edge: free final velocity (Eq. 1), or ending at rest (Hermite).
-    Plain Python on the 3 axes: for a single edge that beats numpy's per-call overhead."""
-    rows = ([], [], [], [])
-    for p0, v0, pf in zip(p_n.tolist(), v_n.tolist(), p1.tolist()):
-        dp = pf - p0
-        if at_rest:
-            c2 = (3.0 * dp - 2.0 * v0 * T) / (T * T)
-            c3 = (-2.0 * dp + v0 * T) / (T * T * T)
-        else:
-            alpha = -3.0 * (dp - v0 * T) / (T * T * T)
-            c2, c3 = -0.5 * alpha * T, alpha / 6.0
-        for row, c in zip(rows, (p0, v0, c2, c3)):
-            row.append(c)
-    return np.array(rows)
+    """Cubic coefficients (4, 3) of one edge: free final velocity (Eq. 1), or ending at rest (Hermite)."""
+    return np.array(_edge_rows(*(np.asarray(a, dtype=float).tolist() for a in (p_n, v_n, p1)), float(T), at_rest))
+
+
+def _edge_rows(p_n, v_n, p1, T: float, at_rest: bool):
+    """edge_coeffs as 4 lists of 3 floats, from lists: plain Python on the 3 axes beats numpy's per-call
+    overhead for a single edge."""
+    if at_rest:
+        T2, T3 = T * T, T * T * T
+        c2 = [(3.0 * (pf - p0) - 2.0 * v0 * T) / T2 for p0, v0, pf in zip(p_n, v_n, p1)]
+        c3 = [(-2.0 * (pf - p0) + v0 * T) / T3 for p0, v0, pf in zip(p_n, v_n, p1)]
+    else:
+        T3 = T * T * T
+        alpha = [-3.0 * ((pf - p0) - v0 * T) / T3 for p0, v0, pf in zip(p_n, v_n, p1)]
+        c2 = [-0.5 * a * T for a in alpha]
+        c3 = [a / 6.0 for a in alpha]
+    return [p_n, v_n, c2, c3]
 
 
 def path_cost(start, via_xy, goal, cfg: SearchConfig | None = None, start_velocity=None) -> dict:
