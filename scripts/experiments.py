@@ -17,6 +17,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+from agile_nav.eval.report import format_value
+
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "docs" / "experiments"
 
@@ -59,13 +61,7 @@ def run(world: str, planner: str, timeout: float, known_map: bool) -> dict:
 
 
 def fmt(v, nd=2):
-    if v is None:
-        return "-"
-    if isinstance(v, bool):
-        return "yes" if v else "no"
-    if isinstance(v, float):
-        return f"{v:.{nd}f}"
-    return str(v)
+    return format_value(v, f".{nd}f")
 
 
 def table(results: dict) -> str:

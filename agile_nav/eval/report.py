@@ -57,7 +57,7 @@ def markdown(m: dict, bag: str) -> str:
                   "not computed)", ""]
     lines += ["| " + " | ".join(c for _, c in TABLE_COLUMNS) + " |",
               "|" + "---|" * len(TABLE_COLUMNS),
-              "| " + " | ".join(_f(m.get(k)) for k, _ in TABLE_COLUMNS) + " |", ""]
+              "| " + " | ".join(format_value(m.get(k)) for k, _ in TABLE_COLUMNS) + " |", ""]
     rows = [("success", m.get("success")), ("reached goal", m.get("reached")), ("falls", m.get("falls")),
             ("collisions", m.get("collisions")), ("min clearance [m]", m.get("min_clearance_m")),
             ("max body-frame ellipse value", m.get("max_ellipse")),
@@ -70,19 +70,20 @@ def markdown(m: dict, bag: str) -> str:
     for group in ("controller", "planner", "odometry"):
         for k, v in sorted((m.get(group) or {}).items()):
             rows.append((f"{group} {k}", v))
-    lines += ["| figure | value |", "|---|---|"] + [f"| {k} | {_f(v)} |" for k, v in rows if v is not None]
+    lines += ["| figure | value |", "|---|---|"] + [f"| {k} | {format_value(v)} |" for k, v in rows if v is not None]
     if m.get("note"):
         lines += ["", m["note"]]
     return "\n".join(lines) + "\n"
 
 
-def _f(v) -> str:
+def format_value(v, spec: str = ".4g") -> str:
+    """A table cell: '-' for missing, yes/no for booleans, floats with `spec`."""
     if v is None:
         return "-"
     if isinstance(v, bool):
         return "yes" if v else "no"
     if isinstance(v, float):
-        return f"{v:.4g}"
+        return f"{v:{spec}}"
     return str(v)
 
 
@@ -116,7 +117,7 @@ def figures(d: MissionData, m: dict, out: Path, v_mx: float, v_my: float, world=
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     ax.legend(loc="upper right", fontsize=8)
-    ax.set_title(f"driven path: {_f(m.get('time_s'))} s, v_max {_f(m.get('v_max_mps'))} m/s")
+    ax.set_title(f"driven path: {format_value(m.get('time_s'))} s, v_max {format_value(m.get('v_max_mps'))} m/s")
     fig.tight_layout()
     written.append(out / "path.png")
     fig.savefig(written[-1], dpi=120)
@@ -141,7 +142,7 @@ def figures(d: MissionData, m: dict, out: Path, v_mx: float, v_my: float, world=
     ax.set_ylabel("v_By [m/s]")
     ax.set_aspect("equal")
     ax.legend(fontsize=8)
-    ax.set_title(f"max ellipse value {_f(m.get('max_ellipse'))}")
+    ax.set_title(f"max ellipse value {format_value(m.get('max_ellipse'))}")
     fig.tight_layout()
     written.append(out / "ellipse.png")
     fig.savefig(written[-1], dpi=120)
