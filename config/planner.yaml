@@ -22,6 +22,7 @@ planner:
     search_collision_dt: 0.01
     search_seed: 0
     search_goal_snap_radius: 0.5
+    search_shortcut: true  # ours, after Alg. 1: join path nodes by single edges where that is cheaper
     # plan CLI output
     plan_output_dt: 0.05
     # nonlinear trajectory optimization (NTO): limits from the paper's Fig. 6, weights from the authors'

@@ -12,12 +12,20 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import shutil
 import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
+
 from agile_nav.eval.report import format_value
+from agile_nav.params import config_path, from_dict, read_ros_params
+from agile_nav.planning.footprint import Footprint
+from agile_nav.planning.gridmap import DistanceField, GridMap
+from agile_nav.planning.search import KinodynamicSearch, SearchConfig
+from agile_nav.sim.world import World
 
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "docs" / "experiments"
@@ -85,6 +93,44 @@ def table(results: dict) -> str:
     return "\n".join(lines)
 
 
+def rest_to_rest_time(distance: float, v_max: float, a_max: float) -> float:
+    """Shortest time to move `distance` along one axis from rest to rest with |v| <= v_max, |a| <= a_max."""
+    if distance * a_max <= v_max ** 2:  # never reaches v_max: accelerate, then brake
+        return 2.0 * math.sqrt(distance / a_max)
+    return distance / v_max + v_max / a_max
+
+
+def doorway_margin(results: dict) -> str:
+    """How far the doorway's NO-T vs KD-T margin can go at all under Fig. 6's bounds: a lower bound of any
+    trajectory's duration (per-axis speed and acceleration bounds of the optimizer) against the planned
+    duration of the search trajectory (KD-T) that the search-only mission tracks."""
+    no, kd = results.get(("doorway", "full"), {}), results.get(("doorway", "search-only"), {})
+    if not (no.get("reached") and kd.get("reached")):
+        return ""
+    world = World.load("doorway")
+    params = read_ros_params(config_path("planner"), "planner")
+    params.update({k: float(v) for k, v in (a.split(":=") for a in DOORWAY_PARAMS)})
+    cfg = from_dict(SearchConfig, params, strict=False)
+    v_max, a_max = float(params["nto_v_max"]), float(params["nto_a_max"])
+    d = np.abs(np.subtract(world.goal[:2], world.start[:2]))
+    bound = max(rest_to_rest_time(float(x), v_max, a_max) for x in d)
+    occ, origin = world.rasterize(0.05)
+    gm = GridMap(occ > 0, 0.05, origin)
+    fp = Footprint.from_rectangle(float(params["footprint_length"]), float(params["footprint_width"]),
+                                  int(params["footprint_circles"]), float(params["footprint_margin"]))
+    res = KinodynamicSearch(DistanceField.from_gridmap(gm), fp, gm.bounds, cfg).plan(world.start, world.goal)
+    kd_planned = res.trajectory.duration if res.ok else math.nan
+    t_no, t_kd = no["time_s"], kd["time_s"]
+    paper_no, paper_kd = PAPER[("doorway", "full")]["time_s"], PAPER[("doorway", "search-only")]["time_s"]
+    return (f"Doorway margin: NO-T is {t_kd - t_no:.2f} s faster than KD-T (x{t_kd / t_no:.2f}); the paper's "
+            f"margin is {paper_kd - paper_no:.2f} s (x{paper_kd / paper_no:.2f}). Under Fig. 6's bounds "
+            f"(|v_x|, |v_y| <= {v_max:g} m/s, a_max {a_max:g} m/s^2) no trajectory within them from the start to the goal "
+            f"lasts less than {bound:.2f} s, and the search trajectory that KD-T tracks lasts {kd_planned:.2f} s "
+            f"(v_ref {cfg.search_v_ref:g} m/s), so a KD-T tracked on time stays within x{kd_planned / bound:.2f} "
+            f"of any NO-T: the paper's margin needs the KD-T tracking errors of its Fig. 6(f), which our "
+            f"controller does not have (KD-T mission {t_kd:.2f} s for {kd_planned:.2f} s planned).")
+
+
 def write_readme(md: str, figures: list[str]) -> None:
     readme = ROOT / "README.md"
     text = readme.read_text()
@@ -120,6 +166,9 @@ def main(argv=None) -> int:
         results[(world, planner)] = run(world, planner, a.timeout, not a.unknown_doorway)
     results = {k: results[k] for k in RUNS if k in results}
     md = table(results)
+    margin = doorway_margin(results)
+    if margin:
+        md += "\n\n" + margin
     (OUT / "table.md").write_text(md + "\n")
     (OUT / "results.json").write_text(json.dumps({f"{w}/{p}": m for (w, p), m in results.items()},
                                                  indent=2, default=str))

@@ -44,6 +44,7 @@ from agile_nav.planning.footprint import Footprint, FootprintConfig
 from agile_nav.planning.gridmap import DistanceField, GridMap, MapConfig
 from agile_nav.planning.optimizer import OptimizerConfig
 from agile_nav.planning.replanner import IDLE, Replanner, ReplannerConfig, RobotState
+from agile_nav.planning import kernels
 from agile_nav.planning.search import SearchConfig
 
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -80,6 +81,7 @@ class PlannerNode(Node):
             self.get_logger().error(f"footprint parameters rejected ({e}); using the default footprint")
             footprint = Footprint.from_config(FootprintConfig())
         self.replanner = Replanner(rcfg, scfg, ocfg, footprint)
+        kernels.warm_up()  # compile or load the search kernels now, not inside the first 10 Hz cycle
         self.robot: RobotState | None = None
         self.odom_t = -math.inf
         self.odom_frame: str | None = None

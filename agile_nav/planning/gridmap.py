@@ -316,7 +316,8 @@ class DistanceField:
     def _interpolate(self, xy, with_grad: bool):
         xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
         uv = (xy - self._origin) * self._inv_res - 0.5  # continuous (col, row) of the cell centres
-        uvc = np.minimum(np.maximum(uv, 0.0), self._uvmax)  # = np.clip, without its overhead
+        # = np.clip without its overhead; fmin/fmax send NaN to a grid point (then `clipped`: distance NaN)
+        uvc = np.fmin(np.fmax(uv, 0.0), self._uvmax)
         ij = np.minimum(uvc.astype(np.intp), self._ijmax)  # the last index pulled back so +1 stays inside
         frac = uvc - ij
         fx, fy = frac[:, 0], frac[:, 1]

@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from agile_nav.geometry import wrap_angle
-from agile_nav.planning import obvp
+from agile_nav.planning import kernels, obvp
 from agile_nav.planning.footprint import Footprint
 from agile_nav.planning.gridmap import DistanceField, GridMap
 from agile_nav.planning.roadmap import Roadmap, neighbour_offsets
@@ -40,6 +40,7 @@ class SearchConfig:
     search_collision_dt: float = field(default=0.01, metadata={"help": "time step of the footprint check along an edge (s)"})
     search_seed: int = field(default=0, metadata={"help": "seed of the roadmap perturbation"})
     search_goal_snap_radius: float = field(default=0.5, metadata={"help": "a goal in collision moves to the nearest safe roadmap state within this radius (m)"})
+    search_shortcut: bool = field(default=True, metadata={"help": "after A*, join path nodes by single collision-free OBVP edges where that lowers the Eq. 2 cost (straighter, fewer segments)"})
 
 
 def check_config(cfg: SearchConfig) -> None:
@@ -91,6 +92,7 @@ class KinodynamicSearch:
         self.bounds = tuple(float(b) for b in bounds)
         self.roadmap = Roadmap(self.bounds, self.cfg.search_grid_size, self.cfg.search_grid_bias,
                                self.cfg.search_seed).prune(edf, footprint)
+        self._tables = kernels.EdfTables(edf, footprint)
         self.offsets = neighbour_offsets(self.cfg.search_neighbor_radius)
         self._offsets_with_self = np.vstack([[0, 0], self.offsets])
         rm = self.roadmap
@@ -106,6 +108,7 @@ class KinodynamicSearch:
         """Use an updated EDF of the same map extent (e.g. the next mapping update), keeping the roadmap."""
         self.edf = edf
         self.roadmap.prune(edf, self.footprint)
+        self._tables = kernels.EdfTables(edf, self.footprint)
 
     @classmethod
     def from_gridmap(cls, gm: GridMap, footprint: Footprint, config: SearchConfig | None = None):
@@ -179,6 +182,8 @@ class KinodynamicSearch:
         arrival = {}  # node -> (expansion id, row, cubic coefficients (4, 3)): the edge that closed it
         expansions = []  # per expansion: parent, target states (k, 3), durations (k,)
         lam, inv_v, inv_w = cfg.search_lambda_yaw, 1.0 / cfg.search_v_ref, 1.0 / cfg.search_w_ref
+        connect_kernel, gl = kernels.connect, (kernels.GL_W, kernels.GL_Q, kernels.GL_X)
+        goal_yaw = float(goal[2]) if plan_yaw else math.nan
         heap = []
         counts = {"iterations": 0, "expanded": 0, "edges_generated": 0, "edges_checked": 0, "edges_in_collision": 0}
         nbr_table = self._nbr
@@ -193,8 +198,8 @@ class KinodynamicSearch:
             if k == 0:
                 return
             targets = xyh[idx]
-            p1, T, dyaw, length = connect(state_p[n], state_v[n], targets[:, :2], inv_v, inv_w,
-                                          last_is_goal=to_goal, goal_yaw=goal[2] if plan_yaw else None)
+            p1, T, dyaw, length = connect_kernel(state_p[n], state_v[n], targets[:, :2], inv_v, inv_w,
+                                                 to_goal, goal_yaw, *gl)
             g = g_n + lam * dyaw * dyaw + length
             f = g + targets[:, 2]
             eid = len(expansions)
@@ -257,23 +262,14 @@ class KinodynamicSearch:
 
     # ---- pieces ---------------------------------------------------------------------------------
     def _edge_free(self, rows, T: float, plan_yaw: bool) -> bool:
-        # The xy curve lies in the hull of its Bezier control points: when the EDF at their centre clears
-        # that hull's radius (times the EDF's sqrt(2) Lipschitz bound) plus the footprint's outer radius,
-        # every pose on the edge is free at any yaw and the 0.01 s sampling can be skipped.
-        # rows: the cubic coefficients (4, 3) as nested lists (see _edge_rows)
-        (x0, y0, _), (x1, y1, _), (x2, y2, _), (x3, y3, _) = rows
-        t3 = T / 3.0
-        bx = (x0, x0 + x1 * t3, x0 + 2 * x1 * t3 + x2 * T * t3, x0 + T * (x1 + T * (x2 + T * x3)))
-        by = (y0, y0 + y1 * t3, y0 + 2 * y1 * t3 + y2 * T * t3, y0 + T * (y1 + T * (y2 + T * y3)))
-        cx, cy = 0.5 * (min(bx) + max(bx)), 0.5 * (min(by) + max(by))
-        spread = math.sqrt(max([(px - cx) ** 2 + (py - cy) ** 2 for px, py in zip(bx, by)]))
-        fp = self.footprint
-        if self.edf.lower_bound_at(cx, cy) >= 1.4142135623730951 * spread + fp.outer_radius + fp.margin:
-            return True
+        # rows: the cubic coefficients (4, 3) as nested lists (see _edge_rows); kernels.edge_free screens
+        # with the edge's Bezier hull, then samples the footprint every search_collision_dt
         coeffs = np.array(rows)
         if not plan_yaw:  # check the yaw the output will have: the travel-direction cubic
             coeffs[:, 2] = obvp.heading_cubic(coeffs[None], np.array([T]))[0]
-        return fp.all_free_poses(self.edf, obvp.sample_edge(coeffs, T, self.cfg.search_collision_dt))
+        tab = self._tables
+        return kernels.edge_free(coeffs, T, self.cfg.search_collision_dt, tab.values, tab.lower_pad, tab.scalars,
+                                 tab.ints, tab.circles, tab.need, tab.outer_need, tab.outer_need)
 
     def _build_result(self, goal_node, start_node, arrival, expansions, state_p, state_v, g_closed,
                       plan_yaw, reason, stats, t0, tree) -> SearchResult:
@@ -283,16 +279,71 @@ class KinodynamicSearch:
         chain.reverse()
         coeffs = np.array([arrival[n][2] for n in chain[1:]])
         durations = np.array([expansions[arrival[n][0]][2][arrival[n][1]] for n in chain[1:]])
+        stats["path_cost"] = float(g_closed[goal_node])
+        split = False
+        if self.cfg.search_shortcut and len(chain) > 2:
+            s_coeffs, s_durations, s_cost, stats["shortcut_checks"] = self._shortcut(
+                state_p[chain], state_v[chain[0]], plan_yaw)
+            if s_coeffs is not None and s_cost < stats["path_cost"] - 1e-9:
+                stats["search_path_cost"], stats["search_segments"] = stats["path_cost"], len(durations)
+                stats["search_duration_s"] = float(durations.sum())
+                coeffs, durations, stats["path_cost"], split = s_coeffs, s_durations, s_cost, True
+        if split:  # the same curve, long edges cut into pieces no longer than a regular edge, so the
+            # waypoints stay as dense as the roadmap's (the optimizer's initial guess)
+            coeffs, durations = split_segments(coeffs, durations, self._piece_time())
         traj = PiecewisePolynomial(durations, coeffs)
         if not plan_yaw:
             traj = heading_from_travel(traj)
         times = traj.knot_times
         waypoints, velocities = traj.knot_states(0), traj.knot_states(1)
-        stats["path_cost"] = float(g_closed[goal_node])
         stats["duration_s"] = traj.duration
         stats["segments"] = traj.num_segments
         stats["search_ms"] = (time.perf_counter() - t0) * 1e3
         return SearchResult(True, reason, waypoints, times, velocities, traj, stats, tree)
+
+    def _piece_time(self) -> float:
+        """Duration of the longest regular edge: a straight one across the neighbour radius."""
+        return self.cfg.search_neighbor_radius * self.cfg.search_grid_size / self.cfg.search_v_ref
+
+    def _shortcut(self, states, v0, plan_yaw: bool):
+        """Greedy shortcutting of the A* path: from each kept node, the farthest later path node that one
+        collision-free edge reaches (built by the search's own rules: OBVP from the current state, yaw =
+        direction from the parent, the goal edge at rest with the goal's yaw) becomes the next node.
+        states (M, 3): the path's node states, start first, goal last. Returns (coeffs (E, 4, 3),
+        durations (E,), Eq. 2 cost, edge checks); coeffs and durations are None when a re-timed edge
+        collides (the A* path is then kept)."""
+        cfg = self.cfg
+        inv_v, inv_w = 1.0 / cfg.search_v_ref, 1.0 / cfg.search_w_ref
+        goal_yaw = float(states[-1, 2]) if plan_yaw else math.nan
+        gl = (kernels.GL_W, kernels.GL_Q, kernels.GL_X)
+        xy = np.ascontiguousarray(states[:, :2])
+        m = len(states) - 1
+        p, v = np.array(states[0], dtype=float), np.array(v0, dtype=float)
+        coeffs, durations, cost, checks, i = [], [], 0.0, 0, 0
+        while i < m:
+            for j in range(m, i, -1):
+                last = j == m
+                p1, T, dyaw, length = kernels.connect(p, v, xy[j:j + 1], inv_v, inv_w, last, goal_yaw, *gl)
+                rows = _edge_rows(p.tolist(), v.tolist(), p1[0].tolist(), float(T[0]), last)
+                checks += 1
+                if plan_yaw:
+                    free = self._edge_free(rows, float(T[0]), True)
+                else:  # check the travel-direction yaw of the pieces the output will have
+                    pieces, piece_t = split_segments([rows], [float(T[0])], self._piece_time())
+                    free = all(self._edge_free(c, t, False) for c, t in zip(pieces, piece_t.tolist()))
+                if free:
+                    break
+            else:
+                return None, None, math.inf, checks
+            t = float(T[0])
+            coeffs.append(rows)
+            durations.append(t)
+            cost += cfg.search_lambda_yaw * float(dyaw[0]) ** 2 + float(length[0])
+            _, c1, c2, c3 = rows
+            p = p1[0]
+            v = np.array([a + 2.0 * t * b + 3.0 * t * t * c for a, b, c in zip(c1, c2, c3)])
+            i = j
+        return np.array(coeffs), np.array(durations), cost, checks
 
     @staticmethod
     def _tree(arrival, expansions, samples: int = 8) -> np.ndarray:
@@ -360,6 +411,21 @@ def _edge_rows(p_n, v_n, p1, T: float, at_rest: bool):
         c2 = [-0.5 * a * T for a in alpha]
         c3 = [a / 6.0 for a in alpha]
     return [p_n, v_n, c2, c3]
+
+
+def split_segments(coeffs, durations, max_duration: float):
+    """The same piecewise cubic (coeffs (E, 4, D), durations (E,)) with every segment longer than
+    max_duration cut into equal pieces (Taylor re-expansion at each cut, so the curve is unchanged)."""
+    out_c, out_t = [], []
+    for c, T in zip(np.asarray(coeffs, dtype=float), np.asarray(durations, dtype=float)):
+        k = max(1, math.ceil(T / max_duration - 1e-9))
+        h = T / k
+        for q in range(k):
+            a = q * h
+            out_c.append([c[0] + a * (c[1] + a * (c[2] + a * c[3])), c[1] + a * (2 * c[2] + 3 * a * c[3]),
+                          c[2] + 3 * a * c[3], c[3]])
+            out_t.append(h)
+    return np.array(out_c), np.array(out_t)
 
 
 def path_cost(start, via_xy, goal, cfg: SearchConfig | None = None, start_velocity=None) -> dict:

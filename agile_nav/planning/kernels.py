@@ -1,0 +1,221 @@
+"""Compiled inner loops of the search: edge expansion (OBVP targets, durations, arc lengths) and the lazy
+edge collision check (footprint circles against the EDF along a cubic edge).
+
+Why compiled: one expansion touches ~30 targets and one edge check ~100 poses, far too few for numpy to
+amortise its per-call overhead (~35 and ~75 numpy calls each); with numba each is one call. The
+functions repeat, pose by pose, exactly what `obvp`, `footprint` and `gridmap.DistanceField` compute
+over arrays (tests compare them), and are cached on disk (`cache=True`), so only the first run on a
+machine compiles (a few seconds); `warm_up()` does it ahead of time.
+"""
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+# 8-point Gauss-Legendre nodes and weights on [0, 1] (as in obvp.xy_arc_length)
+_x, _w = np.polynomial.legendre.leggauss(8)
+GL_X = 0.5 * (_x + 1.0)
+GL_W = 0.5 * _w
+GL_Q = 0.5 * GL_X ** 2 - GL_X
+TWO_PI = 2.0 * math.pi
+
+_jit = numba.njit(cache=True, nogil=True, fastmath=False)
+
+
+class EdfTables:
+    """The arrays of a DistanceField and a Footprint the kernels read, gathered once per field."""
+
+    def __init__(self, edf, footprint):
+        self.values = edf._flat
+        self.lower_pad = edf._lower_pad
+        h, w = edf.values.shape
+        # scalars: inv_res, res, origin x, y, u max, v max, lower shift x, y
+        self.scalars = np.array([edf._inv_res, edf.resolution, edf.origin_xy[0], edf.origin_xy[1],
+                                 edf._uvmax[0], edf._uvmax[1], edf._lower_shift[0], edf._lower_shift[1]])
+        # ints: w, dj, di, ij max x, y, lower clip x, y, lower pad width
+        self.ints = np.array([w, edf._dj, edf._di, edf._ijmax[0], edf._ijmax[1], edf._lower_clip[0],
+                              edf._lower_clip[1], edf._lower_pad_w], dtype=np.int64)
+        self.circles = np.ascontiguousarray(footprint.circles)
+        self.need = np.ascontiguousarray(footprint._need)
+        self.outer_need = float(footprint._outer_need)
+        self.outer_radius = float(footprint.outer_radius)
+        self.margin = float(footprint.margin)
+
+
+@_jit
+def _lower_bound(x, y, lower_pad, sc, it):
+    u = x * sc[0] - sc[6]
+    v = y * sc[0] - sc[7]
+    if not (u == u and v == v):  # NaN: off the grid
+        return -np.inf
+    # truncation after the clip does what floor would: index 0 is the -inf ring around the table
+    i = it[5] if u >= it[5] else (int(u) if u > 0.0 else 0)
+    j = it[6] if v >= it[6] else (int(v) if v > 0.0 else 0)
+    return lower_pad[j * it[7] + i]
+
+
+@_jit
+def _distance(x, y, values, sc, it):
+    """Bilinear signed distance of DistanceField.distance at one point."""
+    u = (x - sc[2]) * sc[0] - 0.5
+    v = (y - sc[3]) * sc[0] - 0.5
+    uc = min(max(u, 0.0), sc[4])
+    vc = min(max(v, 0.0), sc[5])
+    i = min(int(uc), it[3])
+    j = min(int(vc), it[4])
+    fx = uc - i
+    fy = vc - j
+    k = i + j * it[0]
+    top = values.shape[0] - 1
+    d00 = values[k]
+    d01 = values[min(k + it[1], top)]
+    d10 = values[min(k + it[2], top)]
+    d11 = values[min(k + it[2] + it[1], top)]
+    low = d00 + fx * (d01 - d00)
+    high = d10 + fx * (d11 - d10)
+    d = low + fy * (high - low)
+    if u != uc or v != vc:
+        ex = (u - uc) * sc[1]
+        ey = (v - vc) * sc[1]
+        d = min(d, 0.0) - math.sqrt(ex * ex + ey * ey)
+    return d
+
+
+@_jit
+def _pose_free(x, y, yaw, values, lower_pad, sc, it, circles, need, outer_need):
+    """Footprint.all_free_poses for one pose: origin screen, per-circle screen, then bilinear distance."""
+    if not (x == x and y == y and yaw == yaw):
+        return False
+    if _lower_bound(x, y, lower_pad, sc, it) >= outer_need:
+        return True
+    c = math.cos(yaw)
+    s = math.sin(yaw)
+    for m in range(circles.shape[0]):
+        bx = circles[m, 0]
+        by = circles[m, 1]
+        px = x + c * bx - s * by
+        py = y + s * bx + c * by
+        if _lower_bound(px, py, lower_pad, sc, it) >= need[m]:
+            continue
+        if not (_distance(px, py, values, sc, it) >= need[m]):
+            return False
+    return True
+
+
+@_jit
+def edge_free(coeffs, T, dt, values, lower_pad, sc, it, circles, need, outer_need, hull_need):
+    """True when the footprint is free at every 0.01 s sample (n + 1 equal steps <= dt, ends included) of
+    the cubic edge coeffs (4, 3) on [0, T]. First the Bezier hull screen: when the EDF at the hull's
+    centre clears sqrt(2) x its radius + hull_need (outer radius + margin), every pose is free."""
+    t3 = T / 3.0
+    bx0 = coeffs[0, 0]
+    by0 = coeffs[0, 1]
+    bx1 = bx0 + coeffs[1, 0] * t3
+    by1 = by0 + coeffs[1, 1] * t3
+    bx2 = bx0 + 2.0 * coeffs[1, 0] * t3 + coeffs[2, 0] * T * t3
+    by2 = by0 + 2.0 * coeffs[1, 1] * t3 + coeffs[2, 1] * T * t3
+    bx3 = bx0 + T * (coeffs[1, 0] + T * (coeffs[2, 0] + T * coeffs[3, 0]))
+    by3 = by0 + T * (coeffs[1, 1] + T * (coeffs[2, 1] + T * coeffs[3, 1]))
+    cx = 0.5 * (min(min(bx0, bx1), min(bx2, bx3)) + max(max(bx0, bx1), max(bx2, bx3)))
+    cy = 0.5 * (min(min(by0, by1), min(by2, by3)) + max(max(by0, by1), max(by2, by3)))
+    r2 = max(max((bx0 - cx) ** 2 + (by0 - cy) ** 2, (bx1 - cx) ** 2 + (by1 - cy) ** 2),
+             max((bx2 - cx) ** 2 + (by2 - cy) ** 2, (bx3 - cx) ** 2 + (by3 - cy) ** 2))
+    if _lower_bound(cx, cy, lower_pad, sc, it) >= 1.4142135623730951 * math.sqrt(r2) + hull_need:
+        return True
+    n = max(1, math.ceil(T / dt - 1e-9))
+    for q in range(n + 1):
+        tau = T * (q / n)
+        x = coeffs[0, 0] + tau * (coeffs[1, 0] + tau * (coeffs[2, 0] + tau * coeffs[3, 0]))
+        y = coeffs[0, 1] + tau * (coeffs[1, 1] + tau * (coeffs[2, 1] + tau * coeffs[3, 1]))
+        yaw = coeffs[0, 2] + tau * (coeffs[1, 2] + tau * (coeffs[2, 2] + tau * coeffs[3, 2]))
+        if not _pose_free(x, y, yaw, values, lower_pad, sc, it, circles, need, outer_need):
+            return False
+    return True
+
+
+@_jit
+def poses_free(poses, values, lower_pad, sc, it, circles, need, outer_need):
+    """Footprint.all_free_poses over poses (N, 3), stopping at the first collision."""
+    for q in range(poses.shape[0]):
+        if not _pose_free(poses[q, 0], poses[q, 1], poses[q, 2], values, lower_pad, sc, it, circles, need,
+                          outer_need):
+            return False
+    return True
+
+
+@_jit
+def connect(p_n, v_n, targets_xy, inv_v, inv_w, last_is_goal, goal_yaw, gl_w, gl_q, gl_x):
+    """search.connect: OBVP edges from (p_n, v_n) to every target (K, 2) -> target states (K, 3),
+    durations (K,), wrapped yaw changes (K,), xy arc lengths (K,). goal_yaw NaN: the goal keeps the
+    direction-from-parent rule. The goal edge (last, with last_is_goal) ends at rest."""
+    k = targets_xy.shape[0]
+    yaw0 = p_n[2]
+    p1 = np.empty((k, 3))
+    T = np.empty(k)
+    dyaw = np.empty(k)
+    length = np.empty(k)
+    v0x = v_n[0]
+    v0y = v_n[1]
+    for e in range(k):
+        dx = targets_xy[e, 0] - p_n[0]
+        dy = targets_xy[e, 1] - p_n[1]
+        dist = math.sqrt(dx * dx + dy * dy)
+        if dist < 1e-9:
+            a = 0.0  # a target on top of the parent keeps its yaw
+        else:
+            a = (math.atan2(dy, dx) - (yaw0 - math.pi)) % TWO_PI - math.pi
+        if last_is_goal and e == k - 1 and goal_yaw == goal_yaw:
+            a = (goal_yaw - yaw0 + math.pi) % TWO_PI - math.pi
+        dyaw[e] = a
+        p1[e, 0] = targets_xy[e, 0]
+        p1[e, 1] = targets_xy[e, 1]
+        p1[e, 2] = a + yaw0
+        t = max(max(dist * inv_v, abs(a) * inv_w), 1e-3)
+        T[e] = t
+        acc = 0.0
+        if last_is_goal and e == k - 1:
+            # ending at rest (Hermite): v(s T) = v0 + 2 c2 T s + 3 c3 T^2 s^2
+            c2x = (3.0 * dx - 2.0 * v0x * t) / (t * t)
+            c2y = (3.0 * dy - 2.0 * v0y * t) / (t * t)
+            c3x = (-2.0 * dx + v0x * t) / (t * t * t)
+            c3y = (-2.0 * dy + v0y * t) / (t * t * t)
+            for g in range(gl_w.shape[0]):
+                s = gl_x[g]
+                vx = v0x + 2.0 * c2x * t * s + 3.0 * c3x * t * t * s * s
+                vy = v0y + 2.0 * c2y * t * s + 3.0 * c3y * t * t * s * s
+                acc += gl_w[g] * math.sqrt(vx * vx + vy * vy)
+        else:
+            # free end: v(s T) = v0 + a (s^2 / 2 - s), a = -3 (dp - v0 T) / T
+            ax = (dx - v0x * t) * (-3.0 / t)
+            ay = (dy - v0y * t) * (-3.0 / t)
+            for g in range(gl_w.shape[0]):
+                vx = v0x + ax * gl_q[g]
+                vy = v0y + ay * gl_q[g]
+                acc += gl_w[g] * math.sqrt(vx * vx + vy * vy)
+        length[e] = t * acc
+    return p1, T, dyaw, length
+
+
+def connect_edges(p_n, v_n, targets_xy, inv_v: float, inv_w: float, last_is_goal: bool = False,
+                  goal_yaw: float | None = None):
+    """`connect` with plain-Python arguments."""
+    return connect(np.asarray(p_n, dtype=float), np.asarray(v_n, dtype=float),
+                   np.ascontiguousarray(targets_xy, dtype=float), float(inv_v), float(inv_w), bool(last_is_goal),
+                   math.nan if goal_yaw is None else float(goal_yaw), GL_W, GL_Q, GL_X)
+
+
+def warm_up() -> None:
+    """Compile (or load from the disk cache) every kernel now, not inside the first plan."""
+    from agile_nav.planning.footprint import Footprint
+    from agile_nav.planning.gridmap import DistanceField
+    edf = DistanceField(np.ones((4, 4)), 0.1, (0.0, 0.0))
+    tab = EdfTables(edf, Footprint.from_rectangle())
+    coeffs = np.zeros((4, 3))
+    coeffs[0, :2] = 0.2
+    edge_free(coeffs, 0.1, 0.01, tab.values, tab.lower_pad, tab.scalars, tab.ints, tab.circles, tab.need,
+              tab.outer_need, tab.outer_need)
+    poses_free(np.zeros((1, 3)), tab.values, tab.lower_pad, tab.scalars, tab.ints, tab.circles, tab.need,
+               tab.outer_need)
+    connect_edges(np.zeros(3), np.zeros(3), np.ones((2, 2)), 1.0, 1.0, True, 0.0)
