@@ -192,10 +192,12 @@ class Stopwatch:
 
 
 def make_executor(kind: str | None = None, context=None):
-    """`events` (rclpy's EventsExecutor: about 6x less CPU per message here, measured with raw
-    500 Hz JointState) or `single` (SingleThreadedExecutor); default from AGILE_NAV_EXECUTOR, else
-    single: the sim's 2 ms wall timer stalled under the EventsExecutor in a separate process."""
-    kind = kind or os.environ.get("AGILE_NAV_EXECUTOR", "single")
+    """`events` (rclpy's EventsExecutor, the default: about 6x less CPU per message here than the
+    SingleThreadedExecutor, measured with raw 500 Hz JointState; the doorway mission runs about a third
+    faster in wall time) or `single`. AGILE_NAV_EXECUTOR, when set, overrides `kind` for every node.
+    Nodes spin with spin_once in a loop (see run_node): this rclpy's EventsExecutor.spin() never fires
+    timers, while spin_once serves wall and sim-time timers, messages and services."""
+    kind = os.environ.get("AGILE_NAV_EXECUTOR") or kind or "events"
     if kind == "events":
         from rclpy.experimental import EventsExecutor
         return EventsExecutor(context=context)
@@ -214,7 +216,10 @@ def run_node(factory: Callable[..., Node], args: list[str] | None = None,
         node = factory()
         executor = make_executor(executor)
         executor.add_node(node)
-        executor.spin()
+        # spin_once in a loop, not spin(): this rclpy's EventsExecutor.spin() never fires timers and
+        # keeps a core busy, while spin_once serves timers (sim time too), messages and services
+        while rclpy.ok():
+            executor.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception as e:

@@ -36,6 +36,10 @@ class TrajectoryCost:
         for name in ("nto_v_mx", "nto_v_my", "nto_v_max", "nto_w_max", "nto_a_max", "nto_w_dot_max", "nto_d_th"):
             if not getattr(cfg, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(cfg, name)!r}")
+        if not (0 <= cfg.nto_constraint_margin and 0 <= cfg.nto_ellipse_margin
+                and cfg.nto_constraint_margin + cfg.nto_ellipse_margin < 0.5):
+            raise ValueError(f"nto_constraint_margin + nto_ellipse_margin must lie in [0, 0.5), got "
+                             f"{cfg.nto_constraint_margin!r} + {cfg.nto_ellipse_margin!r}")
         if not 1 <= int(cfg.nto_energy_derivative) <= 4:
             raise ValueError(f"nto_energy_derivative must be 1..4, got {cfg.nto_energy_derivative}")
         alpha = np.arange(K + 1) / K
@@ -64,6 +68,9 @@ class TrajectoryCost:
         self._inv_a2 = 1.0 / np.square([cfg.nto_a_max, cfg.nto_a_max, cfg.nto_w_dot_max])
         self.clear_required = footprint.margin + cfg.nto_clearance_extra
         self._s2 = (1.0 - cfg.nto_constraint_margin) ** 2
+        # the trunk's tracked body velocity overshot planned ellipse values of 0.95 by 10-20 % in the
+        # doorway's 1.75 rad/s turn (1.05-1.22 measured): the ellipse gets its own extra margin
+        self._s2_ellipse = (1.0 - cfg.nto_constraint_margin - cfg.nto_ellipse_margin) ** 2
         self._ix, self._iy = 1.0 / cfg.nto_v_mx ** 2, 1.0 / cfg.nto_v_my ** 2
 
     # ---- sampling -------------------------------------------------------------------------------
@@ -163,7 +170,7 @@ class TrajectoryCost:
 
         # ellipse (Eq. 7): e = vbx^2/vmx^2 + vby^2/vmy^2 <= 1; d vbx/d th = vby, d vby/d th = -vbx
         ix, iy = self._ix, self._iy
-        e = vbx * vbx * ix + vby * vby * iy - self._s2
+        e = vbx * vbx * ix + vby * vby * iy - self._s2_ellipse
         active = e.max() > 0.0
         if active:
             pen, dpen = hinge_sq(e)
