@@ -18,6 +18,9 @@ sim:
     joint_state_rate: 500.0
     world_frame: world
     max_steps_per_tick: 50
+    # lockstep: never more than lag s of sim time past the last done report of each (period + latency budget)
+    lockstep_followers: ["planner:0.15", "mapping:0.15", "odometry:0.15"]
+    lockstep_follower_timeout: 5.0  # wall s; a silent follower is not waited for
     # physics and motor driver
     physics_dt: 0.001
     control_dt: 0.002

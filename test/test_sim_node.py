@@ -15,6 +15,7 @@ from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from agile_nav import conversions as conv
+from agile_nav.nodes.common import LockstepReporter
 from agile_nav.nodes.sim_node import SimNode
 from agile_nav.robot import model as rm
 from conftest import collect, make_node, managed_executor, spin_until
@@ -204,6 +205,30 @@ def test_lockstep_steps_on_after_the_timeout_and_counts_misses(ros_context, exec
     assert spin_until(executor, lambda: sim.misses >= misses0 + 10, 10.0)
     steps = round((sim.sim.time - t0) / sim.sim.cfg.control_dt)
     assert steps >= 10 and abs(steps - (sim.misses - misses0)) <= 1  # one miss per period stepped
+
+
+def test_lockstep_followers_bound_how_far_sim_time_runs_ahead(ros_context, executor):
+    sim = start_sim(ros_context, executor, lockstep=True, lockstep_timeout=0.5, odom_rate=50.0, imu_rate=50.0,
+                    lidar_rays=500, lockstep_followers=["slow_planner:0.15", "typo"], lockstep_follower_timeout=3.0)
+    assert any("typo" in e for e in sim.startup_errors)  # rejected, said, and the rest kept
+    node = make_node(ros_context, executor, "controller")
+    StandController(node)
+    report = LockstepReporter(make_node(ros_context, executor, "slow_planner"))
+    # a follower that never reported is not waited for
+    assert spin_until(executor, lambda: sim.sim.time >= 0.3, 30.0)
+    dt = sim.sim.cfg.control_dt
+    for _ in range(2):
+        t_done = sim.sim.time + 0.05
+        report.done(t_done)
+        # the sim stops at t_done + lag and holds there while the follower is silent
+        assert spin_until(executor, lambda: sim.sim.time >= t_done + 0.15 - dt - 1e-9, 10.0)
+        spin_until(executor, lambda: False, 1.0)
+        assert t_done + 0.15 - dt - 1e-9 <= sim.sim.time <= t_done + 0.15 + 1e-9, (t_done, sim.sim.time)
+        assert sim.holds >= 1
+    # held steps are no misses; a follower silent past the timeout is no longer waited for
+    misses = sim.misses
+    assert spin_until(executor, lambda: sim.sim.time > t_done + 0.5, 15.0)
+    assert sim.misses == misses and not sim.sim.fallen
 
 
 def test_bad_parameters_are_reported_and_the_node_runs_on(ros_context, executor):

@@ -19,7 +19,9 @@ from rcl_interfaces.msg import ParameterDescriptor, ParameterType, SetParameters
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from std_msgs.msg import Header
 
+from agile_nav.conversions import sec_to_stamp
 from agile_nav.params import coerce_value
 
 T = TypeVar("T")
@@ -189,6 +191,22 @@ class Stopwatch:
 
     def __exit__(self, *exc):
         self.seconds = time.perf_counter() - self.t0
+
+
+LOCKSTEP_DONE_TOPIC = "/lockstep/done"
+
+
+class LockstepReporter:
+    """Tells a lockstep sim that this node has finished its work up to a sim time: std_msgs/Header on
+    /lockstep/done, frame_id = the node's name, stamp = that time. The sim holds time for the nodes in
+    its `lockstep_followers`, so their latency in sim time stays bounded however slow the machine."""
+
+    def __init__(self, node: Node):
+        self._pub = node.create_publisher(Header, LOCKSTEP_DONE_TOPIC, 10)
+        self._name = node.get_name()
+
+    def done(self, t: float) -> None:
+        self._pub.publish(Header(frame_id=self._name, stamp=sec_to_stamp(t)))
 
 
 def make_executor(kind: str | None = None, context=None):

@@ -38,7 +38,8 @@ from visualization_msgs.msg import Marker, MarkerArray
 from agile_nav.conversions import (Grid, cloud_in_frame, edf_to_msg, grid_to_msg, make_header,
                                   odometry_from_msg, stamp_to_sec)
 from agile_nav.geometry import rot_from_quat
-from agile_nav.nodes.common import OK, WARN, DiagnosticsPublisher, RateStats, declare_config, run_node
+from agile_nav.nodes.common import (OK, WARN, DiagnosticsPublisher, LockstepReporter, RateStats, declare_config,
+                                    run_node)
 from agile_nav.perception.occupancy import LocalMapper, MappingConfig, edf_on_grid
 from agile_nav.perception.pose_buffer import WAIT, PoseBuffer
 
@@ -88,6 +89,7 @@ class MappingNode(Node):
         self.create_subscription(Odometry, self.ncfg.odom_topic, self._on_odom, 50)
         self.timer = self.create_timer(1.0 / max(self.ncfg.update_rate, 1e-3), self._publish)
         self.diag = DiagnosticsPublisher(self)
+        self.lockstep = LockstepReporter(self)
         self.integrate_ms, self.edf_ms = RateStats(), RateStats()
         self.integrated = 0
         self.skipped = 0
@@ -110,9 +112,22 @@ class MappingNode(Node):
             self.get_logger().warning(f"odometry ignored: {e}", throttle_duration_sec=self.ncfg.warn_period)
             return
         self.poses.add(t, T)
-        self._drain()
+        if self.pending:
+            self._drain()
+            self._report_done()
 
     def _on_points(self, msg: PointCloud2) -> None:
+        try:
+            self._take_points(msg)
+        finally:
+            self._report_done()
+
+    def _report_done(self) -> None:
+        """Every scan in is integrated or skipped: a lockstep sim may run on."""
+        if not self.pending:
+            self.lockstep.done(self.get_clock().now().nanoseconds * 1e-9)
+
+    def _take_points(self, msg: PointCloud2) -> None:
         try:
             cloud = cloud_in_frame(msg, self.ncfg.lidar_frame)
         except ValueError as e:

@@ -28,7 +28,8 @@ from std_srvs.srv import Trigger
 from agile_nav.conversions import (OdomState, cloud_in_frame, odometry_to_msg, quat_msg_to_wxyz,
                                   stamp_to_sec)
 from agile_nav.geometry import rot_from_quat
-from agile_nav.nodes.common import ERROR, OK, WARN, DiagnosticsPublisher, RateStats, declare_config, run_node
+from agile_nav.nodes.common import (ERROR, OK, WARN, DiagnosticsPublisher, LockstepReporter, RateStats, declare_config,
+                                    run_node)
 from agile_nav.perception.odometry import LidarOdometry, OdometryConfig, level_from_imu, pose_matrix
 from agile_nav.perception.pose_buffer import PoseBuffer
 
@@ -69,6 +70,7 @@ class OdometryNode(Node):
         self.unlevelled = 0
         self.srv = self.create_service(Trigger, "~/reset", self._on_reset)
         self.diag = DiagnosticsPublisher(self)
+        self.lockstep = LockstepReporter(self)
         self.timing = RateStats()
         self.registered = 0
         self.skipped = 0
@@ -118,6 +120,12 @@ class OdometryNode(Node):
         self.diag.set(WARN, f"scan skipped: {reason}", skipped=self.skipped, last_skip_reason=reason)
 
     def _on_points(self, msg: PointCloud2) -> None:
+        try:
+            self._register(msg)
+        finally:  # processed or skipped: a lockstep sim may run on
+            self.lockstep.done(self.get_clock().now().nanoseconds * 1e-9)
+
+    def _register(self, msg: PointCloud2) -> None:
         try:
             cloud = cloud_in_frame(msg, self.ncfg.lidar_frame)
         except ValueError as e:

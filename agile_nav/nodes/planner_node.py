@@ -39,7 +39,8 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from agile_nav.conversions import (Reference, edf_from_msg, grid_from_msg, make_header, odometry_from_msg, path_to_msg,
                                    pose_to_xyyaw, reference_to_msg, stamp_to_sec)
-from agile_nav.nodes.common import ERROR, OK, STALE, WARN, DiagnosticsPublisher, RateStats, declare_config, run_node
+from agile_nav.nodes.common import (ERROR, OK, STALE, WARN, DiagnosticsPublisher, LockstepReporter, RateStats, declare_config,
+                                    run_node)
 from agile_nav.planning.footprint import Footprint, FootprintConfig
 from agile_nav.planning.gridmap import DistanceField, GridMap, MapConfig
 from agile_nav.planning.optimizer import OptimizerConfig
@@ -75,6 +76,7 @@ class PlannerNode(Node):
         rcfg, scfg = declare_config(self, ReplannerConfig), declare_config(self, SearchConfig)
         ocfg, fcfg = declare_config(self, OptimizerConfig), declare_config(self, FootprintConfig)
         self.diag = DiagnosticsPublisher(self)
+        self.lockstep = LockstepReporter(self)
         try:
             footprint = Footprint.from_config(fcfg)
         except ValueError as e:
@@ -230,6 +232,12 @@ class PlannerNode(Node):
     # ---- the cycle ----------------------------------------------------------------------------
     def _on_timer(self) -> None:
         t = self._now()
+        try:
+            self._cycle(t)
+        finally:  # this cycle's plan is out: a lockstep sim may run on
+            self.lockstep.done(t)
+
+    def _cycle(self, t: float) -> None:
         self.cycles += 1
         robot = self.robot if t - self.odom_t <= self.ncfg.planner_odom_timeout else None
         try:

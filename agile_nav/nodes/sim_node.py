@@ -13,7 +13,11 @@ Time. `lockstep: false`: the sim paces itself to `real_time_factor` (<= 0: as fa
 steps one control period; with no such command within `lockstep_timeout` (wall s) it steps with the
 last command and counts a miss. Until a first controller appears, sim time is held at its start
 (for at most `lockstep_start_timeout` wall seconds); with nobody publishing commands after that it runs
-as if not in lockstep.
+as if not in lockstep. Besides the controller, the nodes in `lockstep_followers` ('node:lag') bound
+how far sim time runs ahead of them: once a follower has reported on /lockstep/done (std_msgs/Header,
+frame_id = node name, stamp = the sim time it has finished), sim time never passes that stamp + lag
+(lag = its period + a latency budget), so perception and planning lag the same in sim time on any
+machine; a follower silent for `lockstep_follower_timeout` wall seconds is not waited for.
 """
 from __future__ import annotations
 
@@ -27,12 +31,13 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Imu, JointState, PointCloud2
-from std_msgs.msg import String
+from std_msgs.msg import Header, String
 from std_srvs.srv import Trigger
 
 from agile_nav import conversions as conv
 from agile_nav.geometry import rot_from_quat
-from agile_nav.nodes.common import ERROR, OK, WARN, DiagnosticsPublisher, declare_config, run_node
+from agile_nav.nodes.common import (ERROR, LOCKSTEP_DONE_TOPIC, OK, WARN, DiagnosticsPublisher, declare_config,
+                                    run_node)
 from agile_nav.robot import model as robot
 from agile_nav.sim.simulator import SimConfig, Simulator
 from agile_nav.sim.world import World
@@ -61,6 +66,11 @@ class SimNodeConfig:
     joint_state_rate: float = field(default=500.0, metadata={"help": "joint states per sim second (lockstep: every period)"})
     world_frame: str = field(default="world", metadata={"help": "frame of the ground-truth pose"})
     max_steps_per_tick: int = field(default=50, metadata={"help": "control periods per timer tick, at most"})
+    lockstep_followers: list = field(default_factory=lambda: ["planner:0.15", "mapping:0.15", "odometry:0.15"], metadata={
+        "help": "lockstep: 'node:lag' entries; sim time never runs more than lag s past the last time that "
+                "node reported done on /lockstep/done (period + latency budget), once it has reported"})
+    lockstep_follower_timeout: float = field(default=5.0, metadata={
+        "help": "lockstep: a follower silent for this many wall seconds is no longer waited for (until it reports again)"})
 
 
 class SimNode(Node):
@@ -100,6 +110,11 @@ class SimNode(Node):
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self.pub_status = self.create_publisher(String, "~/status", latched)
         self.create_subscription(JointState, "/joint_commands", self._on_command, 10)
+        self._followers = self._parse_followers(self.cfg.lockstep_followers)
+        self._done: dict[str, tuple[float, float]] = {}  # follower -> (sim time done, wall time heard)
+        self._command_ready = False  # lockstep: the command is in, a follower holds the step
+        self.holds = 0
+        self.create_subscription(Header, LOCKSTEP_DONE_TOPIC, self._on_done, 50)
         self.create_service(Trigger, "~/reset", self._on_reset)
         self.diag = DiagnosticsPublisher(self, "sim")
 
@@ -125,6 +140,42 @@ class SimNode(Node):
             f"world '{world.name}' ({len(world.obstacles)} obstacles), start {self.start}, "
             f"lockstep {self.cfg.lockstep}, rtf target {self.cfg.real_time_factor}, "
             f"lidar {sim_cfg.lidar_rays} rays at {sim_cfg.lidar_rate:g} Hz")
+
+    def _parse_followers(self, entries) -> dict[str, float]:
+        out = {}
+        for e in entries:
+            name, _, lag = str(e).partition(":")
+            try:
+                value = float(lag)
+                if not (name and value > 0 and np.isfinite(value)):
+                    raise ValueError
+            except ValueError:
+                self._startup_error(f"lockstep_followers entry {e!r} is not 'node:lag' with lag > 0 s; ignored")
+                continue
+            out[name] = value
+        return out
+
+    def _on_done(self, msg: Header) -> None:
+        if msg.frame_id not in self._followers:
+            return
+        t = conv.stamp_to_sec(msg.stamp)
+        if not np.isfinite(t):
+            return
+        self._done[msg.frame_id] = (t, time.monotonic())
+        if self._command_ready and self._held_by() is None:
+            self._advance()
+
+    def _held_by(self) -> str | None:
+        """The follower that sim time may not yet pass (its last report + lag is before the next step)."""
+        if not self._done:
+            return None
+        t_next, now = self.sim.time + self.sim.cfg.control_dt, time.monotonic()
+        for name, (t_done, heard) in self._done.items():
+            if now - heard > self.cfg.lockstep_follower_timeout:
+                continue
+            if t_next > t_done + self._followers[name] + 1e-9:
+                return name
+        return None
 
     def _startup_error(self, text: str) -> None:
         self.startup_errors.append(text)
@@ -153,6 +204,10 @@ class SimNode(Node):
                 self._next_hold_publish = now + 0.1
             return
         if self.cfg.lockstep and self._controller_present:
+            if self._command_ready:  # the command is in; a follower held the step
+                if self._held_by() is None:
+                    self._advance()
+                return
             if self._waiting_since is None:  # the state of this time is out: wait for its command
                 self._waiting_since = now
             elif now - self._waiting_since > self.cfg.lockstep_timeout:
@@ -172,6 +227,7 @@ class SimNode(Node):
 
     def _advance(self, wait: bool = True) -> None:
         """One control period, then publish; in lockstep, start waiting for the next command."""
+        self._command_ready = False
         self.sim.step()
         self.steps += 1
         self._publish_state()
@@ -235,7 +291,11 @@ class SimNode(Node):
             stamp = conv.stamp_to_sec(msg.header.stamp)
             if stamp >= self.sim.time - 1e-6:
                 self._controller_present = True
-                self._advance()
+                if self._held_by() is None:
+                    self._advance()
+                else:
+                    self._command_ready = True
+                    self.holds += 1
             elif stamp < self.sim.time - 2 * self.sim.cfg.control_dt - self.cfg.lockstep_timeout:
                 self.get_logger().warn(
                     f"lockstep: /joint_commands stamped {stamp:.3f} s answers no recent state (sim time "
@@ -245,6 +305,7 @@ class SimNode(Node):
     def _on_reset(self, request, response):
         self.sim.reset(self.start, keep_time=True)
         self._waiting_since = None
+        self._command_ready = False
         self._reported_collisions = 0
         self._reported_fall = False
         self._publish_state()
@@ -284,6 +345,7 @@ class SimNode(Node):
             "sim_time": round(sim.time, 6), "steps": self.steps, "real_time_factor": round(self.real_time_factor(), 4),
             "lockstep": self.cfg.lockstep, "controller_present": self._controller_present,
             "commands": self.commands, "command_misses": self.misses, "commands_rejected": self.rejected,
+            "lockstep_holds": self.holds, "lockstep_followers_done": {k: round(v[0], 4) for k, v in self._done.items()},
             "last_reject": self._last_reject, "damping_mode": sim.damping_mode,
             "fallen": sim.fallen, "fall_reason": sim.fall_reason, "fall_time": sim.fall_time,
             "collisions": [{"time": round(e.time, 4), "robot_geom": e.robot_geom, "obstacle_geom": e.obstacle_geom}
