@@ -203,10 +203,13 @@ class LockstepReporter:
 
     def __init__(self, node: Node):
         self._pub = node.create_publisher(Header, LOCKSTEP_DONE_TOPIC, 10)
-        self._name = node.get_name()
+        self._node = node
 
-    def done(self, t: float) -> None:
-        self._pub.publish(Header(frame_id=self._name, stamp=sec_to_stamp(t)))
+    def done(self, t: float | None = None) -> None:
+        """Report sim time t (default: the node's clock now) as done."""
+        if t is None:
+            t = self._node.get_clock().now().nanoseconds * 1e-9
+        self._pub.publish(Header(frame_id=self._node.get_name(), stamp=sec_to_stamp(t)))
 
 
 def make_executor(kind: str | None = None, context=None):

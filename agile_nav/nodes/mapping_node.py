@@ -125,7 +125,7 @@ class MappingNode(Node):
     def _report_done(self) -> None:
         """Every scan in is integrated or skipped: a lockstep sim may run on."""
         if not self.pending:
-            self.lockstep.done(self.get_clock().now().nanoseconds * 1e-9)
+            self.lockstep.done()
 
     def _take_points(self, msg: PointCloud2) -> None:
         try:

@@ -123,7 +123,7 @@ class OdometryNode(Node):
         try:
             self._register(msg)
         finally:  # processed or skipped: a lockstep sim may run on
-            self.lockstep.done(self.get_clock().now().nanoseconds * 1e-9)
+            self.lockstep.done()
 
     def _register(self, msg: PointCloud2) -> None:
         try:

@@ -41,11 +41,11 @@ from agile_nav.conversions import (Reference, edf_from_msg, grid_from_msg, make_
                                    pose_to_xyyaw, reference_to_msg, stamp_to_sec)
 from agile_nav.nodes.common import (ERROR, OK, STALE, WARN, DiagnosticsPublisher, LockstepReporter, RateStats, declare_config,
                                     run_node)
+from agile_nav.planning import kernels
 from agile_nav.planning.footprint import Footprint, FootprintConfig
 from agile_nav.planning.gridmap import DistanceField, GridMap, MapConfig
 from agile_nav.planning.optimizer import OptimizerConfig
 from agile_nav.planning.replanner import IDLE, Replanner, ReplannerConfig, RobotState
-from agile_nav.planning import kernels
 from agile_nav.planning.search import SearchConfig
 
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
