@@ -22,8 +22,8 @@ import numpy as np
 
 from agile_nav.eval.report import format_value
 from agile_nav.params import config_path, from_dict, read_ros_params
-from agile_nav.planning.footprint import Footprint
-from agile_nav.planning.gridmap import DistanceField, GridMap
+from agile_nav.planning.footprint import Footprint, FootprintConfig
+from agile_nav.planning.gridmap import GridMap
 from agile_nav.planning.search import KinodynamicSearch, SearchConfig
 from agile_nav.sim.world import World
 
@@ -115,10 +115,8 @@ def doorway_margin(results: dict) -> str:
     d = np.abs(np.subtract(world.goal[:2], world.start[:2]))
     bound = max(rest_to_rest_time(float(x), v_max, a_max) for x in d)
     occ, origin = world.rasterize(0.05)
-    gm = GridMap(occ > 0, 0.05, origin)
-    fp = Footprint.from_rectangle(float(params["footprint_length"]), float(params["footprint_width"]),
-                                  int(params["footprint_circles"]), float(params["footprint_margin"]))
-    res = KinodynamicSearch(DistanceField.from_gridmap(gm), fp, gm.bounds, cfg).plan(world.start, world.goal)
+    fp = Footprint.from_config(from_dict(FootprintConfig, params, strict=False))
+    res = KinodynamicSearch.from_gridmap(GridMap(occ > 0, 0.05, origin), fp, cfg).plan(world.start, world.goal)
     kd_planned = res.trajectory.duration if res.ok else math.nan
     t_no, t_kd = no["time_s"], kd["time_s"]
     paper_no, paper_kd = PAPER[("doorway", "full")]["time_s"], PAPER[("doorway", "search-only")]["time_s"]
