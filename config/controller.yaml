@@ -46,6 +46,8 @@ controller:
     fast_gait_duty: 0.4
     # planar speed above which the fast trot is used [m/s]
     fast_gait_speed: 1.0
+    # body lateral speed above which the fast trot is not used [m/s]
+    fast_gait_max_lateral: 0.5
     # auto: walk when commanded, stand when still; walk: always trot; stand
     gait_mode: auto
     # time with a zero command before walking stops [s]

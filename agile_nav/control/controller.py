@@ -54,6 +54,7 @@ class ControllerConfig:
     fast_gait_period: float = _f(0.4, "fast (flying) trot cycle [s]")
     fast_gait_duty: float = _f(0.4, "fast trot stance fraction (< 0.5 gives a flight phase: flying trot)")
     fast_gait_speed: float = _f(1.0, "planar speed above which the fast trot is used [m/s]")
+    fast_gait_max_lateral: float = _f(0.5, "body lateral speed above which the fast trot is not used [m/s]")
     gait_mode: str = _f("auto", "auto: walk when commanded, stand when still; walk: always trot; stand")
     stand_still_time: float = _f(0.3, "time with a zero command before walking stops [s]")
     swing_apex: float = _f(0.08, "swing-foot apex height [m]")
@@ -206,7 +207,13 @@ class Controller:
             self.still_since = t
         keep_walking = moving or (not self.gait.standing and t - self.still_since < cfg.stand_still_time)
         keep_walking = {"walk": True, "stand": False}.get(self.gait_mode, keep_walking)
-        fast = speed > cfg.fast_gait_speed or (self.gait.gait.name == "fast_trot" and speed > 0.8 * cfg.fast_gait_speed)
+        # the flying trot's flight phase leaves no foot to push sideways: fast lateral walking had twice
+        # the body-velocity ripple of the walking trot (max ellipse 0.96 vs 0.78 at 1.05 m/s sideways
+        # turning 1.75 rad/s), so it is for running forward only; hysteresis keeps it from chattering
+        in_fast = self.gait.gait.name == "fast_trot"
+        lateral = abs(float(twist[1]))
+        fast = ((speed > cfg.fast_gait_speed or (in_fast and speed > 0.8 * cfg.fast_gait_speed))
+                and (lateral < cfg.fast_gait_max_lateral or (in_fast and lateral < 1.2 * cfg.fast_gait_max_lateral)))
         self.gait.request(keep_walking, fast)
 
         mpc = self.mpc_stand if self.gait.standing else self.mpc

@@ -58,6 +58,26 @@ def plan_profile(world_name: str = "doorway", settle: float = 3.0) -> Profile:
                    start=tuple(w.start), trajectory=tr, goal=tuple(w.goal))
 
 
+def arc_profile(name: str, body_twist=(0.0, 1.04, 1.75), hold: float = 3.0, ramp: float = 1.0,
+                dt: float = 0.01) -> Profile:
+    """A trajectory at a constant body twist (smoothstep ramps in and out): an arc. The default is the
+    hardest corner the planner allows: sideways at its ellipse bound (0.757 of Eq. 7 with the optimizer's
+    margins) while turning at 1.75 rad/s, as in the doorway."""
+    vbx, vby, w = body_twist
+    T = 2 * ramp + hold
+    t = np.arange(0.0, T + dt / 2, dt)
+    sc = np.clip(np.minimum(t / ramp, (T - t) / ramp), 0.0, 1.0)
+    sc = sc * sc * (3 - 2 * sc)
+    wz = w * sc
+    yaw = np.concatenate([[0.0], np.cumsum(0.5 * (wz[1:] + wz[:-1]) * dt)])
+    c, s = np.cos(yaw), np.sin(yaw)
+    vx, vy = sc * (c * vbx - s * vby), sc * (s * vbx + c * vby)
+    x = np.concatenate([[0.0], np.cumsum(0.5 * (vx[1:] + vx[:-1]) * dt)])
+    y = np.concatenate([[0.0], np.cumsum(0.5 * (vy[1:] + vy[:-1]) * dt)])
+    tr = {k: v.tolist() for k, v in dict(t=t, x=x, y=y, yaw=yaw, vx=vx, vy=vy, wz=wz).items()}
+    return Profile(name, 0.5 + T + 1.0, _const(None), settle=1e9, trajectory=tr)
+
+
 def _const(v):
     return lambda t: v
 
@@ -101,11 +121,13 @@ def make_profile(name: str, duration: float | None = None, seed: int = 0,
         return Profile(name, dur, cmd, settle=2.0, changes=changes)
     if name.startswith("plan_"):
         return plan_profile(name[len("plan_"):])
+    if name == "sideways_turn":
+        return arc_profile(name)
     if name == "ramp":
         dur = d or 16.0
         return Profile(name, dur, lambda t: (min(2.5, 0.25 * t), 0.0, 0.0), settle=1e9)
     raise ValueError(f"unknown profile {name!r}; known: stand, trot_in_place, forward, lateral, yaw, "
-                     "forward_yaw, fast, high_speed_yaw, push, random, ramp, plan_<world> (e.g. plan_doorway)")
+                     "forward_yaw, fast, high_speed_yaw, push, random, ramp, sideways_turn, plan_<world> (e.g. plan_doorway)")
 
 
 def safety_value_array(v, cfg):
@@ -234,6 +256,12 @@ def run(profile: Profile, cfg: ControllerConfig | None = None, seed: int = 0,
         dev = np.hypot(*(log_xy[:n] - ref_p[:, :2]).T)
         metrics["max_tracking_error_m"] = float(dev[during].max()) if np.any(during) else float("nan")
         metrics["rms_tracking_error_m"] = float(np.sqrt(np.mean(dev[during] ** 2))) if np.any(during) else float("nan")
+        # the planner's ellipse (Eq. 7), of the raw trunk velocity and of its gait-cycle mean
+        from agile_nav.eval.report import ellipse_limits
+        v_mx, v_my = ellipse_limits()
+        for key, v in (("max_ellipse_raw", log_v), ("max_ellipse_mean", v_mean)):
+            sel = during & edge if key == "max_ellipse_mean" else during
+            metrics[key] = float(np.max((v[sel, 0] / v_mx) ** 2 + (v[sel, 1] / v_my) ** 2)) if np.any(sel) else float("nan")
     if profile.goal is not None:
         pos, quat = sim.base_state()[:2]
         metrics["goal_error_m"] = float(np.hypot(pos[0] - profile.goal[0], pos[1] - profile.goal[1]))
