@@ -43,12 +43,14 @@ def test_pose_check_matches_footprint_everywhere(field):
     poses[:5] = [[np.nan, 0, 0], [0, np.inf, 0], [-np.inf, 0, 0], [0, 0, np.nan], [1e30, -1e30, 0]]
     got = np.array([kernels.poses_free(p[None], tab.values, tab.lower_pad, tab.scalars, tab.ints, tab.circles,
                                        tab.need, tab.outer_need) for p in poses])
-    with np.errstate(invalid="ignore"):
+    with np.errstate(invalid="ignore"):  # 1e30 overflows the index cast, which lands on the off-map ring
         expected = np.array([fp.all_free_poses(edf, p[None]) for p in poses])
-    np.testing.assert_array_equal(got[5:], expected[5:])
-    # a pose with a NaN, or far off the map, is never free (numpy's screen passes a NaN yaw far from
-    # obstacles, as free at every yaw; the kernel is stricter)
-    assert not got[:5].any() and not expected[[0, 1, 2, 4]].any()
+    np.testing.assert_array_equal(got, expected)
+    # a pose with a NaN or an infinity, or far off the map, is never free; nor is a batch holding one
+    assert not got[:5].any()
+    roomy = poses[5:][expected[5:] & (edf.distance(poses[5:, :2]) > 0.6)][:3]  # free at any yaw
+    assert len(roomy) == 3 and fp.all_free_poses(edf, roomy)
+    assert not fp.all_free_poses(edf, np.vstack([roomy, roomy[:1] * [1, 1, np.nan]]))
     assert 0.2 < expected.mean() < 0.9  # both answers occur often
 
 

@@ -122,6 +122,8 @@ class Footprint:
         (clearing the outer radius means free at any yaw), then at the circle centres; only circles the
         bound cannot clear get the bilinear distance."""
         poses = np.asarray(poses, dtype=float)
+        if not np.isfinite(poses).all():  # a NaN yaw would pass the origin screen below
+            return False
         near = edf.lower_bound(poses[:, :2]) < self._outer_need
         n_near = np.count_nonzero(near)  # (cheaper than .any() on small arrays)
         if not n_near:
