@@ -46,7 +46,7 @@ planner:
     nto_rho_clearance: 100000.0
     nto_rho_heading: 1000.0
     nto_constraint_margin: 0.03
-    nto_ellipse_margin: 0.10
+    nto_ellipse_margin: 0.13
     nto_clearance_extra: 0.03
     nto_tie_yaw_to_heading: false
     nto_samples_per_segment: 16

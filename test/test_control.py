@@ -382,7 +382,7 @@ def test_closed_loop(name):
         assert m["goal_error_m"] <= 0.2 and m["goal_error_yaw"] <= 0.1
         # the plan peaks at 1.65 m/s; the safety constraint holds the robot near 1.4 m/s, so it lags a little
         assert m["max_tracking_error_m"] < 0.5
-    elif name == "sideways_turn":  # 1.04 m/s sideways turning at 1.75 rad/s: the planner's hardest corner
+    elif name == "sideways_turn":  # 1.04 m/s sideways turning at 1.75 rad/s: beyond the planner's hardest corner
         assert m["max_tracking_error_m"] < 0.2
         # the in-stride trunk velocity stays inside the ellipse (0.96 with the flying trot, 0.78 without)
         assert m["max_ellipse_raw"] < 0.9

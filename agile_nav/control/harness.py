@@ -60,9 +60,9 @@ def plan_profile(world_name: str = "doorway", settle: float = 3.0) -> Profile:
 
 def arc_profile(name: str, body_twist=(0.0, 1.04, 1.75), hold: float = 3.0, ramp: float = 1.0,
                 dt: float = 0.01) -> Profile:
-    """A trajectory at a constant body twist (smoothstep ramps in and out): an arc. The default is the
-    hardest corner the planner allows: sideways at its ellipse bound (0.757 of Eq. 7 with the optimizer's
-    margins) while turning at 1.75 rad/s, as in the doorway."""
+    """A trajectory at a constant body twist (smoothstep ramps in and out): an arc. The default is a
+    little harder than any corner the planner allows: 1.04 m/s sideways (its ellipse bound is 0.84 of
+    Eq. 7's axes with the optimizer's margins: 1.01 m/s) while turning at 1.75 rad/s, as in the doorway."""
     vbx, vby, w = body_twist
     T = 2 * ramp + hold
     t = np.arange(0.0, T + dt / 2, dt)

@@ -68,9 +68,9 @@ class TrajectoryCost:
         self._inv_a2 = 1.0 / np.square([cfg.nto_a_max, cfg.nto_a_max, cfg.nto_w_dot_max])
         self.clear_required = footprint.margin + cfg.nto_clearance_extra
         self._s2 = (1.0 - cfg.nto_constraint_margin) ** 2
-        # the trotting trunk's body velocity ripples 0.1-0.15 m/s about the plan: in the doorway's
-        # 1.75 rad/s turn, plans at 0.84-0.95 of the ellipse were tracked at 1.05-1.22, so the ellipse
-        # gets its own extra margin
+        # the trotting trunk's body velocity ripples about the plan (p99 0.15 m/s forward, 0.25 m/s
+        # sideways): in the doorway's 1.75 rad/s turn the tracked ellipse value exceeded the plan's by up
+        # to 0.14 (0.24 on the flying trot), so the ellipse gets its own extra margin
         self._s2_ellipse = (1.0 - cfg.nto_constraint_margin - cfg.nto_ellipse_margin) ** 2
         self._ix, self._iy = 1.0 / cfg.nto_v_mx ** 2, 1.0 / cfg.nto_v_my ** 2
 

@@ -57,9 +57,9 @@ class OptimizerConfig:
         "help": "weight of lateral body velocity when yaw is tied to the direction of travel"})
     nto_constraint_margin: float = field(default=0.03, metadata={
         "help": "optimize against (1 - this) x each limit so sampling leaves room for the dense check"})
-    nto_ellipse_margin: float = field(default=0.10, metadata={
+    nto_ellipse_margin: float = field(default=0.13, metadata={
         "help": "further margin on the ellipse only: the plan stays inside (1 - constraint margin - this) "
-                "x the ellipse, room for the trot's body-velocity ripple (0.1-0.15 m/s) in fast turns"})
+                "x the ellipse, room for the trot's body-velocity ripple (p99 0.15 m/s forward, 0.25 sideways)"})
     nto_clearance_extra: float = field(default=0.03, metadata={
         "help": "the clearance penalty starts this far (m) above the footprint margin"})
     nto_tie_yaw_to_heading: bool = field(default=False, metadata={
