@@ -384,5 +384,5 @@ def test_closed_loop(name):
         assert m["max_tracking_error_m"] < 0.5
     elif name == "sideways_turn":  # 1.04 m/s sideways turning at 1.75 rad/s: beyond the planner's hardest corner
         assert m["max_tracking_error_m"] < 0.2
-        # the in-stride trunk velocity stays inside the ellipse (0.96 with the flying trot, 0.78 without)
+        # the in-stride trunk velocity stays inside the ellipse (0.945 with the flying trot, 0.78 without)
         assert m["max_ellipse_raw"] < 0.9

@@ -259,8 +259,7 @@ def run(profile: Profile, cfg: ControllerConfig | None = None, seed: int = 0,
         # the planner's ellipse (Eq. 7), of the raw trunk velocity and of its gait-cycle mean
         from agile_nav.eval.report import ellipse_limits
         v_mx, v_my = ellipse_limits()
-        for key, v in (("max_ellipse_raw", log_v), ("max_ellipse_mean", v_mean)):
-            sel = during & edge if key == "max_ellipse_mean" else during
+        for key, v, sel in (("max_ellipse_raw", log_v, during), ("max_ellipse_mean", v_mean, during & edge)):
             metrics[key] = float(np.max((v[sel, 0] / v_mx) ** 2 + (v[sel, 1] / v_my) ** 2)) if np.any(sel) else float("nan")
     if profile.goal is not None:
         pos, quat = sim.base_state()[:2]
