@@ -16,6 +16,7 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.integrate import cumulative_trapezoid
 
 from agile_nav.control.controller import Controller, ControllerConfig, config_from_dict
 from agile_nav.control.reference import limit_to_ellipse
@@ -69,11 +70,10 @@ def arc_profile(name: str, body_twist=(0.0, 1.04, 1.75), hold: float = 3.0, ramp
     sc = np.clip(np.minimum(t / ramp, (T - t) / ramp), 0.0, 1.0)
     sc = sc * sc * (3 - 2 * sc)
     wz = w * sc
-    yaw = np.concatenate([[0.0], np.cumsum(0.5 * (wz[1:] + wz[:-1]) * dt)])
+    yaw = cumulative_trapezoid(wz, dx=dt, initial=0.0)
     c, s = np.cos(yaw), np.sin(yaw)
     vx, vy = sc * (c * vbx - s * vby), sc * (s * vbx + c * vby)
-    x = np.concatenate([[0.0], np.cumsum(0.5 * (vx[1:] + vx[:-1]) * dt)])
-    y = np.concatenate([[0.0], np.cumsum(0.5 * (vy[1:] + vy[:-1]) * dt)])
+    x, y = cumulative_trapezoid(vx, dx=dt, initial=0.0), cumulative_trapezoid(vy, dx=dt, initial=0.0)
     tr = {k: v.tolist() for k, v in dict(t=t, x=x, y=y, yaw=yaw, vx=vx, vy=vy, wz=wz).items()}
     return Profile(name, 0.5 + T + 1.0, _const(None), settle=1e9, trajectory=tr)
 
