@@ -13,6 +13,7 @@ EXECUTABLES = {
     "controller": "agile_nav.nodes.controller_node:main",
     "recorder": "agile_nav.nodes.recorder_node:main",
     "send_goal": "agile_nav.nodes.send_goal:main",
+    "monitor": "agile_nav.nodes.monitor_node:main",
     "plan": "agile_nav.planning.cli:main",
     "report": "agile_nav.eval.report:main",
 }

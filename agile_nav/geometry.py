@@ -1,4 +1,4 @@
-"""Small geometry helpers shared by every room: angle wrapping and quaternion <-> yaw / rpy.
+"""Small geometry helpers shared by every room: angle wrapping, quaternion <-> yaw / rpy, poses.
 
 Quaternions here are (w, x, y, z) unless a name says otherwise (ROS messages are x, y, z, w;
 Pinocchio is x, y, z, w; MuJoCo is w, x, y, z).
@@ -62,3 +62,17 @@ def world_to_body_xy(vx, vy, yaw):
     """Rotate planar world-frame vectors into the body frame of heading yaw (Eq. 7's R(theta))."""
     c, s = np.cos(yaw), np.sin(yaw)
     return c * vx + s * vy, -s * vx + c * vy
+
+
+def pose_matrix(values) -> np.ndarray:
+    """4x4 from [x, y, yaw] or [x, y, z, roll, pitch, yaw]."""
+    v = [float(a) for a in values]
+    if len(v) == 3:
+        v = [v[0], v[1], 0.0, 0.0, 0.0, v[2]]
+    if len(v) != 6 or not np.all(np.isfinite(v)):
+        raise ValueError("pose must be 3 ([x, y, yaw]) or 6 ([x, y, z, roll, pitch, yaw]) finite numbers, "
+                         f"got {np.asarray(values).tolist()!r}")
+    T = np.eye(4)
+    T[:3, :3] = rot_from_quat(*quat_from_rpy(v[3], v[4], v[5]))
+    T[:3, 3] = v[:3]
+    return T

@@ -21,7 +21,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a source checkout
 
-from agile_nav.control.harness import Profile, load_controller_config, run  # noqa: E402
+from agile_nav.eval.harness import Profile, load_controller_config, run  # noqa: E402
 
 
 def physics_only_ms(steps: int = 2000) -> float:

@@ -24,7 +24,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 import numpy as np  # noqa: E402
 
 from agile_nav.planning.footprint import Footprint  # noqa: E402
-from agile_nav.planning.gridmap import DistanceField, GridMap  # noqa: E402
+from agile_nav.gridmap import DistanceField, GridMap  # noqa: E402
 from agile_nav.planning.optimizer import SOLVERS, OptimizerConfig, optimize, reoptimize_window  # noqa: E402
 from agile_nav.planning.search import KinodynamicSearch, SearchConfig  # noqa: E402
 from agile_nav.sim.world import World  # noqa: E402

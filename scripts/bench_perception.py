@@ -23,7 +23,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from kiss_icp.config import KISSConfig  # noqa: E402
 from kiss_icp.kiss_icp import KissICP  # noqa: E402
 
-from agile_nav.perception.evaluation import KinematicLidar, clear_path, map_scores  # noqa: E402
+from agile_nav.eval.perception import KinematicLidar, clear_path, map_scores  # noqa: E402
 from agile_nav.perception.occupancy import LocalMapper, MappingConfig, edf_on_grid  # noqa: E402
 from agile_nav.perception.odometry import LidarOdometry, OdometryConfig  # noqa: E402
 from agile_nav.sim.world import World  # noqa: E402

@@ -28,7 +28,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from agile_nav.geometry import world_to_body_xy  # noqa: E402
 from agile_nav.params import config_path, read_ros_params  # noqa: E402
 from agile_nav.planning.cli import plan_on_map  # noqa: E402
-from agile_nav.planning.gridmap import DistanceField, GridMap  # noqa: E402
+from agile_nav.gridmap import DistanceField, GridMap  # noqa: E402
 from agile_nav.planning.reference import state_at  # noqa: E402
 from agile_nav.planning.replanner import REACHED, FAILED, RobotState, replanner_from_params  # noqa: E402
 from agile_nav.sim.world import World  # noqa: E402

@@ -26,7 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from agile_nav.geometry import angle_diff  # noqa: E402
 from agile_nav.planning.footprint import Footprint  # noqa: E402
-from agile_nav.planning.gridmap import DistanceField, GridMap  # noqa: E402
+from agile_nav.gridmap import DistanceField, GridMap  # noqa: E402
 from agile_nav.planning.search import KinodynamicSearch, SearchConfig  # noqa: E402
 from agile_nav.sim.world import World  # noqa: E402
 

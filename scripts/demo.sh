@@ -10,4 +10,4 @@ ROOT=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 "$ROOT/scripts/setup.sh"
 # shellcheck disable=SC1091
 source "$ROOT/scripts/env.sh"
-exec python -m agile_nav.nodes.mission "$@"
+exec python -m agile_nav.eval.mission "$@"

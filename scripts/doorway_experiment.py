@@ -26,7 +26,7 @@ import numpy as np  # noqa: E402
 from agile_nav.geometry import world_to_body_xy  # noqa: E402
 from agile_nav.planning.feasibility import check_trajectory  # noqa: E402
 from agile_nav.planning.footprint import Footprint  # noqa: E402
-from agile_nav.planning.gridmap import DistanceField, GridMap  # noqa: E402
+from agile_nav.gridmap import DistanceField, GridMap  # noqa: E402
 from agile_nav.planning.optimizer import OptimizerConfig, optimize  # noqa: E402
 from agile_nav.planning.search import KinodynamicSearch, SearchConfig  # noqa: E402
 from agile_nav.sim.world import World  # noqa: E402

@@ -23,7 +23,7 @@ import numpy as np
 from agile_nav.eval.report import format_value
 from agile_nav.params import config_path, from_dict, read_ros_params
 from agile_nav.planning.footprint import Footprint, FootprintConfig
-from agile_nav.planning.gridmap import GridMap
+from agile_nav.gridmap import GridMap
 from agile_nav.planning.search import KinodynamicSearch, SearchConfig
 from agile_nav.sim.world import World
 

@@ -16,7 +16,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a source checkout
 
-from agile_nav.control.harness import Profile, load_controller_config, run
+from agile_nav.eval.harness import Profile, load_controller_config, run
 
 
 def main(argv=None) -> int:

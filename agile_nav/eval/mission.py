@@ -1,182 +1,331 @@
-"""A recorded mission as arrays, and the paper's Table I metrics computed from it (ROS-free).
+"""The closed-loop mission behind `scripts/demo.sh`: start every node with `ros2 run`, wait until each
+reports on /diagnostics, send the goal, watch, stop cleanly, record, report.
 
-`MissionData.from_bag(path)` reads what `recorder` wrote (rosbags only, no rclpy), `mission_metrics`
-computes time, v_ave, w_ave, v_max, w_max (from ground truth, as Table I) plus safety figures.
-A topic missing from the bag leaves its arrays empty and is listed in `missing`; every metric that
-can still be computed is.
+    python -m agile_nav.eval.mission [--world corridor] [--goal X Y YAW]
+        [--state-source ground_truth|odometry] [--planner full|search-only|no-yaw]
+        [--timeout SIM_SECONDS] [--wall-timeout SECONDS] [--out DIR] [--known-map]
+
+Stops on: goal reached, fall, collision, planner failure, timeout. The recorder is stopped with
+SIGINT first so its bag closes; every node is stopped (SIGINT, then SIGKILL) also on Ctrl-C or an
+error. Exit 0 only when the goal was reached without fall or collision.
 """
 from __future__ import annotations
 
+import argparse
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
-import numpy as np
-
-from agile_nav.bagio import bag_topics, read_bag
-from agile_nav.geometry import yaw_from_quat
-
-GT_TOPIC, ODOM_TOPIC, TRAJ_TOPIC, PLAN_TOPIC = "/ground_truth/odom", "/odom", "/trajectory", "/plan"
-GOAL_TOPIC, DIAG_TOPIC = "/goal_pose", "/diagnostics"
-
-
-def _stamp(h) -> float:
-    return h.stamp.sec + h.stamp.nanosec * 1e-9
+ROOT = Path(__file__).resolve().parents[2]
+NODES = ("sim", "controller", "odometry", "mapping", "planner", "recorder")
+PLANNER_MODES = {"full": (True, True), "search-only": (False, True), "no-yaw": (True, False)}
 
 
 @dataclass
-class Diagnostic:
-    t: float  # bag receive time (sim time when recorded with use_sim_time), s
-    name: str
-    level: int
-    message: str
-    values: dict
+class Status:
+    sim_time: float = 0.0
+    rtf: float = float("nan")
+    pose: tuple | None = None
+    planner_state: str = "-"
+    planner_reason: str = ""
+    fallen: bool = False
+    collisions: int = 0
+    seen: dict = field(default_factory=dict)  # node -> level of its latest diagnostic
 
 
-@dataclass
-class MissionData:
-    # ground truth, world frame pose; body-frame twist (REP-105 Odometry)
-    t: np.ndarray = field(default_factory=lambda: np.zeros(0))
-    pose: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))  # x, y, yaw
-    twist: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))  # vx_B, vy_B, wz
-    z: np.ndarray = field(default_factory=lambda: np.zeros(0))
-    odom_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
-    odom_pose: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
-    references: list = field(default_factory=list)  # (t_first, (N,3) p, (N,3) v) per /trajectory
-    plans: list = field(default_factory=list)  # (t, (M,3)) per /plan
-    goals: list = field(default_factory=list)  # (t, frame, x, y, yaw)
-    diagnostics: list = field(default_factory=list)
-    missing: list = field(default_factory=list)
-
-    @classmethod
-    def from_bag(cls, path) -> "MissionData":
-        topics = bag_topics(path)
-        d = cls()
-        d.missing = [t for t in (GT_TOPIC, TRAJ_TOPIC, GOAL_TOPIC, DIAG_TOPIC) if t not in topics]
-        wanted = [t for t in (GT_TOPIC, ODOM_TOPIC, TRAJ_TOPIC, PLAN_TOPIC, GOAL_TOPIC, DIAG_TOPIC)
-                  if t in topics]
-        gt, odom = [], []
-        for m in read_bag(path, wanted):
-            msg = m.decode()
-            if m.topic in (GT_TOPIC, ODOM_TOPIC):
-                p, q = msg.pose.pose.position, msg.pose.pose.orientation
-                tw = msg.twist.twist
-                row = (_stamp(msg.header), p.x, p.y, yaw_from_quat(q.w, q.x, q.y, q.z), tw.linear.x,
-                       tw.linear.y, tw.angular.z, p.z)
-                (gt if m.topic == GT_TOPIC else odom).append(row)
-            elif m.topic == TRAJ_TOPIC and msg.points:
-                p = np.array([[pt.transforms[0].translation.x, pt.transforms[0].translation.y,
-                               yaw_from_quat(pt.transforms[0].rotation.w, pt.transforms[0].rotation.x,
-                                             pt.transforms[0].rotation.y, pt.transforms[0].rotation.z)]
-                              for pt in msg.points])
-                v = np.array([[pt.velocities[0].linear.x, pt.velocities[0].linear.y,
-                               pt.velocities[0].angular.z] if len(pt.velocities) else [0, 0, 0]
-                              for pt in msg.points])
-                d.references.append((_stamp(msg.header), p, v))
-            elif m.topic == PLAN_TOPIC:
-                arr = np.array([[ps.pose.position.x, ps.pose.position.y,
-                                 yaw_from_quat(ps.pose.orientation.w, ps.pose.orientation.x,
-                                               ps.pose.orientation.y, ps.pose.orientation.z)]
-                                for ps in msg.poses]).reshape(-1, 3)
-                d.plans.append((_stamp(msg.header), arr))
-            elif m.topic == GOAL_TOPIC:
-                q = msg.pose.orientation
-                d.goals.append((m.t_ns * 1e-9, msg.header.frame_id, msg.pose.position.x,
-                                msg.pose.position.y, yaw_from_quat(q.w, q.x, q.y, q.z)))
-            elif m.topic == DIAG_TOPIC:
-                for st in msg.status:
-                    lvl = st.level if isinstance(st.level, int) else int.from_bytes(bytes(st.level), "little")
-                    d.diagnostics.append(Diagnostic(m.t_ns * 1e-9, st.name, lvl, st.message,
-                                                    {kv.key: kv.value for kv in st.values}))
-        if gt:
-            a = np.array(sorted(gt))
-            d.t, d.pose, d.twist, d.z = a[:, 0], a[:, 1:4], a[:, 4:7], a[:, 7]
-            d.pose[:, 2] = np.unwrap(d.pose[:, 2])
-        if odom:
-            a = np.array(sorted(odom))
-            d.odom_t, d.odom_pose = a[:, 0], a[:, 1:4]
-        return d
-
-    def diagnostics_of(self, name_part: str) -> list[Diagnostic]:
-        return [s for s in self.diagnostics if name_part in s.name]
+def ros2run_cmd(exe: str, *args: str, params: list[str] = (), param_file: str | None = None) -> list[str]:
+    cmd = [str(ROOT / "scripts/ros2run"), "agile_nav", exe, *args]
+    ros = []
+    if param_file:
+        ros += ["--params-file", param_file]
+    for p in params:
+        ros += ["-p", p]
+    return cmd + (["--ros-args", *ros] if ros else [])
 
 
-def _float(v, default=np.nan) -> float:
+def config_file(name: str) -> str | None:
+    from agile_nav.params import config_path
+    p = config_path(name)
+    return str(p) if p.exists() else None
+
+
+def node_commands(a, world, out: Path) -> dict[str, list[str]]:
+    from agile_nav.robot.model import STANDING_HEIGHT
+    optimize, plan_yaw = PLANNER_MODES[a.planner]
+    sx, sy, syaw = world.start
+    xmin, ymin, xmax, ymax = world.bounds  # the map grid covers the world, with a margin
+    bounds = f"[{xmin - 1.0}, {ymin - 1.0}, {xmax + 1.0}, {ymax + 1.0}]"
+    odom_topic = "/ground_truth/odom" if a.state_source == "ground_truth" else "/odom"
+    return {
+        "sim": ros2run_cmd("sim", param_file=config_file("sim"), params=[
+            f"world:={a.world}", "lockstep:=true", *a.sim_param]),
+        # The controller's state stays the sim's: it stands in for the robot's own leg + IMU estimator
+        # (lidar odometry at 10 Hz is no state for a 500 Hz balance loop); --state-source chooses what
+        # mapping and planning navigate on.
+        "controller": ros2run_cmd("controller", param_file=config_file("controller"), params=[
+            "state_source:=ground_truth"]),
+        "odometry": ros2run_cmd("odometry", param_file=config_file("odometry"), params=[
+            f"initial_pose:=[{sx}, {sy}, {STANDING_HEIGHT}, 0.0, 0.0, {syaw}]"]),
+        "mapping": ros2run_cmd("mapping", param_file=config_file("mapping"), params=[
+            f"odom_topic:={odom_topic}", f"bounds:={bounds}"]),
+        "planner": ros2run_cmd("planner", param_file=config_file("planner"), params=[
+            *([f"static_map:={world.write_nav2_map(out / 'known_map.yaml')}"] if a.known_map else []),
+            f"odom_topic:={odom_topic}", f"replanner_optimize:={str(optimize).lower()}",
+            f"replanner_plan_yaw:={str(plan_yaw).lower()}", *a.planner_param]),
+        "recorder": ros2run_cmd("recorder", param_file=config_file("recorder"), params=[
+            f"output:={out / 'bag'}", "use_sim_time:=true"]),
+    }
+
+
+class Mission:
+    def __init__(self, a):
+        from agile_nav.sim.world import World
+        self.a = a
+        self.world = World.load(a.world)
+        self.goal = tuple(a.goal) if a.goal else tuple(self.world.goal)
+        self.out = Path(a.out or ROOT / "runs" / f"{self.world.name}_{time.strftime('%Y%m%d_%H%M%S')}")
+        if (self.out / "bag").exists():
+            raise FileExistsError(f"{self.out / 'bag'} exists already; choose another --out "
+                                  "(a recorded mission is never overwritten)")
+        self.procs: dict[str, subprocess.Popen] = {}
+        self.status = Status()
+        self._lock = threading.Lock()
+
+    # ------------------------------------------------------------ processes
+    def start_nodes(self):
+        (self.out / "logs").mkdir(parents=True, exist_ok=True)
+        for name, cmd in node_commands(self.a, self.world, self.out).items():
+            log = open(self.out / "logs" / f"{name}.log", "w")
+            log.write(" ".join(cmd) + "\n")
+            log.flush()
+            self.procs[name] = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT,
+                                                start_new_session=True)
+
+    def stop_nodes(self):
+        rec = self.procs.get("recorder")
+        if rec is not None and rec.poll() is None:
+            os.killpg(rec.pid, signal.SIGINT)  # first, so the bag closes with everything in it
+            try:
+                rec.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                os.killpg(rec.pid, signal.SIGKILL)
+        for p in self.procs.values():
+            if p.poll() is None:
+                try:
+                    os.killpg(p.pid, signal.SIGINT)
+                except ProcessLookupError:
+                    pass
+        end = time.monotonic() + 10
+        for name, p in self.procs.items():
+            try:
+                p.wait(timeout=max(0.1, end - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                os.killpg(p.pid, signal.SIGKILL)
+                p.wait()
+
+    def dead_nodes(self) -> list[str]:
+        return [n for n, p in self.procs.items() if p.poll() is not None]
+
+    # ------------------------------------------------------------ the graph's status
+    def attach(self):
+        """Start the `monitor` node; a thread folds its JSON status lines into self.status."""
+        log = open(self.out / "logs" / "monitor.log", "w")
+        self.monitor = subprocess.Popen(ros2run_cmd("monitor", "--period", "0.1"), stdout=subprocess.PIPE,
+                                        stderr=log, text=True, start_new_session=True)
+        self.procs["monitor"] = self.monitor
+        threading.Thread(target=self._read_monitor, daemon=True).start()
+
+    def _read_monitor(self):
+        st = self.status
+        for line in self.monitor.stdout:
+            try:
+                d = json.loads(line)
+            except ValueError:
+                continue
+            with self._lock:
+                st.sim_time, st.pose, st.seen = d["sim_time"], d["pose"], d["seen"]
+                st.rtf = d["rtf"] if d["rtf"] is not None else float("nan")
+                st.planner_state, st.planner_reason = d["planner_state"], d["planner_reason"]
+                st.fallen, st.collisions = d["fallen"], d["collisions"]
+
+    def spin(self, seconds: float):
+        time.sleep(seconds)
+
+    def wait_ready(self, timeout: float) -> list[str]:
+        """Nodes that have not said anything but 'starting' (STALE) on /diagnostics by the timeout."""
+        end = time.monotonic() + timeout
+        pending = [n for n in NODES]
+        while time.monotonic() < end and pending:
+            self.spin(0.2)
+            pending = [n for n in NODES if self.status.seen.get(n, 3) == 3]
+            if self.dead_nodes():
+                return pending
+        return pending
+
+    def progress(self) -> str:
+        st, (gx, gy, gyaw) = self.status, self.goal
+        if st.pose:
+            d = math.hypot(st.pose[0] - gx, st.pose[1] - gy)
+            dyaw = abs((st.pose[2] - gyaw + math.pi) % (2 * math.pi) - math.pi)
+            where = f"to goal {d:6.2f} m {dyaw:5.2f} rad"
+        else:
+            where = "to goal   -"
+        return (f"t_sim {st.sim_time:7.2f} s | RTF {st.rtf:4.2f} | {where} | planner {st.planner_state}"
+                f"{' (' + st.planner_reason + ')' if st.planner_state == 'failed' else ''}")
+
+    def run(self) -> tuple[str, bool]:
+        a = self.a
+        tty = sys.stdout.isatty()
+        self.start_nodes()
+        self.attach()
+        pending = self.wait_ready(a.ready_timeout)
+        dead = self.dead_nodes()
+        if dead:
+            return f"node(s) exited during start-up: {', '.join(dead)} (see {self.out / 'logs'})", False
+        if pending:
+            return f"node(s) not ready within {a.ready_timeout:g} s: {', '.join(pending)}", False
+        print(f"[mission] all nodes ready; goal {self.goal} in world '{self.world.name}'", flush=True)
+        gx, gy, gyaw = self.goal
+        r = subprocess.run([str(ROOT / "scripts/ros2run"), "agile_nav", "send_goal", f"{gx}", f"{gy}",
+                            f"{gyaw}", "--timeout", "30", "--wait-for", "planner,recorder"],
+                           capture_output=True, text=True)
+        if r.returncode != 0:
+            return f"send_goal failed: {r.stderr.strip()}", False
+        t_goal = self.status.sim_time
+        wall_end = time.monotonic() + a.wall_timeout
+        last_print = 0.0
+        failed_since = None
+        while True:
+            self.spin(0.1)
+            st = self.status
+            now = time.monotonic()
+            if now - last_print > (0.5 if tty else 10.0):
+                line = self.progress()
+                print(("\r" + line.ljust(100)) if tty else "[mission] " + line, end="" if tty else "\n",
+                      flush=True)
+                last_print = now
+            if st.fallen:
+                outcome = ("the robot fell", False)
+                break
+            if st.collisions > 0:
+                outcome = (f"collision with an obstacle ({st.collisions})", False)
+                break
+            if st.planner_state == "reached" and st.pose is not None:
+                outcome = ("goal reached", True)
+                break
+            if st.planner_state == "failed":
+                failed_since = failed_since or st.sim_time
+                if st.sim_time - failed_since > a.fail_grace:
+                    outcome = (f"planner failed: {st.planner_reason}", False)
+                    break
+            else:
+                failed_since = None
+            if st.sim_time - t_goal > a.timeout:
+                outcome = (f"timeout: {a.timeout:g} s of sim time", False)
+                break
+            if now > wall_end:
+                outcome = (f"wall-clock timeout: {a.wall_timeout:g} s", False)
+                break
+            dead = self.dead_nodes()
+            if dead:
+                outcome = (f"node(s) died: {', '.join(dead)} (see {self.out / 'logs'})", False)
+                break
+        if tty:
+            print()
+        print("[mission] " + self.progress(), flush=True)
+        return outcome
+
+
+
+def parse_args(argv):
+    p = argparse.ArgumentParser(prog="demo.sh", description="agile_nav closed-loop navigation mission")
+    p.add_argument("--world", default="corridor", help="world name in config/worlds or a YAML path")
+    p.add_argument("--goal", nargs=3, type=float, metavar=("X", "Y", "YAW"),
+                   help="goal pose (default: the world's goal)")
+    p.add_argument("--state-source", choices=["ground_truth", "odometry"], default="ground_truth",
+                   help="pose that mapping and planning navigate on: the sim's ground truth or /odom")
+    p.add_argument("--planner", choices=list(PLANNER_MODES), default="full",
+                   help="full (NO-T), search-only (KD-T) or no-yaw (NOY-T)")
+    p.add_argument("--timeout", type=float, default=120.0, help="sim seconds from the goal (default 120)")
+    p.add_argument("--wall-timeout", type=float, default=3600.0, help="wall-clock seconds (default 3600)")
+    p.add_argument("--ready-timeout", type=float, default=90.0, help="wall seconds for nodes to come up")
+    p.add_argument("--fail-grace", type=float, default=3.0,
+                   help="sim seconds the planner may stay failed before the mission stops")
+    p.add_argument("--out", help="output directory (default runs/<world>_<time>)")
+    p.add_argument("--planner-param", nargs="*", default=[], metavar="NAME:=VALUE",
+                   help="extra planner parameters, e.g. search_v_ref:=1.5")
+    p.add_argument("--known-map", action="store_true",
+                   help="give the planner the world's own map (a known environment) instead of /map")
+    p.add_argument("--sim-param", nargs="*", default=[], metavar="NAME:=VALUE",
+                   help="extra sim parameters, e.g. lidar_rays:=20000")
+    a = p.parse_args(argv)
+    if a.goal and not all(math.isfinite(v) for v in a.goal):
+        p.error("--goal needs finite numbers")
+    return a
+
+
+def main(argv=None) -> int:
+    a = parse_args(sys.argv[1:] if argv is None else argv)
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    domain_cm = None
+    if "ROS_DOMAIN_ID" not in os.environ:  # a free domain, so two demos on one machine do not mix
+        try:
+            from domain_coordinator import domain_id
+            domain_cm = domain_id()
+            os.environ["ROS_DOMAIN_ID"] = str(domain_cm.__enter__())
+        except Exception:
+            os.environ["ROS_DOMAIN_ID"] = str(1 + os.getpid() % 100)
     try:
-        return float(v)
-    except (TypeError, ValueError):
-        return default
+        m = Mission(a)
+    except Exception as e:
+        print(f"[mission] {e}", file=sys.stderr)
+        return 2
+    print(f"[mission] world {m.world.name}, planner {a.planner}, state from {a.state_source}; "
+          f"output in {m.out} (ROS_DOMAIN_ID={os.environ['ROS_DOMAIN_ID']})", flush=True)
+    interrupted = {"sig": None}
+
+    def on_signal(signum, frame):
+        interrupted["sig"] = signum
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, on_signal)
+    outcome, ok = "not started", False
+    try:
+        outcome, ok = m.run()
+    except KeyboardInterrupt:
+        outcome, ok = "interrupted", False
+    except Exception as e:
+        outcome, ok = f"error: {type(e).__name__}: {e}", False
+    finally:
+        print(f"[mission] stopping: {outcome}", flush=True)
+        m.stop_nodes()
+        if domain_cm is not None:
+            domain_cm.__exit__(None, None, None)
+    bag = m.out / "bag"
+    if (bag / "metadata.yaml").exists():
+        gx, gy, gyaw = m.goal
+        r = subprocess.run([str(ROOT / "scripts/ros2run"), "agile_nav", "report", str(bag), "--world",
+                            a.world, "--goal", str(gx), str(gy), str(gyaw), "--out",
+                            str(m.out / "report")], text=True)
+        if r.returncode != 0:
+            print("[mission] report failed", file=sys.stderr)
+            ok = False
+        else:
+            rep = json.loads((m.out / "report/report.json").read_text())
+            ok = ok and bool(rep.get("success"))
+    else:
+        print(f"[mission] no bag was written at {bag}", file=sys.stderr)
+        ok = False
+    print(f"[mission] {'SUCCESS' if ok else 'FAILED'}: {outcome}; bag {bag}, report {m.out / 'report'}")
+    return 0 if ok else 1
 
 
-def mission_metrics(d: MissionData, goal=None, v_mx: float = 2.4, v_my: float = 1.2,
-                    pos_tol: float = 0.2, yaw_tol: float = 0.1, clearance_fn=None) -> dict:
-    """Table I columns and safety figures. Mission time runs from the goal (or the first motion)
-    to reaching the goal (or the end of the recording)."""
-    out: dict = {"missing_topics": list(d.missing)}
-    if goal is None and d.goals:
-        goal = d.goals[-1][2:]
-    out["goal"] = list(goal) if goal is not None else None
-    falls = [s for s in d.diagnostics_of("sim") if s.values.get("fallen", "").lower() == "true"]
-    coll = [s for s in d.diagnostics_of("sim") if _float(s.values.get("collisions"), 0) > 0]
-    out["falls"] = int(bool(falls))
-    out["collisions"] = int(max((_float(s.values.get("collisions"), 0) for s in coll), default=0))
-    planner_states = [s.values.get("state", "") for s in d.diagnostics_of("planner")]
-    out["planner_final_state"] = planner_states[-1] if planner_states else None
-    if len(d.t) < 2:
-        out["note"] = "no ground truth odometry in the bag: motion metrics not computed"
-        out["success"] = False
-        return out
-    speed = np.hypot(d.twist[:, 0], d.twist[:, 1])
-    moving = np.nonzero(speed > 0.05)[0]
-    t_start = d.goals[0][0] if d.goals else (d.t[moving[0]] if len(moving) else d.t[0])
-    t_start = max(t_start, d.t[0])
-    t_end, reached = d.t[-1], False
-    if goal is not None:
-        err = np.hypot(d.pose[:, 0] - goal[0], d.pose[:, 1] - goal[1])
-        yaw_err = np.abs((d.pose[:, 2] - goal[2] + np.pi) % (2 * np.pi) - np.pi)
-        ok = np.nonzero((err < pos_tol) & (yaw_err < yaw_tol) & (d.t >= t_start))[0]
-        if len(ok):
-            t_end, reached = d.t[ok[0]], True
-        out["final_position_error_m"] = float(err[-1])
-        out["final_yaw_error_rad"] = float(yaw_err[-1])
-    sel = (d.t >= t_start) & (d.t <= t_end)
-    ts, v, w = d.t[sel], speed[sel], d.twist[sel, 2]
-    dt = np.diff(ts)
-    duration = float(ts[-1] - ts[0]) if len(ts) > 1 else 0.0
-    out.update({
-        "time_s": duration,
-        "v_ave_mps": float(np.sum(0.5 * (v[1:] + v[:-1]) * dt) / duration) if duration > 0 else 0.0,
-        "w_ave_radps": float(np.sum(0.5 * (np.abs(w[1:]) + np.abs(w[:-1])) * dt) / duration)
-        if duration > 0 else 0.0,
-        "v_max_mps": float(v.max()) if len(v) else 0.0,
-        "w_max_radps": float(np.abs(w).max()) if len(w) else 0.0,
-        "w_max_signed_radps": float(w[np.argmax(np.abs(w))]) if len(w) else 0.0,
-        "path_length_m": float(np.sum(np.hypot(np.diff(d.pose[sel, 0]), np.diff(d.pose[sel, 1])))),
-        "max_ellipse": float(np.max(d.twist[sel, 0] ** 2 / v_mx ** 2 + d.twist[sel, 1] ** 2 / v_my ** 2))
-        if sel.any() else 0.0,
-        "max_lateral_body_velocity_mps": float(np.abs(d.twist[sel, 1]).max()) if sel.any() else 0.0,
-        "reached": reached,
-    })
-    if clearance_fn is not None:
-        out["min_clearance_m"] = float(np.min(clearance_fn(d.pose[sel])))
-    out["success"] = bool(reached and not out["falls"] and out["collisions"] == 0)
-    out["controller"] = _timing_summary(d.diagnostics_of("controller"))
-    out["planner"] = _timing_summary(d.diagnostics_of("planner"))
-    out["odometry"] = _timing_summary(d.diagnostics_of("odometry"))
-    if len(d.odom_t) > 1:
-        # odometry against ground truth at the odometry stamps
-        gx = np.interp(d.odom_t, d.t, d.pose[:, 0])
-        gy = np.interp(d.odom_t, d.t, d.pose[:, 1])
-        out["odometry_final_error_m"] = float(np.hypot(gx[-1] - d.odom_pose[-1, 0],
-                                                       gy[-1] - d.odom_pose[-1, 1]))
-    return out
-
-
-def _timing_summary(statuses: list[Diagnostic]) -> dict:
-    """The last reported value of every *_ms key (nodes report running medians / p95s)."""
-    out = {}
-    for s in statuses:
-        for k, v in s.values.items():
-            if k.endswith("_ms"):
-                f = _float(v)
-                if np.isfinite(f):
-                    out[k] = f
-    return out
+if __name__ == "__main__":
+    sys.exit(main())

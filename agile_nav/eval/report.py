@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from agile_nav.eval.mission import MissionData, mission_metrics
+from agile_nav.eval.metrics import MissionData, mission_metrics
 
 TABLE_COLUMNS = [("time_s", "time [s]"), ("v_ave_mps", "v_ave [m/s]"), ("w_ave_radps", "w_ave [rad/s]"),
                  ("v_max_mps", "v_max [m/s]"), ("w_max_radps", "w_max [rad/s]")]
@@ -37,7 +37,7 @@ def ellipse_limits(params_file: Path | None = None) -> tuple[float, float]:
 def world_clearance_fn(world_name: str):
     """Footprint clearance to the world's own obstacles (not the robot's map), for the report."""
     from agile_nav.planning.footprint import Footprint
-    from agile_nav.planning.gridmap import DistanceField, GridMap
+    from agile_nav.gridmap import DistanceField, GridMap
     from agile_nav.sim.world import World
     world = World.load(world_name)
     occ, origin = world.rasterize(0.05)

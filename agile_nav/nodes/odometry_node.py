@@ -30,7 +30,8 @@ from agile_nav.conversions import (OdomState, cloud_in_frame, odometry_to_msg, q
 from agile_nav.geometry import rot_from_quat
 from agile_nav.nodes.common import (ERROR, OK, WARN, DiagnosticsPublisher, LockstepReporter, RateStats, declare_config,
                                     run_node)
-from agile_nav.perception.odometry import LidarOdometry, OdometryConfig, level_from_imu, pose_matrix
+from agile_nav.geometry import pose_matrix
+from agile_nav.perception.odometry import LidarOdometry, OdometryConfig, level_from_imu
 from agile_nav.perception.pose_buffer import PoseBuffer
 
 

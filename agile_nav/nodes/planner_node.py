@@ -43,7 +43,7 @@ from agile_nav.nodes.common import (ERROR, OK, STALE, WARN, DiagnosticsPublisher
                                     run_node)
 from agile_nav.planning import kernels
 from agile_nav.planning.footprint import Footprint, FootprintConfig
-from agile_nav.planning.gridmap import DistanceField, GridMap, MapConfig
+from agile_nav.gridmap import DistanceField, GridMap, MapConfig
 from agile_nav.planning.optimizer import OptimizerConfig
 from agile_nav.planning.replanner import IDLE, Replanner, ReplannerConfig, RobotState
 from agile_nav.planning.search import SearchConfig

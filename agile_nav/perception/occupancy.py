@@ -13,8 +13,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from agile_nav.perception.odometry import pose_matrix
-from agile_nav.planning.gridmap import DistanceField, GridMap
+from agile_nav.geometry import pose_matrix
+from agile_nav.gridmap import DistanceField, GridMap
 
 
 def logit(p: float) -> float:

@@ -18,7 +18,7 @@ from kiss_icp.config import KISSConfig
 from kiss_icp.kiss_icp import KissICP
 from scipy.spatial.transform import Rotation
 
-from agile_nav.geometry import quat_from_rpy, rot_from_quat
+from agile_nav.geometry import pose_matrix, quat_from_rpy, rot_from_quat
 
 
 @dataclass
@@ -90,19 +90,6 @@ class ScanResult:
     estimate: OdometryEstimate | None = None
     dropped_points: int = 0  # non-finite or out-of-range points removed before registration
 
-
-def pose_matrix(values) -> np.ndarray:
-    """4x4 from [x, y, yaw] or [x, y, z, roll, pitch, yaw]."""
-    v = [float(a) for a in values]
-    if len(v) == 3:
-        v = [v[0], v[1], 0.0, 0.0, 0.0, v[2]]
-    if len(v) != 6 or not np.all(np.isfinite(v)):
-        raise ValueError("pose must be 3 ([x, y, yaw]) or 6 ([x, y, z, roll, pitch, yaw]) finite numbers, "
-                         f"got {np.asarray(values).tolist()!r}")
-    T = np.eye(4)
-    T[:3, :3] = rot_from_quat(*quat_from_rpy(v[3], v[4], v[5]))
-    T[:3, 3] = v[:3]
-    return T
 
 
 def level_from_imu(R_world_imu: np.ndarray, imu_rpy_in_base=(0.0, 0.0, 0.0)) -> tuple[float, float]:

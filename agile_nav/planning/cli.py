@@ -22,7 +22,7 @@ import numpy as np
 from agile_nav.geometry import wrap_angle, world_to_body_xy
 from agile_nav.params import config_path, from_dict, read_ros_params
 from agile_nav.planning.footprint import Footprint, FootprintConfig
-from agile_nav.planning.gridmap import DistanceField, GridMap, MapConfig
+from agile_nav.gridmap import DistanceField, GridMap, MapConfig
 from agile_nav.planning.search import KinodynamicSearch, Reason, SearchConfig
 
 EXIT_OK, EXIT_NO_PLAN, EXIT_BAD_INPUT = 0, 1, 2

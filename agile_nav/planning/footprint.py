@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from agile_nav.planning.gridmap import DistanceField
+from agile_nav.gridmap import DistanceField
 
 
 @dataclass

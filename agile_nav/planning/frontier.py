@@ -23,7 +23,7 @@ from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
 from agile_nav.planning.footprint import Footprint
-from agile_nav.planning.gridmap import DistanceField, GridMap
+from agile_nav.gridmap import DistanceField, GridMap
 
 _NEIGHBOURS = ((0, 1), (1, 0), (1, 1), (1, -1))  # each undirected 8-neighbour pair once
 

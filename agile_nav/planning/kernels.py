@@ -209,7 +209,7 @@ def connect_edges(p_n, v_n, targets_xy, inv_v: float, inv_w: float, last_is_goal
 def warm_up() -> None:
     """Compile (or load from the disk cache) every kernel now, not inside the first plan."""
     from agile_nav.planning.footprint import Footprint
-    from agile_nav.planning.gridmap import DistanceField
+    from agile_nav.gridmap import DistanceField
     edf = DistanceField(np.ones((4, 4)), 0.1, (0.0, 0.0))
     tab = EdfTables(edf, Footprint.from_rectangle())
     coeffs = np.zeros((4, 3))

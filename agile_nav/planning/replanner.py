@@ -32,7 +32,7 @@ from agile_nav.planning import optimizer as nto
 from agile_nav.params import from_dict
 from agile_nav.planning.footprint import Footprint, FootprintConfig
 from agile_nav.planning.frontier import GoalGuidance, Target, nearest_free_pose
-from agile_nav.planning.gridmap import DistanceField, GridMap
+from agile_nav.gridmap import DistanceField, GridMap
 from agile_nav.planning.minco import NSTATE
 from agile_nav.planning.reference import (BrakeTrajectory, TimedTrajectory, as_polynomial, first_collision,
                                           sample_reference, state_at)

@@ -11,7 +11,7 @@ import math
 import numpy as np
 
 from agile_nav.planning.footprint import Footprint
-from agile_nav.planning.gridmap import DistanceField
+from agile_nav.gridmap import DistanceField
 
 
 def neighbour_offsets(radius_cells: int) -> np.ndarray:

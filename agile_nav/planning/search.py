@@ -23,7 +23,7 @@ import numpy as np
 from agile_nav.geometry import wrap_angle
 from agile_nav.planning import kernels, obvp
 from agile_nav.planning.footprint import Footprint
-from agile_nav.planning.gridmap import DistanceField, GridMap
+from agile_nav.gridmap import DistanceField, GridMap
 from agile_nav.planning.roadmap import Roadmap, neighbour_offsets
 from agile_nav.planning.trajectory import PiecewisePolynomial
 

@@ -32,7 +32,7 @@ import yaml
 from scipy import ndimage
 
 from agile_nav.params import package_root
-from agile_nav.planning.gridmap import GridMap
+from agile_nav.gridmap import GridMap
 
 DEFAULT_HEIGHT = 1.0
 

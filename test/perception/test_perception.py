@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 from agile_nav.perception.occupancy import LocalMapper, MappingConfig, OccupancyGrid, edf_on_grid
-from agile_nav.perception.odometry import LidarOdometry, OdometryConfig, pose_matrix
+from agile_nav.geometry import pose_matrix
+from agile_nav.perception.odometry import LidarOdometry, OdometryConfig
 
 TRUNK_Z = 0.3
 
@@ -265,7 +266,7 @@ def test_bad_config_rejected():
 # `corridor` world, generated here (about 2 s) instead of a stored bag.
 @pytest.fixture(scope="module")
 def corridor():
-    from agile_nav.perception.evaluation import KinematicLidar, clear_path
+    from agile_nav.eval.perception import KinematicLidar, clear_path
     from agile_nav.sim.world import World
     world = World.load("corridor")
     path = clear_path(world, x_range=(1.0, 21.0))
@@ -309,7 +310,7 @@ def test_corridor_odometry_drift_under_targets_and_bad_scans_survived(corridor):
 
 
 def test_corridor_map_matches_world_map(corridor):
-    from agile_nav.perception.evaluation import map_scores
+    from agile_nav.eval.perception import map_scores
     world, path, lidar, scans = corridor
     mapper = LocalMapper(MappingConfig(bounds=list(world.bounds)))
     for p, scan in zip(path, scans):
@@ -321,7 +322,7 @@ def test_corridor_map_matches_world_map(corridor):
           f"(1-cell tolerance; strict F1 {s.strict_f1:.3f}), {s.map_cells} occupied, {s.truth_cells} true in reach")
     assert s.f1 >= 0.9 and s.truth_cells > 2000
     # the EDF agrees with the world's own EDF in the free space the robot saw
-    from agile_nav.planning.gridmap import DistanceField, GridMap
+    from agile_nav.gridmap import DistanceField, GridMap
     mine = edf_on_grid(mapper.distance_field(), mapper.grid)
     ref = edf_on_grid(DistanceField.from_gridmap(GridMap(truth.astype(bool), 0.05, origin)), mapper.grid)
     seen = mapper.grid.observed & (ref > 0.2) & (ref < 1.0)

@@ -22,7 +22,7 @@ from agile_nav.geometry import quat_from_yaw, world_to_body_xy
 from agile_nav.nodes.common import diagnostic_values
 from agile_nav.nodes.planner_node import PlannerNode
 from agile_nav.planning.footprint import Footprint
-from agile_nav.planning.gridmap import DistanceField, GridMap
+from agile_nav.gridmap import DistanceField, GridMap
 from agile_nav.planning.optimizer import OptimizerConfig
 from agile_nav.planning.trajectory import PiecewisePolynomial
 from conftest import collect, make_node, spin_until, wait_for_subscribers

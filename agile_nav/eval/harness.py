@@ -1,6 +1,6 @@
 """ROS-free closed loop: `Simulator` + `Controller`, driven by a command profile, writing metrics.
 
-    python -m agile_nav.control.harness --profile forward --out metrics.json [--duration 15] [--seed 0]
+    python -m agile_nav.eval.harness --profile forward --out metrics.json [--duration 15] [--seed 0]
         [--set safety_enabled=false ...]
 
 Metrics: velocity tracking RMSE after settling (of the gait-cycle mean of the body twist, which is what a
@@ -46,7 +46,7 @@ class Profile:
 def plan_profile(world_name: str = "doorway", settle: float = 3.0) -> Profile:
     """Follow the planner's trajectory (search + optimizer, `plan_on_map`) from the world's start to its goal."""
     from agile_nav.planning.cli import load_params, plan_on_map
-    from agile_nav.planning.gridmap import GridMap
+    from agile_nav.gridmap import GridMap
     from agile_nav.sim.world import World
 
     w = World.load(world_name)

@@ -5,7 +5,7 @@ import pytest
 from agile_nav.geometry import angle_diff
 from agile_nav.planning import obvp
 from agile_nav.planning.footprint import Footprint
-from agile_nav.planning.gridmap import GridMap
+from agile_nav.gridmap import GridMap
 from agile_nav.planning.roadmap import Roadmap, neighbour_offsets
 from agile_nav.planning.search import KinodynamicSearch, Reason, SearchConfig, path_cost
 

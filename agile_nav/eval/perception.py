@@ -14,7 +14,7 @@ import cv2
 import mujoco
 import numpy as np
 
-from agile_nav.perception.odometry import pose_matrix
+from agile_nav.geometry import pose_matrix
 from agile_nav.robot import model as robot
 from agile_nav.sim.simulator import SimConfig, Simulator
 from agile_nav.sim.world import World

@@ -29,7 +29,7 @@ N_SCANS = 25
 
 @pytest.fixture(scope="module")
 def corridor_scans():
-    from agile_nav.perception.evaluation import KinematicLidar, clear_path
+    from agile_nav.eval.perception import KinematicLidar, clear_path
     from agile_nav.sim.world import World
     world = World.load("corridor")
     path = clear_path(world, x_range=(1.0, 1.0 + 0.1 * (N_SCANS - 1)))

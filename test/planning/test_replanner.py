@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from agile_nav.planning.feasibility import check_trajectory
-from agile_nav.planning.gridmap import DistanceField, GridMap
+from agile_nav.gridmap import DistanceField, GridMap
 from agile_nav.planning.reference import BrakeTrajectory, TimedTrajectory, as_polynomial, state_at
 from agile_nav.planning.replanner import (FAILED, FOLLOWING, IDLE, PLANNING, REACHED, Replanner, ReplannerConfig,
                                           RobotState)

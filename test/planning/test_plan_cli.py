@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 
 from agile_nav.planning.cli import main
-from agile_nav.planning.gridmap import GridMap
+from agile_nav.gridmap import GridMap
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 TRAJ_KEYS = {"t", "x", "y", "yaw", "vx", "vy", "wz", "ax", "ay", "alpha"}
 STATS_KEYS = {"search_ms", "optimize_ms", "duration_s", "max_ellipse", "min_clearance_m"}
 

@@ -339,7 +339,7 @@ def test_state_source_and_controller_fall_to_damping():
 
 
 # ------------------------------------------------------------------------------- closed loop (MuJoCo)
-from agile_nav.control.harness import load_controller_config, make_profile, run  # noqa: E402
+from agile_nav.eval.harness import load_controller_config, make_profile, run  # noqa: E402
 
 # name: (duration s, issue's duration s): the full durations (about 2 min wall in all here)
 CLOSED_LOOP = {

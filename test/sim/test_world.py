@@ -9,7 +9,7 @@ from scipy import ndimage
 
 from agile_nav.sim.world import Box, Cylinder, World, list_worlds, merge_cells_into_rectangles, wall
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def _clearance(world, res=0.05):

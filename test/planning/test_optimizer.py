@@ -9,7 +9,7 @@ import pytest
 
 from agile_nav.planning.feasibility import check_trajectory
 from agile_nav.planning.footprint import Footprint
-from agile_nav.planning.gridmap import DistanceField, GridMap
+from agile_nav.gridmap import DistanceField, GridMap
 from agile_nav.planning.minco import Minco, derivatives_at_end, derivatives_at_start
 from agile_nav.planning.optimizer import (SOLVERS, NTOProblem, OptimizerConfig, optimize,
                                           reoptimize_window)

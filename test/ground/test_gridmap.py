@@ -5,7 +5,7 @@ import pytest
 import yaml
 
 from agile_nav.planning.footprint import Footprint
-from agile_nav.planning.gridmap import DistanceField, GridMap
+from agile_nav.gridmap import DistanceField, GridMap
 from agile_nav.planning.trajectory import PiecewisePolynomial
 
 

@@ -7,7 +7,7 @@ import pytest
 
 from agile_nav.planning import kernels, obvp
 from agile_nav.planning.footprint import Footprint
-from agile_nav.planning.gridmap import DistanceField, GridMap
+from agile_nav.gridmap import DistanceField, GridMap
 from agile_nav.planning.search import KinodynamicSearch, SearchConfig, connect, split_segments
 from agile_nav.planning.trajectory import PiecewisePolynomial
 

@@ -1,0 +1,182 @@
+"""A recorded mission as arrays, and the paper's Table I metrics computed from it (ROS-free).
+
+`MissionData.from_bag(path)` reads what `recorder` wrote (rosbags only, no rclpy), `mission_metrics`
+computes time, v_ave, w_ave, v_max, w_max (from ground truth, as Table I) plus safety figures.
+A topic missing from the bag leaves its arrays empty and is listed in `missing`; every metric that
+can still be computed is.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from agile_nav.bagio import bag_topics, read_bag
+from agile_nav.geometry import yaw_from_quat
+
+GT_TOPIC, ODOM_TOPIC, TRAJ_TOPIC, PLAN_TOPIC = "/ground_truth/odom", "/odom", "/trajectory", "/plan"
+GOAL_TOPIC, DIAG_TOPIC = "/goal_pose", "/diagnostics"
+
+
+def _stamp(h) -> float:
+    return h.stamp.sec + h.stamp.nanosec * 1e-9
+
+
+@dataclass
+class Diagnostic:
+    t: float  # bag receive time (sim time when recorded with use_sim_time), s
+    name: str
+    level: int
+    message: str
+    values: dict
+
+
+@dataclass
+class MissionData:
+    # ground truth, world frame pose; body-frame twist (REP-105 Odometry)
+    t: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    pose: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))  # x, y, yaw
+    twist: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))  # vx_B, vy_B, wz
+    z: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    odom_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    odom_pose: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    references: list = field(default_factory=list)  # (t_first, (N,3) p, (N,3) v) per /trajectory
+    plans: list = field(default_factory=list)  # (t, (M,3)) per /plan
+    goals: list = field(default_factory=list)  # (t, frame, x, y, yaw)
+    diagnostics: list = field(default_factory=list)
+    missing: list = field(default_factory=list)
+
+    @classmethod
+    def from_bag(cls, path) -> "MissionData":
+        topics = bag_topics(path)
+        d = cls()
+        d.missing = [t for t in (GT_TOPIC, TRAJ_TOPIC, GOAL_TOPIC, DIAG_TOPIC) if t not in topics]
+        wanted = [t for t in (GT_TOPIC, ODOM_TOPIC, TRAJ_TOPIC, PLAN_TOPIC, GOAL_TOPIC, DIAG_TOPIC)
+                  if t in topics]
+        gt, odom = [], []
+        for m in read_bag(path, wanted):
+            msg = m.decode()
+            if m.topic in (GT_TOPIC, ODOM_TOPIC):
+                p, q = msg.pose.pose.position, msg.pose.pose.orientation
+                tw = msg.twist.twist
+                row = (_stamp(msg.header), p.x, p.y, yaw_from_quat(q.w, q.x, q.y, q.z), tw.linear.x,
+                       tw.linear.y, tw.angular.z, p.z)
+                (gt if m.topic == GT_TOPIC else odom).append(row)
+            elif m.topic == TRAJ_TOPIC and msg.points:
+                p = np.array([[pt.transforms[0].translation.x, pt.transforms[0].translation.y,
+                               yaw_from_quat(pt.transforms[0].rotation.w, pt.transforms[0].rotation.x,
+                                             pt.transforms[0].rotation.y, pt.transforms[0].rotation.z)]
+                              for pt in msg.points])
+                v = np.array([[pt.velocities[0].linear.x, pt.velocities[0].linear.y,
+                               pt.velocities[0].angular.z] if len(pt.velocities) else [0, 0, 0]
+                              for pt in msg.points])
+                d.references.append((_stamp(msg.header), p, v))
+            elif m.topic == PLAN_TOPIC:
+                arr = np.array([[ps.pose.position.x, ps.pose.position.y,
+                                 yaw_from_quat(ps.pose.orientation.w, ps.pose.orientation.x,
+                                               ps.pose.orientation.y, ps.pose.orientation.z)]
+                                for ps in msg.poses]).reshape(-1, 3)
+                d.plans.append((_stamp(msg.header), arr))
+            elif m.topic == GOAL_TOPIC:
+                q = msg.pose.orientation
+                d.goals.append((m.t_ns * 1e-9, msg.header.frame_id, msg.pose.position.x,
+                                msg.pose.position.y, yaw_from_quat(q.w, q.x, q.y, q.z)))
+            elif m.topic == DIAG_TOPIC:
+                for st in msg.status:
+                    lvl = st.level if isinstance(st.level, int) else int.from_bytes(bytes(st.level), "little")
+                    d.diagnostics.append(Diagnostic(m.t_ns * 1e-9, st.name, lvl, st.message,
+                                                    {kv.key: kv.value for kv in st.values}))
+        if gt:
+            a = np.array(sorted(gt))
+            d.t, d.pose, d.twist, d.z = a[:, 0], a[:, 1:4], a[:, 4:7], a[:, 7]
+            d.pose[:, 2] = np.unwrap(d.pose[:, 2])
+        if odom:
+            a = np.array(sorted(odom))
+            d.odom_t, d.odom_pose = a[:, 0], a[:, 1:4]
+        return d
+
+    def diagnostics_of(self, name_part: str) -> list[Diagnostic]:
+        return [s for s in self.diagnostics if name_part in s.name]
+
+
+def _float(v, default=np.nan) -> float:
+    try:
+        return float(v)
+    except (TypeError, ValueError):
+        return default
+
+
+def mission_metrics(d: MissionData, goal=None, v_mx: float = 2.4, v_my: float = 1.2,
+                    pos_tol: float = 0.2, yaw_tol: float = 0.1, clearance_fn=None) -> dict:
+    """Table I columns and safety figures. Mission time runs from the goal (or the first motion)
+    to reaching the goal (or the end of the recording)."""
+    out: dict = {"missing_topics": list(d.missing)}
+    if goal is None and d.goals:
+        goal = d.goals[-1][2:]
+    out["goal"] = list(goal) if goal is not None else None
+    falls = [s for s in d.diagnostics_of("sim") if s.values.get("fallen", "").lower() == "true"]
+    coll = [s for s in d.diagnostics_of("sim") if _float(s.values.get("collisions"), 0) > 0]
+    out["falls"] = int(bool(falls))
+    out["collisions"] = int(max((_float(s.values.get("collisions"), 0) for s in coll), default=0))
+    planner_states = [s.values.get("state", "") for s in d.diagnostics_of("planner")]
+    out["planner_final_state"] = planner_states[-1] if planner_states else None
+    if len(d.t) < 2:
+        out["note"] = "no ground truth odometry in the bag: motion metrics not computed"
+        out["success"] = False
+        return out
+    speed = np.hypot(d.twist[:, 0], d.twist[:, 1])
+    moving = np.nonzero(speed > 0.05)[0]
+    t_start = d.goals[0][0] if d.goals else (d.t[moving[0]] if len(moving) else d.t[0])
+    t_start = max(t_start, d.t[0])
+    t_end, reached = d.t[-1], False
+    if goal is not None:
+        err = np.hypot(d.pose[:, 0] - goal[0], d.pose[:, 1] - goal[1])
+        yaw_err = np.abs((d.pose[:, 2] - goal[2] + np.pi) % (2 * np.pi) - np.pi)
+        ok = np.nonzero((err < pos_tol) & (yaw_err < yaw_tol) & (d.t >= t_start))[0]
+        if len(ok):
+            t_end, reached = d.t[ok[0]], True
+        out["final_position_error_m"] = float(err[-1])
+        out["final_yaw_error_rad"] = float(yaw_err[-1])
+    sel = (d.t >= t_start) & (d.t <= t_end)
+    ts, v, w = d.t[sel], speed[sel], d.twist[sel, 2]
+    dt = np.diff(ts)
+    duration = float(ts[-1] - ts[0]) if len(ts) > 1 else 0.0
+    out.update({
+        "time_s": duration,
+        "v_ave_mps": float(np.sum(0.5 * (v[1:] + v[:-1]) * dt) / duration) if duration > 0 else 0.0,
+        "w_ave_radps": float(np.sum(0.5 * (np.abs(w[1:]) + np.abs(w[:-1])) * dt) / duration)
+        if duration > 0 else 0.0,
+        "v_max_mps": float(v.max()) if len(v) else 0.0,
+        "w_max_radps": float(np.abs(w).max()) if len(w) else 0.0,
+        "w_max_signed_radps": float(w[np.argmax(np.abs(w))]) if len(w) else 0.0,
+        "path_length_m": float(np.sum(np.hypot(np.diff(d.pose[sel, 0]), np.diff(d.pose[sel, 1])))),
+        "max_ellipse": float(np.max(d.twist[sel, 0] ** 2 / v_mx ** 2 + d.twist[sel, 1] ** 2 / v_my ** 2))
+        if sel.any() else 0.0,
+        "max_lateral_body_velocity_mps": float(np.abs(d.twist[sel, 1]).max()) if sel.any() else 0.0,
+        "reached": reached,
+    })
+    if clearance_fn is not None:
+        out["min_clearance_m"] = float(np.min(clearance_fn(d.pose[sel])))
+    out["success"] = bool(reached and not out["falls"] and out["collisions"] == 0)
+    out["controller"] = _timing_summary(d.diagnostics_of("controller"))
+    out["planner"] = _timing_summary(d.diagnostics_of("planner"))
+    out["odometry"] = _timing_summary(d.diagnostics_of("odometry"))
+    if len(d.odom_t) > 1:
+        # odometry against ground truth at the odometry stamps
+        gx = np.interp(d.odom_t, d.t, d.pose[:, 0])
+        gy = np.interp(d.odom_t, d.t, d.pose[:, 1])
+        out["odometry_final_error_m"] = float(np.hypot(gx[-1] - d.odom_pose[-1, 0],
+                                                       gy[-1] - d.odom_pose[-1, 1]))
+    return out
+
+
+def _timing_summary(statuses: list[Diagnostic]) -> dict:
+    """The last reported value of every *_ms key (nodes report running medians / p95s)."""
+    out = {}
+    for s in statuses:
+        for k, v in s.values.items():
+            if k.endswith("_ms"):
+                f = _float(v)
+                if np.isfinite(f):
+                    out[k] = f
+    return out
