@@ -198,6 +198,173 @@ def connect(p_n, v_n, targets_xy, inv_v, inv_w, last_is_goal, goal_yaw, gl_w, gl
     return p1, T, dyaw, length
 
 
+@_jit
+def connect_yaw(p_n, v_n, targets, inv_v, inv_w, last_at_rest, gl_w, gl_q, gl_x):
+    """`connect` with the targets' yaws given (targets (K, 3): x, y, yaw): the yaw change is the wrapped
+    difference to the parent's yaw, the target state's yaw is parent yaw + that change (continuous). The
+    last edge ends at rest with last_at_rest (the goal edge). Returns the same four arrays as `connect`."""
+    k = targets.shape[0]
+    yaw0 = p_n[2]
+    p1 = np.empty((k, 3))
+    T = np.empty(k)
+    dyaw = np.empty(k)
+    length = np.empty(k)
+    v0x = v_n[0]
+    v0y = v_n[1]
+    for e in range(k):
+        dx = targets[e, 0] - p_n[0]
+        dy = targets[e, 1] - p_n[1]
+        dist = math.sqrt(dx * dx + dy * dy)
+        a = (targets[e, 2] - yaw0 + math.pi) % TWO_PI - math.pi
+        dyaw[e] = a
+        p1[e, 0] = targets[e, 0]
+        p1[e, 1] = targets[e, 1]
+        p1[e, 2] = a + yaw0
+        t = max(max(dist * inv_v, abs(a) * inv_w), 1e-3)
+        T[e] = t
+        acc = 0.0
+        if last_at_rest and e == k - 1:
+            c2x = (3.0 * dx - 2.0 * v0x * t) / (t * t)
+            c2y = (3.0 * dy - 2.0 * v0y * t) / (t * t)
+            c3x = (-2.0 * dx + v0x * t) / (t * t * t)
+            c3y = (-2.0 * dy + v0y * t) / (t * t * t)
+            for g in range(gl_w.shape[0]):
+                s = gl_x[g]
+                vx = v0x + 2.0 * c2x * t * s + 3.0 * c3x * t * t * s * s
+                vy = v0y + 2.0 * c2y * t * s + 3.0 * c3y * t * t * s * s
+                acc += gl_w[g] * math.sqrt(vx * vx + vy * vy)
+        else:
+            ax = (dx - v0x * t) * (-3.0 / t)
+            ay = (dy - v0y * t) * (-3.0 / t)
+            for g in range(gl_w.shape[0]):
+                vx = v0x + ax * gl_q[g]
+                vy = v0y + ay * gl_q[g]
+                acc += gl_w[g] * math.sqrt(vx * vx + vy * vy)
+        length[e] = t * acc
+    return p1, T, dyaw, length
+
+
+@_jit
+def grid_dijkstra(free, clear, goal_r, goal_c, res, clear_ref, clear_weight):
+    """Cost-to-go (H, W) from every cell of the 8-connected grid `free` (H, W) bool to the goal cell:
+    each step costs its length x (1 + clear_weight x max(0, clear_ref - clear) / clear_ref) at the cell
+    it enters (clear: clearance (H, W) in metres), so paths keep to the middle of narrow passages.
+    Cells that cannot reach the goal (or are not free) get inf. A binary heap with lazy deletion."""
+    h, w = free.shape
+    n = h * w
+    cost = np.full(n, np.inf)
+    flat_free = free.ravel()
+    flat_clear = clear.ravel()
+    g0 = goal_r * w + goal_c
+    if not flat_free[g0]:
+        return cost.reshape(h, w)
+    cap = 8 * n + 1
+    hk = np.empty(min(cap, 4 * n + 16))
+    hv = np.empty(hk.shape[0], dtype=np.int64)
+    size = 0
+    cost[g0] = 0.0
+    hk[0] = 0.0
+    hv[0] = g0
+    size = 1
+    dr = np.array([-1, -1, -1, 0, 0, 1, 1, 1])
+    dc = np.array([-1, 0, 1, -1, 1, -1, 0, 1])
+    dl = np.array([1.4142135623730951, 1.0, 1.4142135623730951, 1.0, 1.0, 1.4142135623730951, 1.0,
+                   1.4142135623730951]) * res
+    inv_ref = 1.0 / clear_ref
+    while size > 0:
+        key = hk[0]
+        u = hv[0]
+        # pop: move the last entry to the root and sift down
+        size -= 1
+        if size > 0:
+            lk = hk[size]
+            lv = hv[size]
+            i = 0
+            while True:
+                c = 2 * i + 1
+                if c >= size:
+                    break
+                if c + 1 < size and hk[c + 1] < hk[c]:
+                    c += 1
+                if hk[c] < lk:
+                    hk[i] = hk[c]
+                    hv[i] = hv[c]
+                    i = c
+                else:
+                    break
+            hk[i] = lk
+            hv[i] = lv
+        if key > cost[u]:
+            continue
+        ur = u // w
+        uc = u - ur * w
+        for m in range(8):
+            r = ur + dr[m]
+            cc = uc + dc[m]
+            if r < 0 or r >= h or cc < 0 or cc >= w:
+                continue
+            v = r * w + cc
+            if not flat_free[v]:
+                continue
+            pen = clear_ref - flat_clear[v]
+            fac = 1.0 + (clear_weight * pen * inv_ref if pen > 0.0 else 0.0)
+            nk = key + dl[m] * fac
+            if nk < cost[v]:
+                cost[v] = nk
+                if size >= hk.shape[0]:  # grow the heap
+                    hk2 = np.empty(2 * hk.shape[0])
+                    hv2 = np.empty(2 * hk.shape[0], dtype=np.int64)
+                    hk2[:size] = hk[:size]
+                    hv2[:size] = hv[:size]
+                    hk = hk2
+                    hv = hv2
+                # push: sift up
+                i = size
+                size += 1
+                while i > 0:
+                    p = (i - 1) // 2
+                    if hk[p] > nk:
+                        hk[i] = hk[p]
+                        hv[i] = hv[p]
+                        i = p
+                    else:
+                        break
+                hk[i] = nk
+                hv[i] = v
+    return cost.reshape(h, w)
+
+
+@_jit
+def descend(cost, r0, c0, max_steps):
+    """Cells (M, 2) (row, col) of the steepest descent on the cost-to-go grid from (r0, c0) to its zero
+    (the goal); stops early at a cell with no lower neighbour or after max_steps."""
+    h, w = cost.shape
+    out = np.empty((max_steps + 1, 2), dtype=np.int64)
+    r, c = r0, c0
+    out[0, 0] = r
+    out[0, 1] = c
+    k = 1
+    while k <= max_steps and cost[r, c] > 0.0:
+        best = cost[r, c]
+        br, bc = -1, -1
+        for dr in range(-1, 2):
+            for dc in range(-1, 2):
+                rr = r + dr
+                cc = c + dc
+                if (dr == 0 and dc == 0) or rr < 0 or rr >= h or cc < 0 or cc >= w:
+                    continue
+                if cost[rr, cc] < best:
+                    best = cost[rr, cc]
+                    br, bc = rr, cc
+        if br < 0:
+            break
+        r, c = br, bc
+        out[k, 0] = r
+        out[k, 1] = c
+        k += 1
+    return out[:k]
+
+
 def connect_edges(p_n, v_n, targets_xy, inv_v: float, inv_w: float, last_is_goal: bool = False,
                   goal_yaw: float | None = None):
     """`connect` with plain-Python arguments."""
@@ -219,3 +386,7 @@ def warm_up() -> None:
     poses_free(np.zeros((1, 3)), tab.values, tab.lower_pad, tab.scalars, tab.ints, tab.circles, tab.need,
                tab.outer_need)
     connect_edges(np.zeros(3), np.zeros(3), np.ones((2, 2)), 1.0, 1.0, True, 0.0)
+    connect_yaw(np.zeros(3), np.zeros(3), np.ones((2, 3)), 1.0, 1.0, True, GL_W, GL_Q, GL_X)
+    free = np.ones((3, 3), dtype=np.bool_)
+    cost = grid_dijkstra(free, np.ones((3, 3)), 1, 1, 0.1, 0.5, 1.0)
+    descend(cost, 0, 0, 4)

@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from agile_nav.geometry import wrap_angle
-from agile_nav.planning import kernels, obvp
+from agile_nav.planning import guide, kernels, obvp
 from agile_nav.planning.footprint import Footprint
 from agile_nav.gridmap import DistanceField, GridMap
 from agile_nav.planning.roadmap import Roadmap, neighbour_offsets
@@ -41,6 +41,16 @@ class SearchConfig:
     search_seed: int = field(default=0, metadata={"help": "seed of the roadmap perturbation"})
     search_goal_snap_radius: float = field(default=0.5, metadata={"help": "a goal in collision moves to the nearest safe roadmap state within this radius (m)"})
     search_shortcut: bool = field(default=True, metadata={"help": "after A*, join path nodes by single collision-free OBVP edges where that lowers the Eq. 2 cost (straighter, fewer segments)"})
+    search_precheck: bool = field(default=True, metadata={"help": "answer goal_unreachable at once when no 8-connected chain of EDF cells admits the footprint's inscribed circle from start to goal (a necessary condition, see guide.py)"})
+    search_complete: bool = field(default=True, metadata={"help": "when Alg. 1 on the perturbed grid fails, run the guided search: yaw hypotheses per state, guide-path states, clearance-weighted grid cost-to-go as heuristic, densification rounds"})
+    search_yaw_bins: int = field(default=8, metadata={"help": "guided search: a roadmap state holds one node per yaw bin of 2 pi / bins (several yaw and velocity hypotheses per state)"})
+    search_guide_clearance: float = field(default=0.3, metadata={"help": "guide path: clearance above the inscribed circle's need (m) below which a grid step costs more"})
+    search_guide_weight: float = field(default=3.0, metadata={"help": "guide path: extra cost factor of a step at zero clearance (keeps the guide on the passages' middle)"})
+    search_guide_spacing: float = field(default=0.15, metadata={"help": "guided search: spacing of the roadmap states seeded along the guide path (m)"})
+    search_heuristic_weight: float = field(default=1.0, metadata={"help": "guided search: weight of the guide cost-to-go in f = g + w h"})
+    search_guided_iterations: int = field(default=4000, metadata={"help": "guided search: max nodes closed per densification round"})
+    search_densify_rounds: int = field(default=2, metadata={"help": "guided search: rounds that halve the cell of an extra perturbed grid around the guide path when a round fails"})
+    search_densify_band: float = field(default=1.0, metadata={"help": "guided search: the extra grid covers points within this distance of the guide path (m)"})
 
 
 def check_config(cfg: SearchConfig) -> None:
@@ -50,7 +60,12 @@ def check_config(cfg: SearchConfig) -> None:
              ("search_lambda_yaw", cfg.search_lambda_yaw >= 0), ("search_v_ref", cfg.search_v_ref > 0),
              ("search_w_ref", cfg.search_w_ref > 0), ("search_max_iterations", cfg.search_max_iterations >= 1),
              ("search_collision_dt", cfg.search_collision_dt > 0),
-             ("search_goal_snap_radius", cfg.search_goal_snap_radius >= 0)]
+             ("search_goal_snap_radius", cfg.search_goal_snap_radius >= 0),
+             ("search_yaw_bins", cfg.search_yaw_bins >= 1), ("search_guide_clearance", cfg.search_guide_clearance > 0),
+             ("search_guide_weight", cfg.search_guide_weight >= 0), ("search_guide_spacing", cfg.search_guide_spacing > 0),
+             ("search_heuristic_weight", cfg.search_heuristic_weight >= 0),
+             ("search_guided_iterations", cfg.search_guided_iterations >= 1),
+             ("search_densify_rounds", cfg.search_densify_rounds >= 0), ("search_densify_band", cfg.search_densify_band > 0)]
     for name, ok in rules:
         value = getattr(cfg, name)
         if not ok or not math.isfinite(value):
@@ -103,12 +118,20 @@ class KinodynamicSearch:
         cy = self._cell_y[:, None] + self.offsets[None, :, 1]
         inside = (cx >= 0) & (cx < rm.nx) & (cy >= 0) & (cy < rm.ny)
         self._nbr = np.where(inside, cy * rm.nx + cx, rm.size + 2)
+        # the map's inscribed-circle components (the precheck's and the guide's grid), built with the map
+        self._passable = guide.Passable(edf, footprint) if self.cfg.search_precheck else None
 
     def set_distance_field(self, edf: DistanceField) -> None:
         """Use an updated EDF of the same map extent (e.g. the next mapping update), keeping the roadmap."""
         self.edf = edf
         self.roadmap.prune(edf, self.footprint)
         self._tables = kernels.EdfTables(edf, self.footprint)
+        self._passable = None
+
+    def _passable_cells(self) -> guide.Passable:
+        if getattr(self, "_passable", None) is None:
+            self._passable = guide.Passable(self.edf, self.footprint)
+        return self._passable
 
     @classmethod
     def from_gridmap(cls, gm: GridMap, footprint: Footprint, config: SearchConfig | None = None):
@@ -151,7 +174,20 @@ class KinodynamicSearch:
             goal = np.array([moved[0], moved[1], goal[2]])
             reason = Reason.GOAL_MOVED
         stats["goal_used"] = goal.tolist()
-        return self._search(start, v0, goal, yaw, reason, stats, t0)
+        cfg = self.cfg
+        if cfg.search_precheck:
+            tp = time.perf_counter()
+            connected = self._passable_cells().connected(start, goal)
+            stats["precheck_ms"] = (time.perf_counter() - tp) * 1e3
+            if not connected:
+                stats["stage"] = "precheck"
+                return self._fail(Reason.UNREACHABLE, "no passage for the footprint's inscribed circle joins start "
+                                  "and goal (EDF grid connectivity)", stats, t0)
+        found = self._search(start, v0, goal, yaw, reason, stats, t0)
+        if found.ok or not cfg.search_complete or found.reason not in (Reason.UNREACHABLE, Reason.ITERATION_LIMIT):
+            found.stats.setdefault("stage", "grid")
+            return found
+        return self._guided(start, v0, goal, yaw, reason, found, t0)
 
     # ---- the A* loop ----------------------------------------------------------------------------
     def _search(self, start, v0, goal, plan_yaw, reason, stats, t0) -> SearchResult:
@@ -259,6 +295,237 @@ class KinodynamicSearch:
             return res
         return self._build_result(GOAL, START, arrival, expansions, state_p, state_v, g_closed, plan_yaw,
                                   reason, stats, t0, tree)
+
+    # ---- the guided, complete search (after Alg. 1 has failed) -----------------------------------
+    def _guided(self, start, v0, goal, plan_yaw, reason, first: SearchResult, t0) -> SearchResult:
+        """Lazy A* like Alg. 1, on a richer graph, with a better heuristic:
+        - nodes are (roadmap state, yaw bin): a state keeps one arrival per bin of its yaw, so a later
+          arrival with another yaw (and velocity) is not lost when the first one closes the state;
+        - every expansion offers each neighbour with three yaws: the travel direction (Alg. 1 l. 21), its
+          reverse (walking backwards) and the parent's yaw (walking sideways); Eq. 2 prices them;
+        - states: the perturbed grid, plus states every search_guide_spacing along the guide path (the
+          clearance-weighted grid path through the passages' middle), plus, when a round fails, a
+          perturbed grid of half the cell within search_densify_band of the guide path (again halved
+          for each further round);
+        - heuristic: the guide field's cost-to-go (geodesic: knows walls and doors).
+        OBVP edges (Eq. 1), the Eq. 2 cost and the lazy footprint check are those of Alg. 1."""
+        from scipy.spatial import cKDTree
+        cfg, rm = self.cfg, self.roadmap
+        stats = first.stats
+        stats["grid_try"] = {k: stats.pop(k) for k in ("iterations", "expanded", "edges_generated", "edges_checked",
+                                                       "edges_in_collision", "tree_size", "message")
+                             if k in stats}
+        stats["grid_try"]["reason"] = first.reason
+        stats["grid_try"]["ms"] = (time.perf_counter() - t0) * 1e3
+        tg = time.perf_counter()
+        field_ = guide.GuideField(self._passable_cells(), goal[:2], cfg.search_guide_clearance,
+                                  cfg.search_guide_weight)
+        gpath = field_.path(start[:2])
+        stats["guide_ms"] = (time.perf_counter() - tg) * 1e3
+        if len(gpath) == 0:
+            stats["stage"] = "guided"
+            return self._fail(Reason.UNREACHABLE, "the guide field does not reach the start", stats, t0)
+        gpath = np.vstack([start[:2], gpath, goal[:2]])
+        stats["guide_length_m"] = float(np.sum(np.hypot(*np.diff(gpath, axis=0).T)))
+        need = self.footprint.inner_radius + self.footprint.margin
+        levels = [(rm.flat_xy[rm.valid], cfg.search_grid_size)]
+        seeded = guide.resample(gpath, cfg.search_guide_spacing)[1:-1]
+        levels.append((seeded[self.edf.distance(seeded) >= need] if len(seeded) else seeded,
+                       cfg.search_guide_spacing))
+        totals = {"iterations": 0, "expanded": 0, "edges_generated": 0, "edges_checked": 0, "edges_in_collision": 0}
+        result_reason = Reason.UNREACHABLE
+        for rnd in range(cfg.search_densify_rounds + 1):
+            if rnd > 0:
+                cell = cfg.search_grid_size / 2 ** rnd
+                extra = guide.band_states(self.bounds, cell, cfg.search_seed, gpath, cfg.search_densify_band, rnd)
+                extra = extra[self.edf.distance(extra) >= need] if len(extra) else extra
+                levels.append((extra, cell))
+            xy = np.vstack([lv[0] for lv in levels])
+            radius = np.concatenate([np.full(len(lv[0]), cfg.search_neighbor_radius * lv[1]) for lv in levels])
+            trees, offs, o = [], [], 0
+            for pts, cell in levels:
+                trees.append((cKDTree(pts) if len(pts) else None, o, cfg.search_neighbor_radius * cell))
+                o += len(pts)
+            out = self._guided_round(start, v0, goal, plan_yaw, xy, trees, field_, totals, stats)
+            stats["rounds"] = rnd + 1
+            stats["roadmap_states"] = int(len(xy))
+            if out is not None and out[0] == "ok":
+                _, coeffs, durations, g_goal, states = out
+                stats.update(totals)
+                stats["stage"] = "guided"
+                return self._guided_result(coeffs, durations, g_goal, states, v0, plan_yaw, reason, stats, t0)
+            result_reason = out[0] if out is not None else Reason.UNREACHABLE
+            del radius
+        stats.update(totals)
+        stats["stage"] = "guided"
+        msg = (f"guided search failed after {cfg.search_densify_rounds + 1} rounds ({result_reason})")
+        return self._fail(result_reason, msg, stats, t0)
+
+    def _guided_round(self, start, v0, goal, plan_yaw, xy, trees, field_, totals, stats):
+        """One lazy A* over (state, yaw bin) nodes; ('ok', coeffs, durations, cost, node states) or
+        (reason,)."""
+        cfg = self.cfg
+        n = len(xy)
+        B = max(1, int(cfg.search_yaw_bins))
+        GOAL, START = n * B, n * B + 1
+        h_state = cfg.search_heuristic_weight * field_.heuristic(xy) if n else np.zeros(0)
+        closed = np.zeros(n * B + 2, dtype=bool)
+        state_p = np.zeros((n * B + 2, 3))
+        state_v = np.zeros((n * B + 2, 3))
+        g_closed = np.full(n * B + 2, np.inf)
+        parent_of = np.full(n * B + 2, -1, dtype=np.int64)
+        rows_of: dict = {}
+        goal_r = cfg.search_neighbor_radius * cfg.search_grid_size
+        lam, inv_v, inv_w = cfg.search_lambda_yaw, 1.0 / cfg.search_v_ref, 1.0 / cfg.search_w_ref
+        gl = (kernels.GL_W, kernels.GL_Q, kernels.GL_X)
+        bin_w = 2.0 * math.pi / B
+        expansions = []
+        heap = []
+        modes = (0.0, math.pi) if plan_yaw else (0.0,)
+
+        def neighbours(p):
+            out = []
+            for tree, off, r in trees:
+                if tree is not None:
+                    out.extend(off + k for k in tree.query_ball_point(p, r))
+            return np.asarray(out, dtype=np.int64)
+
+        def expand(node, g_n):
+            p_n, v_n = state_p[node], state_v[node]
+            idx = neighbours(p_n[:2])
+            d = xy[idx] - p_n[:2]
+            far = np.einsum("ij,ij->i", d, d) > 1e-12
+            idx, d = idx[far], d[far]
+            travel = np.arctan2(d[:, 1], d[:, 0])
+            yaws = [travel + m for m in modes]
+            if plan_yaw:
+                yaws.append(np.full(len(idx), p_n[2]))
+            tgt_idx = np.tile(idx, len(yaws))
+            yaw = np.concatenate(yaws) if yaws else np.zeros(0)
+            b = np.floor(((yaw + math.pi) % (2 * math.pi)) / bin_w).astype(np.int64) % B
+            nodes = tgt_idx * B + b
+            keep = ~closed[nodes]
+            nodes, tgt_idx, yaw = nodes[keep], tgt_idx[keep], yaw[keep]
+            # one candidate per target node: the first (travel, then reverse, then keep)
+            nodes, first = np.unique(nodes, return_index=True)
+            tgt_idx, yaw = tgt_idx[first], yaw[first]
+            to_goal = bool(np.hypot(*(goal[:2] - p_n[:2])) <= goal_r) and not closed[GOAL]
+            targets = np.column_stack([xy[tgt_idx], yaw]) if len(nodes) else np.zeros((0, 3))
+            if to_goal:
+                gyaw = goal[2] if plan_yaw else math.atan2(goal[1] - p_n[1], goal[0] - p_n[0])
+                targets = np.vstack([targets, [goal[0], goal[1], gyaw]])
+                nodes = np.append(nodes, GOAL)
+            k = len(nodes)
+            if k == 0:
+                return
+            p1, T, dyaw, length = kernels.connect_yaw(p_n, v_n, np.ascontiguousarray(targets), inv_v, inv_w,
+                                                      to_goal, *gl)
+            g = g_n + lam * dyaw * dyaw + length
+            h = np.zeros(k)
+            h[:len(tgt_idx)] = h_state[tgt_idx]
+            f = g + h
+            eid = len(expansions)
+            expansions.append((node, p1, T.tolist()))
+            totals["expanded"] += 1
+            totals["edges_generated"] += k
+            push = heapq.heappush
+            for entry in zip(f.tolist(), (-g).tolist(), nodes.tolist(), itertools.repeat(eid, k), range(k)):
+                if entry[0] < math.inf:
+                    push(heap, entry)
+
+        state_p[START], state_v[START] = start, v0
+        closed[START] = True
+        g_closed[START] = 0.0
+        expand(START, 0.0)
+        its = 0
+        while True:
+            if not heap:
+                return (Reason.UNREACHABLE,)
+            f, neg_g, c, eid, j = heapq.heappop(heap)
+            if closed[c]:
+                continue
+            if its >= cfg.search_guided_iterations:
+                return (Reason.ITERATION_LIMIT,)
+            its += 1
+            totals["iterations"] += 1
+            parent, p1_all, T_all = expansions[eid]
+            T = T_all[j]
+            rows = _edge_rows(state_p[parent].tolist(), state_v[parent].tolist(), p1_all[j].tolist(), T, c == GOAL)
+            totals["edges_checked"] += 1
+            if not self._edge_free(rows, T, plan_yaw):
+                totals["edges_in_collision"] += 1
+                continue
+            closed[c] = True
+            g_closed[c] = -neg_g
+            parent_of[c] = parent
+            rows_of[c] = (rows, T)
+            state_p[c] = p1_all[j]
+            _, c1, c2, c3 = rows
+            state_v[c] = [v + 2.0 * T * a + 3.0 * T * T * bb for v, a, bb in zip(c1, c2, c3)]
+            if c == GOAL:
+                chain = [GOAL]
+                while chain[-1] != START:
+                    chain.append(int(parent_of[chain[-1]]))
+                chain.reverse()
+                coeffs = np.array([rows_of[q][0] for q in chain[1:]])
+                durations = np.array([rows_of[q][1] for q in chain[1:]])
+                return "ok", coeffs, durations, float(g_closed[GOAL]), state_p[chain].copy()
+            expand(c, -neg_g)
+
+    def _guided_result(self, coeffs, durations, cost, states, v0, plan_yaw, reason, stats, t0) -> SearchResult:
+        stats["path_cost"] = cost
+        split = False
+        if self.cfg.search_shortcut and len(states) > 2:
+            s_coeffs, s_durations, s_cost, stats["shortcut_checks"] = self._shortcut_keep_yaw(states, v0, plan_yaw)
+            if s_coeffs is not None and s_cost < cost - 1e-9:
+                stats["search_path_cost"], stats["search_segments"] = cost, len(durations)
+                stats["search_duration_s"] = float(durations.sum())
+                coeffs, durations, stats["path_cost"], split = s_coeffs, s_durations, s_cost, True
+        if split:
+            coeffs, durations = split_segments(coeffs, durations, self._piece_time())
+        traj = PiecewisePolynomial(durations, coeffs)
+        if not plan_yaw:
+            traj = heading_from_travel(traj)
+        stats["duration_s"] = traj.duration
+        stats["segments"] = traj.num_segments
+        stats["search_ms"] = (time.perf_counter() - t0) * 1e3
+        return SearchResult(True, reason, traj.knot_states(0), traj.knot_times, traj.knot_states(1), traj, stats)
+
+    def _shortcut_keep_yaw(self, states, v0, plan_yaw: bool):
+        """Greedy shortcutting like `_shortcut`, but each target keeps the yaw the guided search found for
+        it (a door may need a yaw the travel direction would not give). Returns (coeffs, durations, cost,
+        checks), coeffs None when some step has no collision-free edge (the A* path is then kept)."""
+        cfg = self.cfg
+        inv_v, inv_w = 1.0 / cfg.search_v_ref, 1.0 / cfg.search_w_ref
+        gl = (kernels.GL_W, kernels.GL_Q, kernels.GL_X)
+        tg = np.ascontiguousarray(states, dtype=float)
+        m = len(states) - 1
+        p, v = np.array(states[0], dtype=float), np.array(v0, dtype=float)
+        coeffs, durations, cost, checks, i = [], [], 0.0, 0, 0
+        while i < m:
+            for j in range(m, i, -1):
+                last = j == m
+                p1, T, dyaw, length = kernels.connect_yaw(p, v, tg[j:j + 1], inv_v, inv_w, last, *gl)
+                rows = _edge_rows(p.tolist(), v.tolist(), p1[0].tolist(), float(T[0]), last)
+                checks += 1
+                if plan_yaw:
+                    free = self._edge_free(rows, float(T[0]), True)
+                else:
+                    pieces, piece_t = split_segments([rows], [float(T[0])], self._piece_time())
+                    free = all(self._edge_free(c, t, False) for c, t in zip(pieces, piece_t.tolist()))
+                if free:
+                    break
+            else:
+                return None, None, math.inf, checks
+            t = float(T[0])
+            coeffs.append(rows)
+            durations.append(t)
+            cost += cfg.search_lambda_yaw * float(dyaw[0]) ** 2 + float(length[0])
+            _, c1, c2, c3 = rows
+            p = p1[0]
+            v = np.array([a + 2.0 * t * b + 3.0 * t * t * c for a, b, c in zip(c1, c2, c3)])
+            i = j
+        return np.array(coeffs), np.array(durations), cost, checks
 
     # ---- pieces ---------------------------------------------------------------------------------
     def _edge_free(self, rows, T: float, plan_yaw: bool) -> bool:
