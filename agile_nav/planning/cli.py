@@ -176,6 +176,10 @@ def main(argv=None) -> int:
             if not all(math.isfinite(v) for v in vals):
                 raise BadInput(f"--{name} must be three finite numbers, got {vals}")
         gm = GridMap.load_nav2(args.map, unknown_is_occupied=bool(params.get("map_unknown_is_occupied", True)))
+        tk = time.perf_counter()
+        from agile_nav.planning import kernels
+        kernels.warm_up()  # load the compiled kernels from their disk cache, outside the search's time
+        kernels_ms = (time.perf_counter() - tk) * 1e3
         t0 = time.perf_counter()
         result = plan_on_map(gm, args.start, args.goal, params, optimize=not args.no_optimize,
                              yaw=not args.no_yaw, keep_objects=bool(args.plot))
@@ -186,6 +190,8 @@ def main(argv=None) -> int:
         print(f"plan: error: {e}", file=sys.stderr)
         return EXIT_BAD_INPUT
     result["stats"]["total_ms"] = (time.perf_counter() - t0) * 1e3
+    result["stats"]["kernels_load_ms"] = kernels_ms
+    result["stats"]["start"] = result["stats"]["search"].get("process_start", "warm")  # cold: first plan here
     objects = result.pop("_objects", None)
     if args.plot and objects is not None:
         from agile_nav.planning.plot import plot_plan

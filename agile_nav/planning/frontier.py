@@ -6,7 +6,8 @@ toward the goal and picks, among the cells the robot can reach within `horizon` 
 map, the one with the least cost-to-go: the goal itself when it is that close, else the best point
 toward it (a frontier point when the planning map treats unknown space as obstacle).
 
-Cost-to-go: Dijkstra on a coarse grid of the known obstacles only (unknown space is optimistic here, so
+Cost-to-go: Dijkstra on a coarse grid of the known obstacles only (a cell is open when some point in it
+admits the footprint's inscribed circle, so narrow doors stay open) (unknown space is optimistic here, so
 the ranking is not fooled by the edge of the known map), from a virtual source linked to the goal cell
 (cost 0) and to every cell by `detour_factor` x its straight-line distance to the goal. A cell that
 cannot reach the goal through known free space is thus still ranked by how close it gets; a goal outside
@@ -17,7 +18,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
@@ -91,20 +91,26 @@ class GoalGuidance:
         ys = y0 + (np.arange(self.h) + 0.5) * cell
         gx, gy = np.meshgrid(xs, ys)
         self.centers = np.column_stack([gx.ravel(), gy.ravel()])
-        # the robot fits where the EDF clears its widest circle (any heading works then, roughly)
-        need = float(footprint.circles[:, 2].max() + footprint.margin)
-        self.plannable = (edf.distance(self.centers) >= need).reshape(self.h, self.w)
+        # a cell counts when some point of it admits the footprint's inscribed circle (the search's own
+        # precheck rule, guide.py): the EDF's best value over points 1/4 cell apart inside it, so doors
+        # narrower than a coarse cell stay open (a 0.55 m door has a 6 cm strip of valid origins)
+        need = float(footprint.inner_radius + footprint.margin)
+        self._sub = (np.arange(4) + 0.5) / 4 * cell - 0.5 * cell
+        self.plannable = (self._block_max(edf) >= need).reshape(self.h, self.w)
         self._plan_graph = None
         self.guide_ok = self._guide(gridmap, need, detour_factor)
+
+    def _block_max(self, edf: DistanceField) -> np.ndarray:
+        """(h * w,) the EDF's largest value over a 4 x 4 lattice of points inside each coarse cell."""
+        sx, sy = np.meshgrid(self._sub, self._sub)
+        pts = self.centers[:, None, :] + np.column_stack([sx.ravel(), sy.ravel()])[None]
+        return edf.distance(pts.reshape(-1, 2)).reshape(len(self.centers), -1).max(axis=1)
 
     # ---- construction -------------------------------------------------------------------------
     def _guide(self, gridmap: GridMap, need: float, detour_factor: float) -> bool:
         known = gridmap.occupied if gridmap.unknown is None else gridmap.occupied & ~gridmap.unknown
-        coarse = GridMap(known, gridmap.resolution, gridmap.origin_xy).resampled(self.cell).occupied
-        coarse = _fit(coarse, self.h, self.w)
-        free = np.pad(~coarse, 1, constant_values=False).astype(np.uint8)  # the map edge is a wall
-        dist = cv2.distanceTransform(free, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)[1:-1, 1:-1] * self.cell
-        trav = dist >= need + 0.5 * self.cell
+        known_edf = DistanceField.from_gridmap(GridMap(known, gridmap.resolution, gridmap.origin_xy))
+        trav = (self._block_max(known_edf) >= need).reshape(self.h, self.w)
         n = self.h * self.w
         src, dst, lens = grid_edges(trav, self.cell)
         gcell = self._cell_of(self.goal[:2])
@@ -191,11 +197,3 @@ class GoalGuidance:
         if cur == k or np.hypot(*d) < 1e-9:
             d = self.goal[:2] - xy
         return float(math.atan2(d[1], d[0]))
-
-
-def _fit(a: np.ndarray, h: int, w: int) -> np.ndarray:
-    """Crop or pad (with obstacle) a coarse grid to (h, w)."""
-    out = np.ones((h, w), dtype=bool)
-    hh, ww = min(h, a.shape[0]), min(w, a.shape[1])
-    out[:hh, :ww] = a[:hh, :ww]
-    return out

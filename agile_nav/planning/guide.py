@@ -21,6 +21,7 @@ import math
 
 import numpy as np
 from scipy import ndimage
+from scipy.spatial import cKDTree
 
 from agile_nav.gridmap import DistanceField
 from agile_nav.planning import kernels
@@ -131,7 +132,6 @@ def resample(points: np.ndarray, spacing: float) -> np.ndarray:
 def band_states(bounds, cell: float, seed: int, near_xy: np.ndarray, band: float, level: int) -> np.ndarray:
     """A perturbed grid of `cell` metres (Alg. 1's sampling, bias cell / 2) restricted to within `band`
     of the points near_xy (M, 2): the progressive densification around the guide path."""
-    from scipy.spatial import cKDTree
     from agile_nav.planning.roadmap import Roadmap
     rm = Roadmap(bounds, cell, 0.5 * cell, seed + 7919 * level)
     xy = rm.flat_xy

@@ -19,6 +19,7 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from agile_nav.geometry import wrap_angle
 from agile_nav.planning import guide, kernels, obvp
@@ -47,6 +48,8 @@ class SearchConfig:
     search_guide_clearance: float = field(default=0.3, metadata={"help": "guide path: clearance above the inscribed circle's need (m) below which a grid step costs more"})
     search_guide_weight: float = field(default=3.0, metadata={"help": "guide path: extra cost factor of a step at zero clearance (keeps the guide on the passages' middle)"})
     search_guide_spacing: float = field(default=0.15, metadata={"help": "guided search: spacing of the roadmap states seeded along the guide path (m)"})
+    search_grid_skip_detour: float = field(default=1.25, metadata={"help": "skip the Alg. 1 try (go to the guided search) when the guide path is longer than this times the straight line"})
+    search_grid_skip_strip: float = field(default=0.2, metadata={"help": "skip the Alg. 1 try when the guide path's narrowest strip of valid body origins is narrower than this (m; a door of about 0.44 m + this)"})
     search_heuristic_weight: float = field(default=1.0, metadata={"help": "guided search: weight of the guide cost-to-go in f = g + w h"})
     search_guided_iterations: int = field(default=4000, metadata={"help": "guided search: max nodes closed per densification round"})
     search_densify_rounds: int = field(default=2, metadata={"help": "guided search: rounds that halve the cell of an extra perturbed grid around the guide path when a round fails"})
@@ -70,6 +73,9 @@ def check_config(cfg: SearchConfig) -> None:
         value = getattr(cfg, name)
         if not ok or not math.isfinite(value):
             raise ValueError(f"parameter {name} = {value!r} is out of range")
+
+
+_PLANS_IN_PROCESS = 0  # plans made in this process: the first is "cold" (first calls, caches empty)
 
 
 class Reason:
@@ -142,7 +148,9 @@ class KinodynamicSearch:
         """Search from start (x, y, yaw) with start_velocity (vx, vy, wz; default rest) to goal (x, y, yaw).
         yaw=False ties yaw to the direction of travel (the paper's KDY-T)."""
         t0 = time.perf_counter()
-        stats: dict = {"yaw_planned": bool(yaw)}
+        global _PLANS_IN_PROCESS
+        stats: dict = {"yaw_planned": bool(yaw), "process_start": "cold" if _PLANS_IN_PROCESS == 0 else "warm"}
+        _PLANS_IN_PROCESS += 1
         try:
             start = np.asarray(start, dtype=float).reshape(3)
             goal = np.asarray(goal, dtype=float).reshape(3)
@@ -183,11 +191,44 @@ class KinodynamicSearch:
                 stats["stage"] = "precheck"
                 return self._fail(Reason.UNREACHABLE, "no passage for the footprint's inscribed circle joins start "
                                   "and goal (EDF grid connectivity)", stats, t0)
+        guided = None
+        if cfg.search_complete and cfg.search_precheck:
+            # the guide first: where the way is much longer than the straight line (walls in the way) or
+            # runs through a passage narrower than search_grid_skip_strip for the body's origin, Alg. 1's
+            # perturbed grid with its straight-line heuristic is known to fail (the 42-map suite of
+            # scripts/bench_search.py): go to the guided search at once
+            guided = self._guide_for(start, goal, stats)
+            if guided is not None and (guided["ratio"] > cfg.search_grid_skip_detour
+                                       or guided["strip"] < cfg.search_grid_skip_strip):
+                stats["grid_try"] = {"reason": "skipped", "ms": 0.0,
+                                     "why": f"guide {guided['ratio']:.2f} x the straight line, narrowest strip "
+                                            f"{guided['strip']:.3f} m"}
+                return self._guided(start, v0, goal, yaw, reason, None, t0, guided, stats)
         found = self._search(start, v0, goal, yaw, reason, stats, t0)
         if found.ok or not cfg.search_complete or found.reason not in (Reason.UNREACHABLE, Reason.ITERATION_LIMIT):
             found.stats.setdefault("stage", "grid")
             return found
-        return self._guided(start, v0, goal, yaw, reason, found, t0)
+        return self._guided(start, v0, goal, yaw, reason, found, t0, guided, found.stats)
+
+    def _guide_for(self, start, goal, stats) -> dict | None:
+        """The guide field to the goal and its path from the start, with the path's detour ratio (length /
+        straight distance) and the width of its narrowest strip of valid body origins (2 x (EDF - need))."""
+        cfg = self.cfg
+        tg = time.perf_counter()
+        field_ = guide.GuideField(self._passable_cells(), goal[:2], cfg.search_guide_clearance,
+                                  cfg.search_guide_weight)
+        gpath = field_.path(start[:2])
+        stats["guide_ms"] = (time.perf_counter() - tg) * 1e3
+        if len(gpath) == 0:
+            return None
+        gpath = np.vstack([start[:2], gpath, goal[:2]])
+        length = float(np.sum(np.hypot(*np.diff(gpath, axis=0).T)))
+        need = self.footprint.inner_radius + self.footprint.margin
+        strip = 2.0 * (float(self.edf.distance(gpath[1:-1]).min()) - need) if len(gpath) > 2 else math.inf
+        stats["guide_length_m"] = length
+        stats["guide_strip_m"] = strip
+        straight = max(float(np.hypot(*(goal[:2] - start[:2]))), 1e-9)
+        return {"field": field_, "path": gpath, "ratio": length / straight, "strip": strip}
 
     # ---- the A* loop ----------------------------------------------------------------------------
     def _search(self, start, v0, goal, plan_yaw, reason, stats, t0) -> SearchResult:
@@ -297,7 +338,8 @@ class KinodynamicSearch:
                                   reason, stats, t0, tree)
 
     # ---- the guided, complete search (after Alg. 1 has failed) -----------------------------------
-    def _guided(self, start, v0, goal, plan_yaw, reason, first: SearchResult, t0) -> SearchResult:
+    def _guided(self, start, v0, goal, plan_yaw, reason, first: SearchResult | None, t0, guided: dict | None,
+                stats: dict) -> SearchResult:
         """Lazy A* like Alg. 1, on a richer graph, with a better heuristic:
         - nodes are (roadmap state, yaw bin): a state keeps one arrival per bin of its yaw, so a later
           arrival with another yaw (and velocity) is not lost when the first one closes the state;
@@ -309,24 +351,19 @@ class KinodynamicSearch:
           for each further round);
         - heuristic: the guide field's cost-to-go (geodesic: knows walls and doors).
         OBVP edges (Eq. 1), the Eq. 2 cost and the lazy footprint check are those of Alg. 1."""
-        from scipy.spatial import cKDTree
         cfg, rm = self.cfg, self.roadmap
-        stats = first.stats
-        stats["grid_try"] = {k: stats.pop(k) for k in ("iterations", "expanded", "edges_generated", "edges_checked",
-                                                       "edges_in_collision", "tree_size", "message")
-                             if k in stats}
-        stats["grid_try"]["reason"] = first.reason
-        stats["grid_try"]["ms"] = (time.perf_counter() - t0) * 1e3
-        tg = time.perf_counter()
-        field_ = guide.GuideField(self._passable_cells(), goal[:2], cfg.search_guide_clearance,
-                                  cfg.search_guide_weight)
-        gpath = field_.path(start[:2])
-        stats["guide_ms"] = (time.perf_counter() - tg) * 1e3
-        if len(gpath) == 0:
+        if first is not None:
+            stats["grid_try"] = {k: stats.pop(k) for k in ("iterations", "expanded", "edges_generated",
+                                                           "edges_checked", "edges_in_collision", "tree_size",
+                                                           "message") if k in stats}
+            stats["grid_try"]["reason"] = first.reason
+            stats["grid_try"]["ms"] = (time.perf_counter() - t0) * 1e3
+        if guided is None:
+            guided = self._guide_for(start, goal, stats)
+        if guided is None:
             stats["stage"] = "guided"
             return self._fail(Reason.UNREACHABLE, "the guide field does not reach the start", stats, t0)
-        gpath = np.vstack([start[:2], gpath, goal[:2]])
-        stats["guide_length_m"] = float(np.sum(np.hypot(*np.diff(gpath, axis=0).T)))
+        field_, gpath = guided["field"], guided["path"]
         need = self.footprint.inner_radius + self.footprint.margin
         levels = [(rm.flat_xy[rm.valid], cfg.search_grid_size)]
         seeded = guide.resample(gpath, cfg.search_guide_spacing)[1:-1]

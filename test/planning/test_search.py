@@ -235,9 +235,12 @@ def test_unreachable_and_iteration_limit():
     ring = np.abs(np.hypot((xx + 0.5) * RES - 7.5, (yy + 0.5) * RES - 3.0) - 1.5) < 0.1
     gm.occupied |= ring  # the goal sits inside a closed ring wall
     res = searcher(gm).plan((1.0, 3.0, 0.0), (7.5, 3.0, 0.0))
+    assert not res.ok and res.reason == Reason.UNREACHABLE and res.stats["stage"] == "precheck"
+    # Alg. 1 alone (no precheck, no guided stage) exhausts the roadmap and still reports its tree
+    res = searcher(gm, search_precheck=False, search_complete=False).plan((1.0, 3.0, 0.0), (7.5, 3.0, 0.0))
     assert not res.ok and res.reason == Reason.UNREACHABLE
     assert res.tree is not None and len(res.tree) > 0  # the explored tree is still reported
-    res = searcher(open_map(), search_max_iterations=3).plan((1.0, 1.0, 0.0), (9.0, 5.0, 0.0))
+    res = searcher(open_map(), search_max_iterations=3, search_complete=False).plan((1.0, 1.0, 0.0), (9.0, 5.0, 0.0))
     assert not res.ok and res.reason == Reason.ITERATION_LIMIT
 
 
