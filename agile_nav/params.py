@@ -1,15 +1,19 @@
 """Config dataclasses <-> `config/*.yaml` (`<node>: ros__parameters:`), without ROS.
 
-Every room keeps its settings in one dataclass whose fields carry a description in
-`field(metadata={"help": ...})`. Nodes declare one ROS parameter per field (see
-`agile_nav.nodes.common.declare_config`); offline tools read the same YAML with `load_config`.
+Every room keeps its settings in one dataclass whose fields carry their default and a description in
+`field(metadata={"help": ...})`: that default is the one source of the parameter's value. A field that
+holds another config dataclass becomes nested parameters with dotted names (`mpc.horizon`; in YAML
+`mpc: {horizon: 10}`), as nav2 does. Nodes declare one ROS parameter per leaf (see
+`agile_nav.nodes.common.declare_config`; `ros2 run agile_nav <node> --list-params` lists them);
+`config/<node>.yaml` holds only what a deployment changes, and offline tools read it with `load_config`.
 """
 from __future__ import annotations
 
+import copy
 import dataclasses
 import os
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any, Iterator, TypeVar
 
 import yaml
 
@@ -55,19 +59,70 @@ def read_ros_params(path: str | os.PathLike, node: str) -> dict[str, Any]:
     return {}
 
 
+def param(default: Any, help_text: str):
+    """A config dataclass field: its default (lists and nested configs copied per instance) and its
+    description. `param(MpcSettings(), "...")` nests a settings dataclass (its fields become `name.field`)."""
+    if isinstance(default, (list, tuple)):
+        return dataclasses.field(default_factory=lambda: list(default), metadata={"help": help_text})
+    if is_config(default):
+        return dataclasses.field(default_factory=lambda: copy.deepcopy(default), metadata={"help": help_text})
+    return dataclasses.field(default=default, metadata={"help": help_text})
+
+
+def is_config(obj: Any) -> bool:
+    """A config dataclass instance (a field holding one becomes nested parameters)."""
+    return dataclasses.is_dataclass(obj) and not isinstance(obj, type)
+
+
+def leaves(cfg: Any, prefix: str = "") -> Iterator[tuple[str, Any, str]]:
+    """(dotted name, value, description) of every parameter of a config dataclass (a class: its defaults).
+
+    A field whose value is itself a config dataclass contributes its fields as `field.sub` (nav2's
+    nested parameters: `mpc.horizon`, YAML `mpc: {horizon: 10}`), recursively."""
+    obj = cfg() if isinstance(cfg, type) else cfg
+    for f in dataclasses.fields(obj):
+        value = getattr(obj, f.name)
+        if is_config(value):
+            yield from leaves(value, f"{prefix}{f.name}.")
+        else:
+            yield prefix + f.name, value, f.metadata.get("help", "")
+
+
+def flatten(values: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    """Nested dicts (as YAML holds nested parameters) -> dotted keys; dotted keys pass through."""
+    out: dict[str, Any] = {}
+    for k, v in values.items():
+        if isinstance(v, dict):
+            out.update(flatten(v, f"{prefix}{k}."))
+        else:
+            out[prefix + str(k)] = v
+    return out
+
+
+def replace_leaves(cfg: T, changes: dict[str, Any]) -> T:
+    """A copy of `cfg` with dotted-name leaves replaced (values taken as given)."""
+    own: dict[str, Any] = {}
+    nested: dict[str, dict[str, Any]] = {}
+    for name, v in changes.items():
+        head, dot, rest = name.partition(".")
+        if dot:
+            nested.setdefault(head, {})[rest] = v
+        else:
+            own[head] = v
+    for head, sub in nested.items():
+        own[head] = replace_leaves(getattr(cfg, head), sub)
+    return dataclasses.replace(cfg, **own)
+
+
 def from_dict(cls: type[T], values: dict[str, Any], strict: bool = True) -> T:
-    """Build a config dataclass from a flat dict, coercing ints/floats/lists to the field types."""
-    names = {f.name: f for f in dataclasses.fields(cls)}
-    unknown = set(values) - set(names)
+    """Build a config dataclass from a dict (flat, dotted or nested keys), coercing ints/floats/lists to
+    the field types. strict: a key that is no parameter of `cls` is an error, else it is ignored."""
+    defaults = {name: value for name, value, _ in leaves(cls)}
+    flat = flatten(values)
+    unknown = set(flat) - set(defaults)
     if strict and unknown:
         raise ValueError(f"unknown parameter(s) for {cls.__name__}: {sorted(unknown)}")
-    kwargs = {}
-    for k, v in values.items():
-        if k not in names:
-            continue
-        default = getattr(cls(), k)
-        kwargs[k] = coerce_value(k, v, default)
-    return cls(**kwargs)
+    return replace_leaves(cls(), {k: coerce_value(k, v, defaults[k]) for k, v in flat.items() if k in defaults})
 
 
 def coerce_value(name: str, v: Any, default: Any) -> Any:
@@ -96,12 +151,10 @@ def coerce_value(name: str, v: Any, default: Any) -> Any:
     return v
 
 
-def load_config(cls: type[T], file: str | os.PathLike, node: str, strict: bool = False) -> T:
-    """Config dataclass from the `node` section of a parameter file (unknown keys ignored by default,
-    since one node's section may configure several rooms)."""
-    return from_dict(cls, read_ros_params(file, node), strict=strict)
-
-
-def describe(cls: type) -> dict[str, str]:
-    """Field name -> description, from `metadata['help']`."""
-    return {f.name: f.metadata.get("help", "") for f in dataclasses.fields(cls)}
+def load_config(cls: type[T], file: str | os.PathLike, node: str, overrides: dict[str, Any] | None = None) -> T:
+    """Config dataclass from the `node` section of a parameter file, then `overrides` (dotted or nested
+    keys). Keys of the section that are not fields of `cls` are ignored, since one node's section may
+    configure several dataclasses (the node's own and its room's)."""
+    values = flatten(read_ros_params(file, node))
+    values.update(flatten(overrides or {}))
+    return from_dict(cls, values, strict=False)

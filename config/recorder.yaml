@@ -1,11 +1,7 @@
+# recorder node: topics -> rosbag2 bag (agile_nav/nodes/recorder_node.py RecorderConfig; the default
+# topics are every topic of the node graph). Every parameter, its default and its description:
+#     ros2 run agile_nav recorder --list-params
+# This file holds only what a deployment changes from the defaults.
 recorder:
   ros__parameters:
-    use_sim_time: true
-    # Topic names or fnmatch patterns; the default is every topic of the node graph.
-    topics: ["/clock", "/points", "/imu", "/joint_states", "/joint_commands", "/ground_truth/odom",
-             "/odom", "/map", "/edf", "/goal_pose", "/plan", "/trajectory", "/trajectory_path",
-             "/cmd_vel", "/diagnostics", "/*/markers", "/sim/status"]
-    storage: mcap
-    overwrite: false
-    discovery_period: 0.5
-    drain_seconds: 0.5
+    use_sim_time: true  # the graph runs on the sim's /clock: bag times in sim time, as the report expects

@@ -14,7 +14,6 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -22,6 +21,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a source checkout
 
 from agile_nav.eval.harness import Profile, load_controller_config, run  # noqa: E402
+from agile_nav.params import replace_leaves  # noqa: E402
 
 
 def physics_only_ms(steps: int = 2000) -> float:
@@ -29,7 +29,7 @@ def physics_only_ms(steps: int = 2000) -> float:
     from agile_nav.sim.simulator import SimConfig, Simulator
     from agile_nav.sim.world import World
 
-    sim = Simulator(SimConfig(lidar_rays=10), World.load("open"))
+    sim = Simulator(SimConfig(lidar_rays=10, lidar_stream=False), World.load("open"))
     sim.reset((0.0, 0.0, 0.0))
     t0 = time.perf_counter()
     for _ in range(steps):
@@ -53,10 +53,12 @@ def lockstep_rtf(sim_seconds: float = 3.0) -> tuple[float, int]:
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     rclpy.init()
     try:
+        # instantaneous scans and h_th 1.9: the figure as it has always been measured (walking at 0.8 m/s the
+        # safety constraint does not bind at either threshold)
         params = {"world": "open", "lockstep": True, "lockstep_timeout": 0.5, "lidar_rays": 200,
-                  "use_world_start": False, "start": [0.0, 0.0, 0.0]}
+                  "use_world_start": False, "start": [0.0, 0.0, 0.0], "lidar_stream": False}
         sim = SimNode(parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
-        ctl = ControllerNode()
+        ctl = ControllerNode(parameter_overrides=[Parameter("safety.threshold", value=1.9)])
         ex = SingleThreadedExecutor()
         ex.add_node(sim)
         ex.add_node(ctl)
@@ -92,7 +94,7 @@ def main(argv=None) -> int:
     print(f"trot 1.0 m/s, {dur:.0f} s: fell={m['fell']}")
     print(f"  WBC  ms/step : median {m['wbc_ms_p50']:.3f}  p95 {m['wbc_ms_p95']:.3f}   (target < 1 ms median)")
     print(f"  MPC  ms/solve: median {m['mpc_ms_p50']:.3f}  p95 {m['mpc_ms_p95']:.3f}   (target < 10 ms median; "
-          f"solved every {cfg.mpc_period * 1e3:.0f} ms)")
+          f"solved every {cfg.mpc.period * 1e3:.0f} ms)")
     print(f"  closed loop real-time factor {m['real_time_factor']:.2f} "
           f"(controller ~{ctrl_ms:.2f} ms per period = {ctrl_ms / phys:.1f}x the physics)")
 
@@ -101,7 +103,7 @@ def main(argv=None) -> int:
         print(f"  lockstep (sim node + controller node, one process): real-time factor {rtf:.2f}, misses {misses} "
               f"(in-process harness above: {m['real_time_factor']:.2f})")
 
-    top = replace(cfg, safety_enabled=False, v_max_x=4.0)
+    top = replace_leaves(cfg, {"safety.enabled": False, "reference.v_max_x": 4.0})
     cap = 3.5
     ramp_dur = (cap / 0.25 + 3.0) if not a.quick else 8.0
     r = run(Profile("bench_ramp", ramp_dur, lambda t: (min(cap, 0.25 * t), 0.0, 0.0), settle=1e9), top)

@@ -25,10 +25,10 @@ import numpy as np
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from agile_nav.geometry import world_to_body_xy  # noqa: E402
-from agile_nav.params import config_path, read_ros_params  # noqa: E402
+from agile_nav.ellipse import VelocityEllipse  # noqa: E402
+from agile_nav.params import config_path, from_dict, read_ros_params  # noqa: E402
 from agile_nav.planning.cli import plan_on_map  # noqa: E402
-from agile_nav.gridmap import DistanceField, GridMap  # noqa: E402
+from agile_nav.gridmap import DistanceField, GridMap, MapConfig  # noqa: E402
 from agile_nav.planning.reference import state_at  # noqa: E402
 from agile_nav.planning.replanner import REACHED, FAILED, RobotState, replanner_from_params  # noqa: E402
 from agile_nav.sim.world import World  # noqa: E402
@@ -91,9 +91,7 @@ def run(world: World, params: dict, radius: float, unknown_occupied: bool, map_p
             robot = RobotState(s[0, 0], s[0, 1], s[0, 2], *s[1])
     d = np.vstack(driven) if driven else np.zeros((1, 6))
     clear = fp.clearance(truth_edf, d[:, 0], d[:, 1], d[:, 2])
-    vbx, vby = world_to_body_xy(d[:, 3], d[:, 4], d[:, 2])
-    v_mx, v_my = float(params.get("nto_v_mx", 2.4)), float(params.get("nto_v_my", 1.2))
-    ell = (vbx / v_mx) ** 2 + (vby / v_my) ** 2
+    ell = VelocityEllipse(rp.nto_cfg.nto_v_mx, rp.nto_cfg.nto_v_my).value_world(d[:, 3], d[:, 4], d[:, 2])
     return {"cycle": cyc, "window": win, "replan": rep, "cycle_cpu": cyc_cpu, "window_cpu": win_cpu,
             "replan_cpu": rep_cpu, "state": out.state, "reason": out.reason, "t": t,
             "min_clear": float(clear.min()), "max_ellipse": float(ell.max()), "counts": out.stats}
@@ -125,7 +123,7 @@ def main() -> int:
     params = read_ros_params(args.params, "planner")
     world = World.load(args.world)
     modes = {"occupied": [True], "free": [False], "both": [True, False],
-             "config": [bool(params.get("map_unknown_is_occupied", True))]}[args.unknown]
+             "config": [from_dict(MapConfig, params, strict=False).map_unknown_is_occupied]}[args.unknown]
     base = baseline(world, params)
     print(f"world {world.name}: start {world.start} goal {world.goal}, perception radius {args.radius} m, "
           f"map every {args.map_period} s")

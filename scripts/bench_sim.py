@@ -29,7 +29,7 @@ from agile_nav.sim.world import World  # noqa: E402
 def bench_physics(world: World, seconds: float) -> dict:
     import mujoco
 
-    sim = Simulator(SimConfig(), world)
+    sim = Simulator(SimConfig(lidar_stream=False), world)
     m, d = sim.model, sim.data
     n = int(seconds / m.opt.timestep)
     d.qfrc_applied[:] = 0
@@ -49,7 +49,7 @@ def bench_physics(world: World, seconds: float) -> dict:
 
 
 def bench_lidar(world: World, rays: int, scans: int = 30) -> dict:
-    sim = Simulator(SimConfig(lidar_rays=rays), world)
+    sim = Simulator(SimConfig(lidar_rays=rays, lidar_stream=False), world)
     sim.lidar_scan()  # warm up
     walls, n_points = [], 0
     for _ in range(scans):

@@ -23,11 +23,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import numpy as np  # noqa: E402
 
+from agile_nav.ellipse import VelocityEllipse  # noqa: E402
 from agile_nav.geometry import world_to_body_xy  # noqa: E402
 from agile_nav.planning.feasibility import check_trajectory  # noqa: E402
 from agile_nav.planning.footprint import Footprint  # noqa: E402
 from agile_nav.gridmap import DistanceField, GridMap  # noqa: E402
 from agile_nav.planning.optimizer import OptimizerConfig, optimize  # noqa: E402
+from agile_nav.planning.pipeline import optimizer_config  # noqa: E402
 from agile_nav.planning.search import KinodynamicSearch, SearchConfig  # noqa: E402
 from agile_nav.sim.world import World  # noqa: E402
 
@@ -47,7 +49,7 @@ def run(world_name: str, overrides: dict):
         sr = search.plan(world.start, world.goal, yaw=yaw)
         if not sr.ok:
             raise SystemExit(f"search failed ({'yaw' if yaw else 'no yaw'}): {sr.reason} {sr.stats.get('message', '')}")
-        cfg = OptimizerConfig(nto_tie_yaw_to_heading=not yaw, **overrides)
+        cfg = optimizer_config(OptimizerConfig(**overrides), yaw)
         t0 = time.perf_counter()
         res = optimize(sr, edf, fp, cfg)
         opt_ms = (time.perf_counter() - t0) * 1e3
@@ -118,7 +120,7 @@ def plot(path, world, gm, edf, fp, rows, cfg: OptimizerConfig):
 
         ax = axes[2, col]
         ax.plot(t, v[:, 0], label="v_x"); ax.plot(t, v[:, 1], label="v_y"); ax.plot(t, v[:, 2], label="w")
-        ax.plot(t, (vbx / cfg.nto_v_mx) ** 2 + (vby / cfg.nto_v_my) ** 2, "k", lw=1, label="ellipse")
+        ax.plot(t, VelocityEllipse(cfg.nto_v_mx, cfg.nto_v_my).value(vbx, vby), "k", lw=1, label="ellipse")
         ax.axhline(1.0, color="k", ls=":", lw=0.8)
         ax.set_xlabel("t s"); ax.legend(loc="lower right", fontsize=8); ax.grid(alpha=0.3)
     fig.suptitle("doorway (paper Fig. 6): optimized (NO) vs search (KD), yaw free vs yaw = direction of travel (Y)")

@@ -23,6 +23,7 @@ import numpy as np
 from agile_nav.eval.report import format_value
 from agile_nav.params import config_path, from_dict, read_ros_params
 from agile_nav.planning.footprint import Footprint, FootprintConfig
+from agile_nav.planning.optimizer import OptimizerConfig
 from agile_nav.gridmap import GridMap
 from agile_nav.planning.search import KinodynamicSearch, SearchConfig
 from agile_nav.sim.world import World
@@ -111,7 +112,8 @@ def doorway_margin(results: dict) -> str:
     params = read_ros_params(config_path("planner"), "planner")
     params.update({k: float(v) for k, v in (a.split(":=") for a in DOORWAY_PARAMS)})
     cfg = from_dict(SearchConfig, params, strict=False)
-    v_max, a_max = float(params["nto_v_max"]), float(params["nto_a_max"])
+    nto = from_dict(OptimizerConfig, params, strict=False)
+    v_max, a_max = nto.nto_v_max, nto.nto_a_max
     d = np.abs(np.subtract(world.goal[:2], world.start[:2]))
     bound = max(rest_to_rest_time(float(x), v_max, a_max) for x in d)
     occ, origin = world.rasterize(0.05)

@@ -11,12 +11,12 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from dataclasses import replace
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a source checkout
 
 from agile_nav.eval.harness import Profile, load_controller_config, run
+from agile_nav.params import replace_leaves
 
 
 def main(argv=None) -> int:
@@ -29,18 +29,20 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     base = load_controller_config()
     # widen the command limits so the command itself is not what limits the robot
-    base = replace(base, v_max_x=max(base.v_max_x, abs(a.vx) + 0.1), w_max=max(base.w_max, abs(a.wz) + 0.1))
+    ref = base.reference
+    base = replace_leaves(base, {"reference.v_max_x": max(ref.v_max_x, abs(a.vx) + 0.1),
+                                 "reference.w_max": max(ref.w_max, abs(a.wz) + 0.1)})
     cmd = (a.vx, 0.0, a.wz)
     rows = {}
     for label, on in (("constraint off", False), ("constraint on", True)):
-        cfg = replace(base, safety_enabled=on)
+        cfg = replace_leaves(base, {"safety.enabled": on})
         m = run(Profile(f"safety_{'on' if on else 'off'}", a.duration, lambda t: cmd, settle=1.0), cfg, seed=a.seed)
         vx, vy, wz = m["mean_v"]
         rows[label] = {"fell": m["fell"], "fall_time": m["fall_time"], "mean_vx": vx, "mean_vy": vy, "mean_wz": wz,
                        "peak_vx_1s": m["max_forward_speed_1s"], "peak_wz_1s": m["max_yaw_rate_1s"],
                        "max_h_s": m["max_h_s"], "min_height": m["min_height"], "fall_reason": m["fall_reason"]}
-    print(f"command vx {a.vx} m/s, wz {a.wz} rad/s; h_s = {base.safety_l1} |v|^2 + {base.safety_ltheta} w^2 "
-          f"- {base.safety_threshold}")
+    h = base.safety
+    print(f"command vx {a.vx} m/s, wz {a.wz} rad/s; h_s = {h.l1} |v|^2 + {h.ltheta} w^2 - {h.threshold}")
     print("mean over t >= 1 s (gait-cycle averaged body twist); peak = best 1 s mean")
     print(f"{'':16s}{'fell':>6s}{'at [s]':>8s}{'vx':>8s}{'vy':>8s}{'wz':>8s}{'peak vx':>9s}{'peak wz':>9s}"
           f"{'max h_s':>9s}{'min z':>8s}")

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import time
 from collections import deque
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -16,89 +16,49 @@ from agile_nav.control.blas import limit_blas_threads
 from agile_nav.control.gait import GaitScheduler, trot
 from agile_nav.control.reference import ReferenceManager, ReferenceSettings
 from agile_nav.control.robot_model import RobotModel
-from agile_nav.control.srb_mpc import MpcSettings, SrbMpc, safety_value
+from agile_nav.control.safety import SafetySettings
+from agile_nav.control.srb_mpc import MpcSettings, SrbMpc
 from agile_nav.control.state import RobotState
 from agile_nav.control.swing import SwingPlanner
 from agile_nav.control.wbc import WbcSettings, WholeBodyController
 from agile_nav.geometry import angle_diff, rpy_from_quat, world_to_body_xy
+from agile_nav.params import param
 from agile_nav.robot import model as robot
 
 GRAVITY = np.array([0.0, 0.0, -9.81])
 
 
-def _f(default, help_text):
-    if isinstance(default, (list, tuple)):
-        return field(default_factory=lambda: list(default), metadata={"help": help_text})
-    return field(default=default, metadata={"help": help_text})
-
-
 @dataclass
 class ControllerConfig:
-    state_source: str = _f("ground_truth", "where the state comes from: ground_truth (an estimator later)")
-    control_dt: float = _f(0.002, "control period [s] (the WBC runs every period)")
-    mpc_period: float = _f(0.01, "MPC re-solve period [s] (0.01 = 100 Hz)")
-    mpc_period_stand: float = _f(0.02, "MPC re-solve period while standing [s] (4 feet = twice the QP size; 0.04 oscillated)")
-    mpc_horizon: int = _f(10, "MPC steps")
-    mpc_horizon_stand: int = _f(5, "MPC steps while standing (all feet down: a short horizon suffices)")
-    mpc_dt: float = _f(0.04, "MPC step length [s]")
-    mpc_weights: list = _f([20.0, 20.0, 10.0, 2.0, 2.0, 50.0, 0.5, 0.5, 0.5, 1.0, 1.0, 1.0],
-                           "MPC state weights: roll pitch yaw, x y z, wx wy wz, vx vy vz")
-    mpc_force_weight: float = _f(1e-5, "MPC weight on squared foot forces")
-    mu: float = _f(0.6, "friction coefficient used by MPC and WBC (the sim's feet have 0.8)")
-    fz_max: float = _f(150.0, "max normal force per foot in the MPC [N]")
-    mpc_torque_limits: bool = _f(True, "fold joint torque limits into the MPC force bounds (current leg Jacobians)")
-    torque_limit: float = _f(robot.TORQUE_LIMIT, "joint torque limit [N m]")
-    body_height: float = _f(0.29, "trunk height reference while walking/standing [m]")
-    gait_period: float = _f(0.4, "trot cycle [s]; legged_control's 0.6 s also works with mpc_dt 0.05, mpc_horizon 12")
-    gait_duty: float = _f(0.5, "trot stance fraction")
-    fast_gait_period: float = _f(0.4, "fast (flying) trot cycle [s]")
-    fast_gait_duty: float = _f(0.4, "fast trot stance fraction (< 0.5 gives a flight phase: flying trot)")
-    fast_gait_speed: float = _f(1.0, "planar speed above which the fast trot is used [m/s]")
-    fast_gait_max_lateral: float = _f(0.5, "body lateral speed above which the fast trot is not used [m/s]")
-    gait_mode: str = _f("auto", "auto: walk when commanded, stand when still; walk: always trot; stand")
-    stand_still_time: float = _f(0.3, "time with a zero command before walking stops [s]")
-    swing_apex: float = _f(0.08, "swing-foot apex height [m]")
-    swing_feedback: float = _f(0.1, "capture-point gain on (v - v_des) in the foothold [s]")
-    foothold_reach: list = _f([0.2, 0.12], "max foothold offset from the hip, x and y [m]")
-    swing_kp: float = _f(1700.0, "swing-foot task stiffness [1/s^2]")
-    swing_kd: float = _f(50.0, "swing-foot task damping [1/s]")
-    wbc_w_force: float = _f(1.0, "WBC weight: contact forces vs MPC")
-    wbc_w_base: float = _f(0.0, "WBC weight: base acceleration vs MPC plan")
-    wbc_w_swing: float = _f(5.0, "WBC weight: swing-foot acceleration")
-    v_max_x: float = _f(1.5, "velocity ellipse semi-axis, body x [m/s]")
-    v_max_y: float = _f(0.6, "velocity ellipse semi-axis, body y [m/s]")
-    w_max: float = _f(2.0, "max yaw rate command [rad/s]")
-    accel_lin: float = _f(2.0, "reference linear acceleration limit [m/s^2]")
-    accel_ang: float = _f(4.0, "reference angular acceleration limit [rad/s^2]")
-    cmd_timeout: float = _f(0.5, "cmd_vel older than this stops the robot [s]")
-    trajectory_timeout: float = _f(1.0, "a trajectory not refreshed for this long stops the robot [s]")
-    safety_enabled: bool = _f(True, "velocity safety constraint h_s in the MPC (and reference clamp)")
-    safety_l1: float = _f(1.0, "h_s weight lambda_1 on planar speed squared")
-    safety_ltheta: float = _f(0.3, "h_s weight lambda_theta on yaw rate squared")
-    safety_threshold: float = _f(1.9, "h_s threshold h_th")
-    fall_height: float = _f(0.14, "trunk below this height = fallen [m]")
-    fall_tilt: float = _f(0.9, "roll or pitch beyond this = fallen [rad]")
-    damping_kd: float = _f(1.0, "joint damping [N m s/rad] after a fall")
-    mjcf_path: str = _f("", "robot MJCF (empty: agile_nav/robot/a1.xml)")
-    blas_single_thread: bool = _f(True, "run numpy's OpenBLAS on one thread (small matrices; 3-6x faster here)")
-
-    def mpc_settings(self) -> MpcSettings:
-        return MpcSettings(horizon=self.mpc_horizon, dt=self.mpc_dt, weights=tuple(self.mpc_weights),
-                           force_weight=self.mpc_force_weight, mu=self.mu, fz_max=self.fz_max,
-                           torque_limit=self.torque_limit, safety=self.safety_enabled, safety_l1=self.safety_l1,
-                           safety_ltheta=self.safety_ltheta, safety_threshold=self.safety_threshold)
-
-    def wbc_settings(self) -> WbcSettings:
-        return WbcSettings(mu=self.mu, torque_limit=self.torque_limit, w_force=self.wbc_w_force,
-                           w_base=self.wbc_w_base, w_swing=self.wbc_w_swing, swing_kp=self.swing_kp,
-                           swing_kd=self.swing_kd)
-
-    def reference_settings(self) -> ReferenceSettings:
-        return ReferenceSettings(v_max_x=self.v_max_x, v_max_y=self.v_max_y, w_max=self.w_max,
-                                 accel_lin=self.accel_lin, accel_ang=self.accel_ang, cmd_timeout=self.cmd_timeout,
-                                 trajectory_timeout=self.trajectory_timeout, safety_clamp=self.safety_enabled,
-                                 safety_l1=self.safety_l1, safety_ltheta=self.safety_ltheta,
-                                 safety_threshold=self.safety_threshold)
+    """The controller's parameters. The MPC, WBC, reference and safety settings are nested (ROS
+    parameters `mpc.horizon`, `wbc.w_force`, `reference.v_max_x`, `safety.threshold`, ...); values that
+    several parts use (friction, torque limit) are stated once here and passed to each."""
+    state_source: str = param("ground_truth", "where the state comes from: ground_truth (an estimator later)")
+    control_dt: float = param(0.002, "control period [s] (the WBC runs every period)")
+    mu: float = param(0.6, "friction coefficient used by MPC and WBC (the sim's feet have 0.8)")
+    torque_limit: float = param(robot.TORQUE_LIMIT, "joint torque limit [N m] of the MPC, WBC and damping "
+                                "(default: the motors', agile_nav/robot/model.py)")
+    body_height: float = param(0.29, "trunk height reference while walking/standing [m]")
+    gait_period: float = param(0.4, "trot cycle [s]; legged_control's 0.6 s also works with mpc.dt 0.05, mpc.horizon 12")
+    gait_duty: float = param(0.5, "trot stance fraction")
+    fast_gait_period: float = param(0.4, "fast (flying) trot cycle [s]")
+    fast_gait_duty: float = param(0.4, "fast trot stance fraction (< 0.5 gives a flight phase: flying trot)")
+    fast_gait_speed: float = param(1.0, "planar speed above which the fast trot is used [m/s]")
+    fast_gait_max_lateral: float = param(0.5, "body lateral speed above which the fast trot is not used [m/s]")
+    gait_mode: str = param("auto", "auto: walk when commanded, stand when still; walk: always trot; stand")
+    stand_still_time: float = param(0.3, "time with a zero command before walking stops [s]")
+    swing_apex: float = param(0.08, "swing-foot apex height [m]")
+    swing_feedback: float = param(0.1, "capture-point gain on (v - v_des) in the foothold [s]")
+    foothold_reach: list = param([0.2, 0.12], "max foothold offset from the hip, x and y [m]")
+    fall_height: float = param(0.14, "trunk below this height = fallen [m]")
+    fall_tilt: float = param(0.9, "roll or pitch beyond this = fallen [rad]")
+    damping_kd: float = param(1.0, "joint damping [N m s/rad] after a fall")
+    mjcf_path: str = param("", "robot MJCF (empty: agile_nav/robot/a1.xml)")
+    blas_single_thread: bool = param(True, "run numpy's OpenBLAS on one thread (small matrices; 3-6x faster here)")
+    mpc: MpcSettings = param(MpcSettings(), "SRB MPC")
+    wbc: WbcSettings = param(WbcSettings(), "whole-body QP")
+    reference: ReferenceSettings = param(ReferenceSettings(), "cmd_vel / trajectory reference")
+    safety: SafetySettings = param(SafetySettings(), "velocity safety constraint h_s (MPC and cmd_vel clamp)")
 
 
 @dataclass
@@ -114,12 +74,12 @@ class Controller:
         if cfg.blas_single_thread:
             limit_blas_threads(1)
         self.model = RobotModel(cfg.mjcf_path or None)
-        self.mpc = SrbMpc(self.model.mass, self.model.nominal_inertia, cfg.mpc_settings())
+        self.mpc = SrbMpc(self.model.mass, self.model.nominal_inertia, cfg.mpc, cfg.mu, cfg.torque_limit, cfg.safety)
         # standing: 4 feet double the QP, and a short horizon is plenty with all feet down
         self.mpc_stand = SrbMpc(self.model.mass, self.model.nominal_inertia,
-                                replace(cfg.mpc_settings(), horizon=cfg.mpc_horizon_stand))
-        self.wbc = WholeBodyController(cfg.wbc_settings(), self.model.joint_damping)
-        self.reference = ReferenceManager(cfg.reference_settings())
+                                replace(cfg.mpc, horizon=cfg.mpc.horizon_stand), cfg.mu, cfg.torque_limit, cfg.safety)
+        self.wbc = WholeBodyController(cfg.wbc, self.model.joint_damping, cfg.mu, cfg.torque_limit)
+        self.reference = ReferenceManager(cfg.reference, cfg.safety)
         self.gait = GaitScheduler(trot(cfg.gait_period, cfg.gait_duty),
                                   trot(cfg.fast_gait_period, cfg.fast_gait_duty, "fast_trot"))
         self.swing = SwingPlanner(cfg.swing_apex, cfg.swing_feedback, cfg.foothold_reach, robot.FOOT_RADIUS)
@@ -171,7 +131,7 @@ class Controller:
         kin = self.model.update(state.pos, state.quat, state.lin_vel, state.ang_vel, state.q, state.dq)
         if t >= self.next_mpc - 1e-9:
             self._run_mpc(t, state, kin, rpy)
-            period = self.cfg.mpc_period_stand if self.gait.standing else self.cfg.mpc_period
+            period = self.cfg.mpc.period_stand if self.gait.standing else self.cfg.mpc.period
             self.next_mpc = t + period
 
         t0 = time.perf_counter()
@@ -185,7 +145,7 @@ class Controller:
             v_des[2], max(g.swing_time, 1e-3), g.stance_time, self.cfg.body_height)
 
         f_des = self._planned_forces(t) * contacts[:, None]
-        base_acc = self._base_acceleration(kin, f_des, state) if self.cfg.wbc_w_base > 0 else None
+        base_acc = self._base_acceleration(kin, f_des, state) if self.cfg.wbc.w_base > 0 else None
         res = self.wbc.solve(kin, contacts, f_des, base_acc, sw_pos, sw_vel, sw_acc)
         if not res.ok:
             self.wbc_failures += 1
@@ -217,7 +177,7 @@ class Controller:
         self.gait.request(keep_walking, fast)
 
         mpc = self.mpc_stand if self.gait.standing else self.mpc
-        N, dt = mpc.s.horizon, cfg.mpc_dt
+        N, dt = mpc.s.horizon, cfg.mpc.dt
         times = t + dt * np.arange(N + 1)
         pos, vel = ref.sample(times, rpy[2])
         contacts = self.gait.horizon(dt, N)
@@ -237,13 +197,12 @@ class Controller:
         com_path = kin.com + np.column_stack([pos[:N, :2] - pos[0, :2], np.zeros(N)])
         feet = feet_now[None, :, :] - com_path[:, None, :]
         legs = np.array([kin.J_feet[3 * i:3 * i + 3, 6 + 3 * i:9 + 3 * i] for i in range(4)])
-        self.plan = mpc.solve(t, x0, x_ref, contacts, feet, legs if self.cfg.mpc_torque_limits else None)
+        self.plan = mpc.solve(t, x0, x_ref, contacts, feet, legs)  # used when cfg.mpc.torque_limits
         self.plan_time = t
         if not self.plan.ok:
             self.mpc_failures += 1
         self.safety_active = self.plan.safety_active
-        self.last_h_s = safety_value(kin.com_vel[:2], state.ang_vel[2], cfg.safety_l1, cfg.safety_ltheta,
-                                     cfg.safety_threshold)
+        self.last_h_s = cfg.safety.value(kin.com_vel[:2], state.ang_vel[2])
         self.mpc_ms.append(self.plan.solve_ms)
 
     def _far_from_reference(self, t, kin, rpy) -> bool:
@@ -257,7 +216,7 @@ class Controller:
             f = np.zeros((4, 3))
             f[:, 2] = self.model.mass * 9.81 / 4
             return f
-        k = min(int((t - self.plan_time) / self.cfg.mpc_dt), len(self.plan.forces) - 1)
+        k = min(int((t - self.plan_time) / self.cfg.mpc.dt), len(self.plan.forces) - 1)
         return self.plan.forces[k]
 
     def _base_acceleration(self, kin, f, state) -> np.ndarray:
@@ -308,17 +267,10 @@ class Controller:
             "reason": self.fall_reason if self.fallen else self.reference.reason,
             "gait": self.gait.gait.name,
             "fallen": self.fallen,
-            "safety_enabled": self.cfg.safety_enabled,
+            "safety_enabled": self.cfg.safety.enabled,
             "safety_active": self.safety_active,
             "h_s": self.last_h_s,
             "mpc_ms_p50": pct(self.mpc_ms, 50), "mpc_ms_p95": pct(self.mpc_ms, 95),
             "wbc_ms_p50": pct(self.wbc_ms, 50), "wbc_ms_p95": pct(self.wbc_ms, 95),
             "mpc_failures": self.mpc_failures, "wbc_failures": self.wbc_failures,
         }
-
-
-def config_from_dict(values: dict) -> ControllerConfig:
-    from agile_nav.params import from_dict
-
-    names = {f.name for f in fields(ControllerConfig)}
-    return from_dict(ControllerConfig, {k: v for k, v in values.items() if k in names})

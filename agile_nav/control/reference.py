@@ -1,9 +1,11 @@
 """COM references for the MPC: a time-stamped trajectory, else a cmd_vel twist, else standing still.
 
 `ReferenceManager.sample(t, times)` gives world-frame [x, y, yaw] and [vx, vy, wz] at future times.
-cmd_vel is a body-frame twist limited to the velocity ellipse v_x^2/v_mx^2 + v_y^2/v_my^2 <= 1 (and
-|w| <= w_max), rate-limited, and integrated into a reference pose (a "carrot") kept within a short
-leash of the measured pose, so tracking has position feedback but a push never winds it up.
+cmd_vel is a body-frame twist limited to the velocity ellipse v_x^2/v_mx^2 + v_y^2/v_my^2 <= 1
+(`agile_nav.ellipse.VelocityEllipse`, radially), to |w| <= w_max and, with the controller's velocity
+safety constraint on, to its safe set (`agile_nav.control.safety`); then rate-limited and integrated
+into a reference pose (a "carrot") kept within a short leash of the measured pose, so tracking has
+position feedback but a push never winds it up.
 A stale or NaN input makes the robot slow to a stand; `reason` says why.
 """
 from __future__ import annotations
@@ -12,42 +14,28 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from agile_nav.control.safety import SafetySettings, clamp_to_safe_set  # noqa: F401 - clamp: re-exported
+from agile_nav.ellipse import VelocityEllipse
 from agile_nav.geometry import angle_diff, world_to_body_xy
+from agile_nav.params import param
 
 
 @dataclass
 class ReferenceSettings:
-    v_max_x: float = 1.5
-    v_max_y: float = 0.6
-    w_max: float = 2.0
-    accel_lin: float = 2.0
-    accel_ang: float = 4.0
-    cmd_timeout: float = 0.5
-    trajectory_timeout: float = 1.0
-    leash_xy: float = 0.1
-    leash_yaw: float = 0.2
-    safety_clamp: bool = False
-    safety_l1: float = 1.0
-    safety_ltheta: float = 0.3
-    safety_threshold: float = 1.5
+    v_max_x: float = param(1.5, "cmd_vel velocity ellipse semi-axis, body x [m/s]")
+    v_max_y: float = param(0.6, "cmd_vel velocity ellipse semi-axis, body y [m/s]")
+    w_max: float = param(2.0, "max yaw rate command [rad/s]")
+    accel_lin: float = param(2.0, "reference linear acceleration limit [m/s^2]")
+    accel_ang: float = param(4.0, "reference angular acceleration limit [rad/s^2]")
+    cmd_timeout: float = param(0.5, "cmd_vel older than this stops the robot [s]")
+    trajectory_timeout: float = param(1.0, "a trajectory not refreshed for this long stops the robot [s]")
+    leash_xy: float = param(0.1, "cmd_vel: the reference pose stays within this distance of the robot [m]")
+    leash_yaw: float = param(0.2, "cmd_vel: the reference yaw stays within this of the robot's [rad]")
 
-
-def limit_to_ellipse(vx, vy, v_max_x, v_max_y):
-    """Scale (vx, vy) radially onto the ellipse if it lies outside."""
-    e = (vx / v_max_x) ** 2 + (vy / v_max_y) ** 2
-    if e <= 1.0:
-        return vx, vy
-    k = 1.0 / np.sqrt(e)
-    return vx * k, vy * k
-
-
-def clamp_to_safe_set(vx, vy, wz, l1, ltheta, threshold):
-    """Scale the twist radially onto {l1 |v|^2 + ltheta w^2 <= threshold} (the MPC's h_s sublevel set)."""
-    q = l1 * (vx * vx + vy * vy) + ltheta * wz * wz
-    if q <= threshold:
-        return vx, vy, wz
-    k = np.sqrt(threshold / q)
-    return vx * k, vy * k, wz * k
+    @property
+    def ellipse(self) -> VelocityEllipse:
+        """The cmd_vel limit: body-frame velocities inside the ellipse v_max_x x v_max_y (Eq. 7's form)."""
+        return VelocityEllipse(self.v_max_x, self.v_max_y)
 
 
 @dataclass
@@ -75,8 +63,13 @@ class Trajectory:
 
 
 class ReferenceManager:
-    def __init__(self, settings: ReferenceSettings):
+    """safety: cmd_vel is also clamped onto the safe set of this velocity safety constraint (the MPC's),
+    when given and enabled."""
+
+    def __init__(self, settings: ReferenceSettings, safety: SafetySettings | None = None):
         self.s = settings
+        self.safety = safety
+        self._ellipse = settings.ellipse
         self.cmd = np.zeros(3)            # limited target twist (body)
         self.cmd_time = -np.inf
         self.twist = np.zeros(3)          # rate-limited twist now (body)
@@ -96,11 +89,11 @@ class ReferenceManager:
             self.cmd_time = -np.inf
             self.reason = "non-finite cmd_vel ignored: stopping"
             return self.reason
-        vx, vy = limit_to_ellipse(v[0], v[1], self.s.v_max_x, self.s.v_max_y)
+        vx, vy = self._ellipse.limit(v[0], v[1])
         wz = float(np.clip(v[2], -self.s.w_max, self.s.w_max))
-        if self.s.safety_clamp:
-            vx, vy, wz = clamp_to_safe_set(vx, vy, wz, self.s.safety_l1, self.s.safety_ltheta,
-                                           self.s.safety_threshold)
+        if self.safety is not None and self.safety.enabled:
+            h = self.safety
+            vx, vy, wz = clamp_to_safe_set(vx, vy, wz, h.l1, h.ltheta, h.threshold)
         self.cmd = np.array([vx, vy, wz])
         self.cmd_time = t
         return None

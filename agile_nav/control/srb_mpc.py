@@ -6,13 +6,17 @@ horizon step (Euler rates = Rz(yaw_k)^T w, world inertia Rz I Rz^T), which is on
 iteration of the nonlinear problem (the reference yaw is re-anchored at the measured yaw each solve).
 The discretisation is exact for a constant input over a step (the linear model is a double integrator).
 
-Velocity safety constraint (paper, Sec. II-D-2), optional:
+Velocity safety constraint (paper, Sec. II-D-2; `agile_nav.control.safety`), optional:
     h_s = l_1 (v_Bx^2 + v_By^2) + l_th w_B^2 - h_th <= 0        (v_B: planar body velocity, w_B: yaw rate)
 |v_B| = |v_xy| (a rotation), so h_s is a convex quadratic of the state. In the QP it is the tangent
 half-space of the ellipsoid {h_s <= 0} at the radial projection of the previous solution's predicted
 velocity (the reference's, on the first solve) onto its boundary: a supporting plane, so it never cuts
 into the safe set and it cuts off the predicted velocity whenever that is unsafe. Re-linearised every
 solve (RTI). Softened with a heavily weighted slack per step so a push never makes the QP infeasible.
+
+The friction coefficient and the joint torque limit are the controller's (`ControllerConfig.mu`,
+`.torque_limit`), shared with the WBC, and the safety settings are shared with the reference clamp:
+they are passed in, not settings of the MPC's own.
 """
 from __future__ import annotations
 
@@ -22,29 +26,30 @@ from dataclasses import dataclass
 import numpy as np
 import proxsuite
 
+from agile_nav.control.safety import SafetySettings, safety_value  # noqa: F401 - safety_value: re-exported
 from agile_nav.control.wbc import friction_pyramid
+from agile_nav.params import param
 
 GRAVITY = np.array([0.0, 0.0, -9.81])
 
 
 @dataclass
 class MpcSettings:
-    horizon: int = 10
-    dt: float = 0.04
-    weights: tuple = (20.0, 20.0, 10.0, 2.0, 2.0, 50.0, 0.5, 0.5, 0.5, 1.0, 1.0, 1.0)
-    force_weight: float = 1e-5
-    mu: float = 0.6
-    fz_max: float = 150.0
-    torque_limit: float = 33.5
-    torque_margin: float = 2.0
-    force_scale: float = 60.0
-    eps_abs: float = 1e-3
-    max_iter: int = 200
-    safety: bool = False
-    safety_l1: float = 1.0
-    safety_ltheta: float = 0.3
-    safety_threshold: float = 1.5
-    safety_slack_weight: float = 1e4
+    period: float = param(0.01, "MPC re-solve period [s] (0.01 = 100 Hz)")
+    period_stand: float = param(0.02, "MPC re-solve period while standing [s] (4 feet = twice the QP size; 0.04 oscillated)")
+    horizon: int = param(10, "MPC steps")
+    horizon_stand: int = param(5, "MPC steps while standing (all feet down: a short horizon suffices)")
+    dt: float = param(0.04, "MPC step length [s]")
+    weights: list = param([20.0, 20.0, 10.0, 2.0, 2.0, 50.0, 0.5, 0.5, 0.5, 1.0, 1.0, 1.0],
+                          "MPC state weights: roll pitch yaw, x y z, wx wy wz, vx vy vz")
+    force_weight: float = param(1e-5, "MPC weight on squared foot forces")
+    fz_max: float = param(150.0, "max normal force per foot in the MPC [N]")
+    torque_limits: bool = param(True, "fold joint torque limits into the MPC force bounds (current leg Jacobians)")
+    torque_margin: float = param(2.0, "the MPC's force bounds keep joint torques this far below the limit [N m]")
+    force_scale: float = param(60.0, "QP variables are forces / this [N] (conditioning)")
+    eps_abs: float = param(1e-3, "proxsuite absolute tolerance of the MPC QP (in scaled forces)")
+    max_iter: int = param(200, "proxsuite iterations per MPC solve at most")
+    safety_slack_weight: float = param(1e4, "weight of the slack that softens the safety constraint h_s")
 
 
 @dataclass
@@ -66,20 +71,18 @@ def rotz(a):
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
-def safety_value(v_xy, wz, l1, ltheta, threshold):
-    """h_s of the paper: negative inside the safe set."""
-    v_xy = np.asarray(v_xy)
-    return l1 * float(v_xy @ v_xy) + ltheta * float(wz) ** 2 - threshold
-
-
 class SrbMpc:
-    """Condensed SRB MPC. `solve(...)` builds and solves a fresh QP (warm starts misbehaved here)."""
+    """Condensed SRB MPC. `solve(...)` builds and solves a fresh QP (warm starts misbehaved here).
+    mu: friction coefficient; torque_limit: joint torque limit [N m]; safety: the velocity safety
+    constraint (None or not enabled: none)."""
 
-    def __init__(self, mass: float, inertia_body: np.ndarray, settings: MpcSettings):
+    def __init__(self, mass: float, inertia_body: np.ndarray, settings: MpcSettings, mu: float,
+                 torque_limit: float, safety: SafetySettings | None = None):
         self.m = mass
         self.I_body = np.asarray(inertia_body)
         self.I_body_inv = np.linalg.inv(self.I_body)
         self.s = settings
+        self.mu, self.torque_limit, self.safety = mu, torque_limit, safety
         self.prev: MpcResult | None = None
         self.prev_time = 0.0
 
@@ -133,7 +136,7 @@ class SrbMpc:
         # decision variables: stance-foot forces only, scaled f = force_scale * u
         cols = np.flatnonzero(np.repeat(contacts[:N].reshape(-1), 3))
         n_f = len(cols)
-        use_safety = s.safety
+        use_safety = self.safety is not None and self.safety.enabled
         n_sl = N if use_safety else 0
         n = n_f + n_sl
         sc = s.force_scale
@@ -150,17 +153,17 @@ class SrbMpc:
         hi = []
         # friction pyramid and normal-force bounds, per stance foot and step
         n_feet = n_f // 3
-        fric, lo_f, hi_f = friction_pyramid(n_feet, n, 0, s.mu, s.fz_max / sc)
+        fric, lo_f, hi_f = friction_pyramid(n_feet, n, 0, self.mu, s.fz_max / sc)
         rows_C.append(fric)
         lo.append(lo_f)
         hi.append(hi_f)
         # joint torque limits: |J_leg^T f| <= tau_max - margin (the leg's current Jacobian)
-        if leg_jacobians is not None:
+        if leg_jacobians is not None and s.torque_limits:
             foot_of = (cols[::3] % 12) // 3
             tq = np.zeros((3 * n_feet, n))
             for j, leg in enumerate(foot_of):
                 tq[3 * j:3 * j + 3, 3 * j:3 * j + 3] = leg_jacobians[leg].T * sc
-            lim = (s.torque_limit - s.torque_margin) * np.ones(3 * n_feet)
+            lim = (self.torque_limit - s.torque_margin) * np.ones(3 * n_feet)
             rows_C.append(tq)
             lo.append(-lim)
             hi.append(lim)
@@ -208,25 +211,25 @@ class SrbMpc:
 
     def _safety_rows(self, t, x_ref, x_free, Gs, n_f, n):
         """Tangent half-spaces of {h_s <= 0} on the predicted (vx, vy, wz) at steps 1..N, plus slack."""
-        s = self.s
+        s, h = self.s, self.safety
         N = s.horizon
         lin = self._linearisation_points(t, x_ref)
         rows = np.zeros((N, n))
         hi = np.zeros(N)
         for k in range(N):
             vx, vy, wz = lin[k]
-            qv = s.safety_l1 * (vx * vx + vy * vy) + s.safety_ltheta * wz * wz
+            qv = h.l1 * (vx * vx + vy * vy) + h.ltheta * wz * wz
             if qv < 1e-9:
                 hi[k] = 1e20
                 continue
-            scale = np.sqrt(s.safety_threshold / qv)
-            grad = 2.0 * np.array([s.safety_l1 * vx, s.safety_l1 * vy, s.safety_ltheta * wz]) * scale
+            scale = np.sqrt(h.threshold / qv)
+            grad = 2.0 * np.array([h.l1 * vx, h.l1 * vy, h.ltheta * wz]) * scale
             sel = np.zeros(12)
             sel[[9, 10, 8]] = grad  # x = [..., wz at 8, vx at 9, vy at 10]
             r = slice(12 * k, 12 * k + 12)
             rows[k, :n_f] = sel @ Gs[r]
             rows[k, n_f + k] = -1.0
-            hi[k] = 2.0 * s.safety_threshold - sel @ x_free[r]
+            hi[k] = 2.0 * h.threshold - sel @ x_free[r]
         return rows, np.full(N, -1e20), hi
 
     def _linearisation_points(self, t, x_ref):

@@ -15,20 +15,19 @@ import numpy as np
 import proxsuite
 
 from agile_nav.control.robot_model import Kinematics
+from agile_nav.params import param
 
 
 @dataclass
 class WbcSettings:
-    mu: float = 0.6
-    fz_max: float = 200.0
-    torque_limit: float = 33.5
-    w_force: float = 1.0
-    w_base: float = 5.0
-    w_swing: float = 5.0
-    w_reg: float = 1e-4
-    swing_kp: float = 1700.0
-    swing_kd: float = 50.0
-    eps_abs: float = 1e-5
+    fz_max: float = param(200.0, "max normal force per foot in the WBC [N]")
+    w_force: float = param(1.0, "WBC weight: contact forces vs MPC")
+    w_base: float = param(0.0, "WBC weight: base acceleration vs MPC plan (0: no base task)")
+    w_swing: float = param(5.0, "WBC weight: swing-foot acceleration")
+    w_reg: float = param(1e-4, "WBC regularisation weight on every variable")
+    swing_kp: float = param(1700.0, "swing-foot task stiffness [1/s^2]")
+    swing_kd: float = param(50.0, "swing-foot task damping [1/s]")
+    eps_abs: float = param(1e-5, "proxsuite absolute tolerance of the WBC QP")
 
 
 @dataclass
@@ -54,10 +53,14 @@ def friction_pyramid(n_feet: int, n_vars: int, first: int, mu: float, fz_max: fl
 
 
 class WholeBodyController:
-    def __init__(self, settings: WbcSettings, joint_damping: np.ndarray):
+    """mu: friction coefficient and torque_limit: joint torque limit [N m], both the controller's (shared
+    with the MPC)."""
+
+    def __init__(self, settings: WbcSettings, joint_damping: np.ndarray, mu: float, torque_limit: float):
         self.s = settings
         self.damping = np.asarray(joint_damping)
-        self._Cf, self._lf, self._uf = friction_pyramid(4, 30, 18, settings.mu, settings.fz_max)
+        self.mu, self.torque_limit = mu, torque_limit
+        self._Cf, self._lf, self._uf = friction_pyramid(4, 30, 18, mu, settings.fz_max)
         self._H0 = settings.w_reg * np.eye(30)
         self._H0[18:, 18:] += settings.w_force * np.eye(12)
 
@@ -91,8 +94,8 @@ class WholeBodyController:
         tau_bias = h[6:] + self.damping * kin.v[6:]
         Ct = np.hstack([M[6:], -J[:, 6:].T])
         C = np.vstack([Cf, Ct])
-        lo = np.concatenate([lf, -s.torque_limit - tau_bias])
-        hi = np.concatenate([uf, s.torque_limit - tau_bias])
+        lo = np.concatenate([lf, -self.torque_limit - tau_bias])
+        hi = np.concatenate([uf, self.torque_limit - tau_bias])
 
         # tasks, as weighted least squares
         H = self._H0.copy()          # regularisation + force tracking |f - f_des|^2
@@ -131,4 +134,4 @@ class WholeBodyController:
             z[nv:] = f
         qdd, f = z[:nv], z[nv:]
         tau = Ct @ z + tau_bias
-        return WbcResult(qdd=qdd, forces=f.reshape(4, 3), tau=np.clip(tau, -s.torque_limit, s.torque_limit), ok=ok)
+        return WbcResult(qdd=qdd, forces=f.reshape(4, 3), tau=np.clip(tau, -self.torque_limit, self.torque_limit), ok=ok)

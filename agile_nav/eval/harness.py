@@ -1,7 +1,7 @@
 """ROS-free closed loop: `Simulator` + `Controller`, driven by a command profile, writing metrics.
 
     python -m agile_nav.eval.harness --profile forward --out metrics.json [--duration 15] [--seed 0]
-        [--set safety_enabled=false ...]
+        [--set safety.enabled=false reference.v_max_x=2.0 ...]
 
 Metrics: velocity tracking RMSE after settling (of the gait-cycle mean of the body twist, which is what a
 velocity command asks for, and of the raw twist), falls, foot slip of feet in contact, MPC/WBC solve
@@ -18,8 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.integrate import cumulative_trapezoid
 
-from agile_nav.control.controller import Controller, ControllerConfig, config_from_dict
-from agile_nav.control.reference import limit_to_ellipse
+from agile_nav.control.controller import Controller, ControllerConfig
 from agile_nav.control.state import GroundTruthSource
 from agile_nav.geometry import angle_diff, rpy_from_quat, world_to_body_xy
 from agile_nav.robot import model as robot
@@ -117,7 +116,8 @@ def make_profile(name: str, duration: float | None = None, seed: int = 0,
         return Profile(name, d or 8.0, _const((0.5, 0.0, 0.0)), push=(4.0, 0.1, (0.0, 60.0, 0.0)))
     if name == "random":
         dur = d or 120.0
-        cmd, changes = random_commands(dur, seed, cfg.v_max_x, cfg.v_max_y, cfg.w_max)
+        ref = cfg.reference
+        cmd, changes = random_commands(dur, seed, ref.v_max_x, ref.v_max_y, ref.w_max)
         return Profile(name, dur, cmd, settle=2.0, changes=changes)
     if name.startswith("plan_"):
         return plan_profile(name[len("plan_"):])
@@ -132,7 +132,8 @@ def make_profile(name: str, duration: float | None = None, seed: int = 0,
 
 def safety_value_array(v, cfg):
     """h_s of each row (vx, vy, wz) of v with the controller's weights (negative = safe)."""
-    return cfg.safety_l1 * (v[:, 0] ** 2 + v[:, 1] ** 2) + cfg.safety_ltheta * v[:, 2] ** 2 - cfg.safety_threshold
+    h = cfg.safety
+    return h.l1 * (v[:, 0] ** 2 + v[:, 1] ** 2) + h.ltheta * v[:, 2] ** 2 - h.threshold
 
 
 def _max_window_mean(x, n):
@@ -151,12 +152,14 @@ def run(profile: Profile, cfg: ControllerConfig | None = None, seed: int = 0,
     from agile_nav.sim.world import World
 
     cfg = cfg or ControllerConfig()
-    sim_cfg = SimConfig(seed=seed, lidar_rays=10, **(sim_overrides or {}))
+    # instantaneous lidar scans (none are taken here), 10 rays: the sim costs only its physics
+    sim_cfg = SimConfig(seed=seed, lidar_rays=10, lidar_stream=False, **(sim_overrides or {}))
     sim = Simulator(sim_cfg, World.load(profile.world))
     sim.reset(profile.start)
     ctl = Controller(cfg)
     ctl.set_gait_mode(profile.gait_mode)
     source = GroundTruthSource()
+    command_ellipse = cfg.reference.ellipse  # the controller's cmd_vel limit: the command it is asked to track
     trunk = sim.model.body(robot.BASE_BODY).id
     feet_ids = [sim.model.body(b).id for b in robot.FOOT_BODIES]
     n_steps = int(round(profile.duration / cfg.control_dt))
@@ -169,7 +172,6 @@ def run(profile: Profile, cfg: ControllerConfig | None = None, seed: int = 0,
     prev_contact = np.zeros(4, dtype=bool)
     fell_at = None
     wall0 = time.perf_counter()
-    last_cmd = None
     k = 0
     for k in range(n_steps):
         t = sim.time
@@ -182,8 +184,6 @@ def run(profile: Profile, cfg: ControllerConfig | None = None, seed: int = 0,
             ctl.reference.set_trajectory(t, np.asarray(tr["t"]) - tr["t"][0] + t0,
                                          np.column_stack([tr["x"], tr["y"], tr["yaw"]]),
                                          np.column_stack([tr["vx"], tr["vy"], tr["wz"]]))
-            if cmd != last_cmd:
-                last_cmd = cmd
         if profile.push is not None:
             t0, dur, force = profile.push
             sim.data.xfrc_applied[trunk, :3] = force if t0 <= t < t0 + dur else 0.0
@@ -196,8 +196,8 @@ def run(profile: Profile, cfg: ControllerConfig | None = None, seed: int = 0,
         yaw = rpy_from_quat(*quat)[2]
         log_t[k] = t
         c = cmd if cmd is not None else (0.0, 0.0, 0.0)
-        vx, vy = limit_to_ellipse(c[0], c[1], cfg.v_max_x, cfg.v_max_y)
-        log_cmd[k] = (vx, vy, np.clip(c[2], -cfg.w_max, cfg.w_max))
+        vx, vy = command_ellipse.limit(c[0], c[1])
+        log_cmd[k] = (vx, vy, np.clip(c[2], -cfg.reference.w_max, cfg.reference.w_max))
         log_v[k] = (*world_to_body_xy(v_world[0], v_world[1], yaw), w_body[2])
         log_h[k] = pos[2]
         log_xy[k] = pos[:2]
@@ -247,7 +247,7 @@ def run(profile: Profile, cfg: ControllerConfig | None = None, seed: int = 0,
         "wbc_ms_p50": status["wbc_ms_p50"], "wbc_ms_p95": status["wbc_ms_p95"],
         "mpc_failures": status["mpc_failures"], "wbc_failures": status["wbc_failures"],
         "real_time_factor": float((log_t[-1] + cfg.control_dt) / wall),
-        "safety_enabled": cfg.safety_enabled,
+        "safety_enabled": cfg.safety.enabled,
         "collisions": len(sim.collisions),
     }
     if profile.trajectory is not None and ctl.reference.trajectory is not None:
@@ -257,10 +257,10 @@ def run(profile: Profile, cfg: ControllerConfig | None = None, seed: int = 0,
         metrics["max_tracking_error_m"] = float(dev[during].max()) if np.any(during) else float("nan")
         metrics["rms_tracking_error_m"] = float(np.sqrt(np.mean(dev[during] ** 2))) if np.any(during) else float("nan")
         # the planner's ellipse (Eq. 7), of the raw trunk velocity and of its gait-cycle mean
-        from agile_nav.eval.report import ellipse_limits
-        v_mx, v_my = ellipse_limits()
+        ellipse = planner_ellipse()
+        metrics["ellipse_v_mx"], metrics["ellipse_v_my"] = ellipse.v_mx, ellipse.v_my
         for key, v, sel in (("max_ellipse_raw", log_v, during), ("max_ellipse_mean", v_mean, during & edge)):
-            metrics[key] = float(np.max((v[sel, 0] / v_mx) ** 2 + (v[sel, 1] / v_my) ** 2)) if np.any(sel) else float("nan")
+            metrics[key] = float(np.max(ellipse.value(v[sel, 0], v[sel, 1]))) if np.any(sel) else float("nan")
     if profile.goal is not None:
         pos, quat = sim.base_state()[:2]
         metrics["goal_error_m"] = float(np.hypot(pos[0] - profile.goal[0], pos[1] - profile.goal[1]))
@@ -285,7 +285,8 @@ def main(argv=None) -> int:
     ap.add_argument("--duration", type=float, default=None)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--params", default=None, help="controller YAML (default config/controller.yaml)")
-    ap.add_argument("--set", nargs="*", help="controller overrides key=value (JSON values)")
+    ap.add_argument("--set", nargs="*", help="controller overrides name=value (JSON values), names as the node's "
+                                              "parameters: safety.enabled=false mpc.horizon=12 body_height=0.3")
     ap.add_argument("--out", default=None, help="write metrics JSON here")
     a = ap.parse_args(argv)
     cfg = load_controller_config(a.params, _parse_set(a.set))
@@ -299,17 +300,30 @@ def main(argv=None) -> int:
 
 
 def load_controller_config(path=None, overrides: dict | None = None) -> ControllerConfig:
-    from agile_nav.params import config_path, read_ros_params
+    """ControllerConfig as the controller node gets it: the dataclass defaults, then the `controller`
+    section of `path` (default config/controller.yaml, when there is one), then `overrides` (dotted or
+    nested keys, e.g. {"safety.enabled": False})."""
+    from agile_nav.params import config_path, from_dict, load_config
 
     p = path or config_path("controller")
-    values = {}
     try:
-        values = read_ros_params(p, "controller")
+        return load_config(ControllerConfig, p, "controller", overrides)
     except FileNotFoundError:
         if path:
             raise
-    values.update(overrides or {})
-    return config_from_dict(values)
+        return from_dict(ControllerConfig, overrides or {}, strict=False)
+
+
+def planner_ellipse(params: dict | None = None):
+    """The velocity ellipse the planner's trajectories keep to (its optimizer's `nto_v_mx`, `nto_v_my`):
+    from the planner parameters the plans here are made with (config/planner.yaml), else its defaults."""
+    from agile_nav.ellipse import VelocityEllipse
+    from agile_nav.params import from_dict
+    from agile_nav.planning.cli import load_params
+    from agile_nav.planning.optimizer import OptimizerConfig
+
+    cfg = from_dict(OptimizerConfig, load_params() if params is None else params, strict=False)
+    return VelocityEllipse(cfg.nto_v_mx, cfg.nto_v_my)
 
 
 if __name__ == "__main__":

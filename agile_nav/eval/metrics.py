@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from agile_nav.bagio import bag_topics, read_bag
+from agile_nav.ellipse import VelocityEllipse
 from agile_nav.geometry import yaw_from_quat
 
 GT_TOPIC, ODOM_TOPIC, TRAJ_TOPIC, PLAN_TOPIC = "/ground_truth/odom", "/odom", "/trajectory", "/plan"
@@ -106,11 +107,32 @@ def _float(v, default=np.nan) -> float:
         return default
 
 
-def mission_metrics(d: MissionData, goal=None, v_mx: float = 2.4, v_my: float = 1.2,
+ELLIPSE_KEYS = ("ellipse_v_mx", "ellipse_v_my")  # the planner's /diagnostics values: its ellipse's semi-axes
+
+
+def mission_ellipse(d: MissionData) -> tuple[VelocityEllipse, str]:
+    """The velocity ellipse the planner planned with, as its diagnostics in the bag say (the last report
+    that has both semi-axes), and where it came from; the planner's defaults when no report has them."""
+    found = None
+    for s in d.diagnostics_of("planner"):
+        v_mx, v_my = (_float(s.values.get(k)) for k in ELLIPSE_KEYS)
+        if np.isfinite(v_mx) and np.isfinite(v_my) and v_mx > 0 and v_my > 0:
+            found = (v_mx, v_my)
+    if found is None:
+        return VelocityEllipse(), "planner defaults (no ellipse_v_mx / ellipse_v_my in the planner's diagnostics)"
+    return VelocityEllipse(*found), "planner diagnostics"
+
+
+def mission_metrics(d: MissionData, goal=None, ellipse: VelocityEllipse | None = None,
                     pos_tol: float = 0.2, yaw_tol: float = 0.1, clearance_fn=None) -> dict:
     """Table I columns and safety figures. Mission time runs from the goal (or the first motion)
-    to reaching the goal (or the end of the recording)."""
+    to reaching the goal (or the end of the recording). `ellipse`: the velocity ellipse of "max
+    ellipse" (Eq. 7's left-hand side); default: the planner's, from the bag (`mission_ellipse`)."""
     out: dict = {"missing_topics": list(d.missing)}
+    source = "given"
+    if ellipse is None:
+        ellipse, source = mission_ellipse(d)
+    out["ellipse"] = {"v_mx": ellipse.v_mx, "v_my": ellipse.v_my, "source": source}
     if goal is None and d.goals:
         goal = d.goals[-1][2:]
     out["goal"] = list(goal) if goal is not None else None
@@ -150,8 +172,7 @@ def mission_metrics(d: MissionData, goal=None, v_mx: float = 2.4, v_my: float = 
         "w_max_radps": float(np.abs(w).max()) if len(w) else 0.0,
         "w_max_signed_radps": float(w[np.argmax(np.abs(w))]) if len(w) else 0.0,
         "path_length_m": float(np.sum(np.hypot(np.diff(d.pose[sel, 0]), np.diff(d.pose[sel, 1])))),
-        "max_ellipse": float(np.max(d.twist[sel, 0] ** 2 / v_mx ** 2 + d.twist[sel, 1] ** 2 / v_my ** 2))
-        if sel.any() else 0.0,
+        "max_ellipse": float(np.max(ellipse.value(d.twist[sel, 0], d.twist[sel, 1]))) if sel.any() else 0.0,
         "max_lateral_body_velocity_mps": float(np.abs(d.twist[sel, 1]).max()) if sel.any() else 0.0,
         "reached": reached,
     })

@@ -62,7 +62,7 @@ class KinematicLidar:
     seed: int = 0
 
     def __post_init__(self):
-        self.sim = Simulator(SimConfig(lidar_rays=self.rays, seed=self.seed), self.world)
+        self.sim = Simulator(SimConfig(lidar_rays=self.rays, seed=self.seed, lidar_stream=False), self.world)
         m = self.sim.model
         self._qa = m.jnt_qposadr[m.joint(robot.FREE_JOINT).id]
         self.height = float(self.sim.data.qpos[self._qa + 2])  # standing trunk height

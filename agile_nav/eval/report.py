@@ -3,7 +3,9 @@ figures from a recorded mission.
 
 Writes `report.json`, `report.md` and PNGs (`path.png`: map, driven path, references and yaw arrows;
 `velocities.png`: speed and yaw rate over time; `ellipse.png`: body-frame velocity against the
-ellipse). A bag that lacks a topic gives a clear message and whatever can still be computed.
+ellipse). The ellipse is the planner's, from its /diagnostics in the bag (`ellipse_v_mx`, `ellipse_v_my`),
+or the planner's defaults when the bag has none; the report says which. A bag that lacks a topic gives
+a clear message and whatever can still be computed.
 Exit 0 with a report, 2 on bad input (no such bag).
 """
 from __future__ import annotations
@@ -15,23 +17,11 @@ from pathlib import Path
 
 import numpy as np
 
+from agile_nav.ellipse import VelocityEllipse
 from agile_nav.eval.metrics import MissionData, mission_metrics
 
 TABLE_COLUMNS = [("time_s", "time [s]"), ("v_ave_mps", "v_ave [m/s]"), ("w_ave_radps", "w_ave [rad/s]"),
                  ("v_max_mps", "v_max [m/s]"), ("w_max_radps", "w_max [rad/s]")]
-
-
-def ellipse_limits(params_file: Path | None = None) -> tuple[float, float]:
-    """v_mx, v_my from config/planner.yaml (the optimizer's ellipse), Fig. 6 defaults otherwise."""
-    try:
-        from agile_nav.params import config_path, read_ros_params
-        p = read_ros_params(params_file or config_path("planner"), "planner")
-        for kx, ky in (("nto_v_mx", "nto_v_my"), ("v_mx", "v_my")):
-            if kx in p and ky in p:
-                return float(p[kx]), float(p[ky])
-    except Exception:
-        pass
-    return 2.4, 1.2
 
 
 def world_clearance_fn(world_name: str):
@@ -61,6 +51,7 @@ def markdown(m: dict, bag: str) -> str:
     rows = [("success", m.get("success")), ("reached goal", m.get("reached")), ("falls", m.get("falls")),
             ("collisions", m.get("collisions")), ("min clearance [m]", m.get("min_clearance_m")),
             ("max body-frame ellipse value", m.get("max_ellipse")),
+            ("velocity ellipse [m/s]", _ellipse_text(m.get("ellipse"))),
             ("max lateral body velocity [m/s]", m.get("max_lateral_body_velocity_mps")),
             ("path length [m]", m.get("path_length_m")),
             ("final position error [m]", m.get("final_position_error_m")),
@@ -76,6 +67,10 @@ def markdown(m: dict, bag: str) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _ellipse_text(e: dict | None) -> str | None:
+    return None if not e else f"{e['v_mx']:g} x {e['v_my']:g} ({e['source']})"
+
+
 def format_value(v, spec: str = ".4g") -> str:
     """A table cell: '-' for missing, yes/no for booleans, floats with `spec`."""
     if v is None:
@@ -87,7 +82,7 @@ def format_value(v, spec: str = ".4g") -> str:
     return str(v)
 
 
-def figures(d: MissionData, m: dict, out: Path, v_mx: float, v_my: float, world=None, edf=None) -> list[Path]:
+def figures(d: MissionData, m: dict, out: Path, ellipse: VelocityEllipse, world=None, edf=None) -> list[Path]:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -136,6 +131,7 @@ def figures(d: MissionData, m: dict, out: Path, v_mx: float, v_my: float, world=
     # body-frame velocity against the ellipse
     fig, ax = plt.subplots(figsize=(5, 5))
     th = np.linspace(0, 2 * np.pi, 200)
+    v_mx, v_my = ellipse.v_mx, ellipse.v_my
     ax.plot(v_mx * np.cos(th), v_my * np.sin(th), "k--", label=f"ellipse {v_mx:g} x {v_my:g} m/s")
     ax.plot(d.twist[:, 0], d.twist[:, 1], ".", ms=1.5, alpha=0.5, label="driven (body frame)")
     ax.set_xlabel("v_Bx [m/s]")
@@ -153,16 +149,16 @@ def figures(d: MissionData, m: dict, out: Path, v_mx: float, v_my: float, world=
 def make_report(bag: Path, out: Path, world: str | None = None, goal=None) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     d = MissionData.from_bag(bag)
-    v_mx, v_my = ellipse_limits()
     w = edf = clearance = None
     if world:
         w, edf, clearance = world_clearance_fn(world)
         if goal is None and not d.goals:
             goal = w.goal
-    m = mission_metrics(d, goal, v_mx, v_my, clearance_fn=clearance)
+    m = mission_metrics(d, goal, clearance_fn=clearance)  # the planner's ellipse, as the bag says
     m["bag"] = str(bag)
     m["world"] = world
-    m["figures"] = [str(p) for p in figures(d, m, out, v_mx, v_my, w, edf)]
+    ellipse = VelocityEllipse(m["ellipse"]["v_mx"], m["ellipse"]["v_my"])
+    m["figures"] = [str(p) for p in figures(d, m, out, ellipse, w, edf)]
     (out / "report.json").write_text(json.dumps(m, indent=2, default=str))
     (out / "report.md").write_text(markdown(m, str(bag)))
     return m

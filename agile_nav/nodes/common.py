@@ -1,13 +1,13 @@
 """What every agile_nav node shares: config dataclass -> ROS parameters, /diagnostics, main().
 
-A node declares one parameter per field of its config dataclass, with the field's default and its
-`metadata["help"]` as description. A malformed value (from a YAML file or `-p`) is logged with the
+A node declares one parameter per field of its config dataclasses, with the field's default and its
+`metadata["help"]` as description (a nested config dataclass gives dotted names, `mpc.horizon`).
+`ros2 run agile_nav <node> --list-params [--ros-args ...]` prints them all, with the values in effect. A malformed value (from a YAML file or `-p`) is logged with the
 reason and the default is kept, so a node never dies on a bad parameter; later changes go through
 the same validation and are rejected with a reason.
 """
 from __future__ import annotations
 
-import dataclasses
 import os
 import sys
 import time
@@ -22,7 +22,7 @@ from rclpy.parameter import Parameter
 from std_msgs.msg import Header
 
 from agile_nav.conversions import sec_to_stamp
-from agile_nav.params import coerce_value
+from agile_nav.params import coerce_value, leaves, replace_leaves
 
 T = TypeVar("T")
 
@@ -52,23 +52,22 @@ def _param_type(default: Any) -> int:
 
 def declare_config(node: Node, cls: type[T], prefix: str = "",
                    on_change: Callable[[T], None] | None = None) -> T:
-    """Declare `prefix + field` for every field of `cls`; return the config built from their values.
+    """Declare `prefix + name` for every parameter of `cls` (`agile_nav.params.leaves`: a nested config
+    dataclass gives dotted names such as `mpc.horizon`); return the config built from their values.
 
     Values are type-checked by `agile_nav.params` rules (an int is accepted for a float), not by
     rclpy's strict typing, so `speed: 1` in a YAML file does not kill the node.
     """
-    defaults = cls()
+    defaults = {name: (value, help_text) for name, value, help_text in leaves(cls)}
     values: dict[str, Any] = {}
-    for f in dataclasses.fields(cls):
-        default = getattr(defaults, f.name)
-        help_text = f.metadata.get("help", "")
+    for key, (default, help_text) in defaults.items():
         if isinstance(default, (list, tuple)) and not default:
             # an empty list has no type rclpy can infer: declare it typed (rclpy forbids a type
             # together with dynamic typing)
             desc = ParameterDescriptor(description=help_text, type=_param_type(default))
         else:
             desc = ParameterDescriptor(description=help_text, dynamic_typing=True)
-        name = prefix + f.name
+        name = prefix + key
         try:
             param = node.declare_parameter(name, _ros_value(default), desc)
             raw = param.value
@@ -76,12 +75,14 @@ def declare_config(node: Node, cls: type[T], prefix: str = "",
             node.get_logger().error(f"parameter {name}: {e}; using default {default!r}")
             raw = default
         try:
-            values[f.name] = coerce_value(name, raw if raw is not None else default, default)
+            values[key] = coerce_value(name, raw if raw is not None else default, default)
         except ValueError as e:
             node.get_logger().error(f"{e}; using default {default!r}")
-            values[f.name] = default
-    cfg = cls(**values)
+            values[key] = default
+        _declared(node)[name] = (default, help_text)
+    cfg = replace_leaves(cls(), values)
     node._agile_configs = getattr(node, "_agile_configs", [])  # noqa: SLF001 - keep callbacks alive
+    node._agile_config_types = getattr(node, "_agile_config_types", []) + [(prefix, cls)]  # noqa: SLF001
 
     def _validate(params: list[Parameter]) -> SetParametersResult:
         nonlocal cfg
@@ -90,14 +91,14 @@ def declare_config(node: Node, cls: type[T], prefix: str = "",
             if not p.name.startswith(prefix):
                 continue
             key = p.name[len(prefix):]
-            if key not in values:
+            if key not in defaults:
                 continue
             try:
-                changes[key] = coerce_value(p.name, p.value, getattr(defaults, key))
+                changes[key] = coerce_value(p.name, p.value, defaults[key][0])
             except ValueError as e:
                 return SetParametersResult(successful=False, reason=str(e))
         if changes:
-            new = dataclasses.replace(cfg, **changes)
+            new = replace_leaves(cfg, changes)
             if on_change is None:
                 return SetParametersResult(successful=False,
                                            reason="this parameter is read at start-up only")
@@ -111,6 +112,86 @@ def declare_config(node: Node, cls: type[T], prefix: str = "",
     node.add_on_set_parameters_callback(_validate)
     node._agile_configs.append(_validate)
     return cfg
+
+
+def _declared(node: Node) -> dict[str, tuple[Any, str]]:
+    """name -> (default, description) of every parameter `declare_config` declared on `node`."""
+    if not hasattr(node, "_agile_params"):
+        node._agile_params = {}  # noqa: SLF001
+    return node._agile_params
+
+
+def declared_parameters(node: Node) -> dict[str, tuple[Any, str]]:
+    """name -> (default, description) of the node's config parameters, in declaration order."""
+    return dict(_declared(node))
+
+
+def declared_configs(node: Node) -> list[tuple[str, type]]:
+    """(prefix, config dataclass) of every `declare_config` call on the node."""
+    return list(getattr(node, "_agile_config_types", []))
+
+
+def unknown_overrides(node: Node) -> list[str]:
+    """Parameters given to the node (YAML file, `-p`) that it does not declare: rclpy ignores them
+    silently, so a misspelt or renamed parameter would otherwise change nothing without a word."""
+    return sorted(name for name in node._parameter_overrides if not node.has_parameter(name))  # noqa: SLF001
+
+
+def parameter_table(node: Node) -> str:
+    """Every parameter the node declares: name, default, value in effect (when the arguments changed
+    it), description. What `--list-params` prints."""
+    lines = []
+    for name, (default, help_text) in declared_parameters(node).items():
+        value = node.get_parameter(name).value
+        value = list(value) if isinstance(value, (list, tuple)) else value
+        shown = f"{name} = {_show(default)}"
+        if _show(value) != _show(default):
+            shown += f"  (here: {_show(value)})"
+        lines.append(f"{shown}\n    {help_text}" if help_text else shown)
+    for name in sorted(set(node._parameters) - set(declared_parameters(node))):  # noqa: SLF001 - rclpy's own
+        lines.append(f"{name} = {_show(node.get_parameter(name).value)}\n    (rclpy)")
+    return "\n".join(lines)
+
+
+def _show(v: Any) -> str:
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_show(x) for x in v) + "]"
+    if isinstance(v, str):
+        return repr(v)
+    if isinstance(v, bool):
+        return str(v).lower()
+    return str(v)
+
+
+LIST_PARAMS = "--list-params"
+
+
+def list_parameters(factory: Callable[..., Node], args: list[str]) -> int:
+    """`<node> --list-params [--ros-args ...]`: construct the node (with the given --params-file / -p),
+    print its parameter table and exit without spinning."""
+    rclpy.init(args=[a for a in args if a != LIST_PARAMS])
+    node = None
+    try:
+        node = factory()
+        print(f"# parameters of the {node.get_name()} node: name = default  (here: value in effect)")
+        print(parameter_table(node))
+        for name in unknown_overrides(node):
+            print(f"# {name}: given but not a parameter of this node (ignored)")
+        return 0
+    finally:
+        if node is not None:
+            close = getattr(node, "close", None)
+            if callable(close):
+                close()
+            node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()
+
+
+def warn_unknown_overrides(node: Node) -> None:
+    for name in unknown_overrides(node):
+        node.get_logger().warn(f"parameter {name} was given but is not a parameter of this node; ignored "
+                               f"(`ros2 run agile_nav <node> {LIST_PARAMS}` lists them)")
 
 
 def _ros_value(v: Any) -> Any:
@@ -229,12 +310,17 @@ def make_executor(kind: str | None = None, context=None):
 
 def run_node(factory: Callable[..., Node], args: list[str] | None = None,
              executor: str | None = None) -> int:
-    """main() body: init, spin, clean shutdown on SIGINT/SIGTERM; returns the exit code."""
-    rclpy.init(args=args if args is not None else sys.argv)
+    """main() body: init, spin, clean shutdown on SIGINT/SIGTERM; returns the exit code.
+    With `--list-params` (before --ros-args): print the node's parameters and exit."""
+    args = list(args if args is not None else sys.argv)
+    if LIST_PARAMS in args:
+        return list_parameters(factory, args)
+    rclpy.init(args=args)
     node = None
     code = 0
     try:
         node = factory()
+        warn_unknown_overrides(node)
         executor = make_executor(executor)
         executor.add_node(node)
         # spin_once in a loop, not spin(): this rclpy's EventsExecutor.spin() never fires timers and

@@ -12,11 +12,13 @@ Publishes   at `update_rate` (2 Hz, node clock: sim time under `use_sim_time`), 
                   encoding "32FC1", little-endian, height x width = the /map grid, row 0 = the /map's
                   row 0 (lowest y, i.e. NOT image top-down order), step = 4 * width; each pixel is the
                   signed distance in metres from that cell's centre to the nearest obstacle boundary
-                  (negative inside obstacles; obstacle = probability > occupied_threshold; unknown cells
-                  free unless unknown_is_occupied; beyond the grid edge is obstacle). Resolution and
-                  origin are those of the /map with the same stamp. `agile_nav.conversions.edf_to_msg` / `edf_from_msg`.
+                  (negative inside obstacles, positive in free cells; beyond the grid edge is obstacle).
+                  Obstacles follow this node's occupancy policy, the one the planner plans with: a cell
+                  whose /map value is at least `occupied_percent`, or never observed (with
+                  `unknown_is_occupied`, the default). Resolution and origin are those of the /map with
+                  the same stamp. `agile_nav.conversions.edf_to_msg` / `edf_from_msg`.
   `markers_topic` visualization_msgs/MarkerArray: the local window (LINE_STRIP) and its occupied cells
-                  (CUBE_LIST).
+                  (CUBE_LIST: observed obstacles under the policy; unknown cells are not drawn).
   `/diagnostics`  integration and EDF ms, scans integrated / skipped, points outside the grid.
 Points outside the grid are ignored and counted (throttled warning); the grid never grows.
 """
@@ -183,12 +185,14 @@ class MappingNode(Node):
         g = self.mapper.grid
         t = self.last_scan_time
         origin = (g.origin_xy[0], g.origin_xy[1], 0.0)
-        self.map_pub.publish(grid_to_msg(Grid(g.ros_values(), g.resolution, origin), self.ncfg.map_frame, t))
+        values = g.ros_values()
         t0 = time.perf_counter()
-        values = edf_on_grid(self.mapper.distance_field(), g)
+        edf = edf_on_grid(g.distance_field(values), g)  # from the /map values it goes with
         self.edf_ms.add(time.perf_counter() - t0)
-        self.edf_pub.publish(edf_to_msg(values, self.ncfg.map_frame, t))
-        self.marker_pub.publish(self._markers(t))
+        # back to back: the planner uses a /map only with its /edf
+        self.map_pub.publish(grid_to_msg(Grid(values, g.resolution, origin), self.ncfg.map_frame, t))
+        self.edf_pub.publish(edf_to_msg(edf, self.ncfg.map_frame, t))
+        self.marker_pub.publish(self._markers(t, g.occupied(values)))
         self.published += 1
         level = OK if self.mapper.outside_grid_total == 0 else WARN
         self.diag.set(level, "mapping" if level == OK else "mapping; points outside the grid ignored",
@@ -196,7 +200,7 @@ class MappingNode(Node):
                       outside_grid_points=self.mapper.outside_grid_total, pending=len(self.pending),
                       **self.integrate_ms.summary("integrate"), **self.edf_ms.summary("edf"))
 
-    def _markers(self, t: float) -> MarkerArray:
+    def _markers(self, t: float, occupied: np.ndarray) -> MarkerArray:
         header = make_header(self.ncfg.map_frame, t)
         x0, y0, x1, y1 = self.mapper.window(self.last_base[:2, 3])
         box = Marker(header=header, ns="local_window", id=0, type=Marker.LINE_STRIP, action=Marker.ADD)
@@ -214,7 +218,7 @@ class MappingNode(Node):
         c0, r0 = int((x0 - g.origin_xy[0]) / g.resolution), int((y0 - g.origin_xy[1]) / g.resolution)
         c1, r1 = int((x1 - g.origin_xy[0]) / g.resolution), int((y1 - g.origin_xy[1]) / g.resolution)
         r0, c0 = max(r0, 0), max(c0, 0)
-        rows, cols = np.nonzero(g.occupied()[r0:max(r1, r0), c0:max(c1, c0)])
+        rows, cols = np.nonzero(occupied[r0:max(r1, r0), c0:max(c1, c0)])
         xs = g.origin_xy[0] + (cols + c0 + 0.5) * g.resolution
         ys = g.origin_xy[1] + (rows + r0 + 0.5) * g.resolution
         cells.points = [Point(x=float(x), y=float(y), z=0.05) for x, y in zip(xs[:20000], ys[:20000])]

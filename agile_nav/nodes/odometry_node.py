@@ -33,6 +33,7 @@ from agile_nav.nodes.common import (ERROR, OK, WARN, DiagnosticsPublisher, Locks
 from agile_nav.geometry import pose_matrix
 from agile_nav.perception.odometry import LidarOdometry, OdometryConfig, level_from_imu
 from agile_nav.perception.pose_buffer import PoseBuffer
+from agile_nav.robot import model as robot
 
 
 @dataclass
@@ -40,8 +41,9 @@ class OdometryNodeConfig:
     points_topic: str = field(default="/points", metadata={"help": "input point cloud topic"})
     odom_topic: str = field(default="/odom", metadata={"help": "output odometry topic"})
     imu_topic: str = field(default="/imu", metadata={"help": "IMU whose roll/pitch level the pose; empty: lidar only"})
-    imu_rotation: list = field(default_factory=lambda: [0.0, 0.0, 0.0], metadata={
-        "help": "rotation of imu_link in base_link [roll, pitch, yaw] (rad)"})
+    imu_rotation: list = field(default_factory=lambda: list(robot.IMU_ROTATION), metadata={
+        "help": "rotation of imu_link in base_link [roll, pitch, yaw] (rad); default: the a1.xml site "
+                "(agile_nav/robot/model.py)"})
     imu_max_age: float = field(default=0.05, metadata={"help": "an IMU sample farther than this from the scan time is not used (s)"})
     lidar_frame: str = field(default="lidar_link", metadata={"help": "frame the clouds must be in (the extrinsic's child)"})
     odom_frame: str = field(default="odom", metadata={"help": "header.frame_id of the odometry"})

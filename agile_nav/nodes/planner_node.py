@@ -7,16 +7,23 @@ Subscribes  `goal_topic` (geometry_msgs/PoseStamped): frame `planner_frame`, or 
               frame: the odometry node's `initial_pose` aligns odom with the map at start, and in
               simulation `world` is the map. Any other frame, NaN/inf or a non-unit quaternion is rejected
               with a reason on /diagnostics; the current goal is kept.
-            `map_topic` (nav_msgs/OccupancyGrid, transient local) and, with `planner_edf_source: edf`, `edf_topic`
-              (the mapping node's 32FC1 Image on the /map grid); or a nav2 map file `static_map`
-              (then /map is not used). Unknown cells follow `map_unknown_is_occupied`.
+            `map_topic` (nav_msgs/OccupancyGrid) and `edf_topic` (sensor_msgs/Image 32FC1 on the /map grid),
+              both transient local, from the mapping node: each map update is used as the pair of the /map
+              and the /edf with the same stamp. The planner plans on that EDF as published (the mapping
+              node's occupancy policy: see `perception.occupancy`) and takes the obstacles from its sign,
+              the never-observed cells (frontier targets, `frontier.GoalGuidance`) from /map's -1 cells; a
+              pair that does not match (grid size, frame, non-finite distances) is refused with a
+              diagnostic. A /map of another resolution than `map_edf_resolution` is resampled and its
+              EDF computed here. Or a nav2 map file `static_map` (then /map and /edf are not used): its
+              EDF is computed here, unknown cells follow `map_unknown_is_occupied`.
             `odom_topic` (nav_msgs/Odometry: /odom or /ground_truth/odom; twist in the child frame).
 Publishes   `/trajectory` (trajectory_msgs/MultiDOFJointTrajectory, every cycle while a reference
               exists: `replanner_reference_horizon` s at `replanner_reference_dt`, header.stamp = first
               point), `/trajectory_path` (nav_msgs/Path of the rest of the reference), `/plan`
               (nav_msgs/Path of the search waypoints, on every new plan), `/planner/markers`
               (footprint at the reference pose and velocity ellipses along the path), `/diagnostics`
-              (values: state idle|planning|following|reached|failed, reason, ready, goal, cycle times).
+              (values: state idle|planning|following|reached|failed, reason, ready, map, goal, cycle times,
+              event counts, and the velocity ellipse's semi-axes ellipse_v_mx, ellipse_v_my in m/s).
 Service     `~/cancel` (std_srvs/Trigger): drop the goal, brake to a stand along the reference.
 Timer       `rate` Hz on the node clock (sim time with use_sim_time).
 """
@@ -37,14 +44,16 @@ from std_srvs.srv import Trigger
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 from visualization_msgs.msg import Marker, MarkerArray
 
-from agile_nav.conversions import (Reference, edf_from_msg, grid_from_msg, make_header, odometry_from_msg, path_to_msg,
-                                   pose_to_xyyaw, reference_to_msg, stamp_to_sec)
+from agile_nav.conversions import (Grid, Reference, edf_from_msg, grid_from_msg, make_header, odometry_from_msg,
+                                   path_to_msg, pose_to_xyyaw, reference_to_msg, stamp_to_sec)
+from agile_nav.gridmap import GridMap, MapConfig
 from agile_nav.nodes.common import (ERROR, OK, STALE, WARN, DiagnosticsPublisher, LockstepReporter, RateStats, declare_config,
                                     run_node)
 from agile_nav.planning import kernels
 from agile_nav.planning.footprint import Footprint, FootprintConfig
-from agile_nav.gridmap import DistanceField, GridMap, MapConfig
 from agile_nav.planning.optimizer import OptimizerConfig
+from agile_nav.planning.pipeline import published_field
+from agile_nav.planning.reference import sample_path, sample_velocities
 from agile_nav.planning.replanner import IDLE, Replanner, ReplannerConfig, RobotState
 from agile_nav.planning.search import SearchConfig
 
@@ -55,13 +64,11 @@ LEVELS = {"ok": OK, "warn": WARN, "error": ERROR}
 @dataclass
 class PlannerNodeConfig:
     goal_topic: str = field(default="/goal_pose", metadata={"help": "goal input (geometry_msgs/PoseStamped)"})
-    map_topic: str = field(default="/map", metadata={"help": "occupancy grid input (ignored with static_map)"})
-    edf_topic: str = field(default="/edf", metadata={"help": "EDF input of the mapping node (with planner_edf_source: edf)"})
+    map_topic: str = field(default="/map", metadata={"help": "occupancy grid input of the mapping node (ignored with static_map)"})
+    edf_topic: str = field(default="/edf", metadata={
+        "help": "EDF input of the mapping node, used with the /map of the same stamp (ignored with static_map)"})
     odom_topic: str = field(default="/odom", metadata={"help": "odometry: /odom or /ground_truth/odom"})
     static_map: str = field(default="", metadata={"help": "nav2 map YAML of a known environment (empty: use /map)"})
-    planner_edf_source: str = field(default="map", metadata={
-        "help": "map: compute the EDF from /map with map_unknown_is_occupied; edf: take /edf as published"})
-    planner_occupancy_threshold: int = field(default=51, metadata={"help": "/map cells at or above this percent are obstacles"})
     planner_frame: str = field(default="map", metadata={"help": "planning frame: frame of /trajectory, /plan and accepted goals"})
     planner_rate: float = field(default=10.0, metadata={"help": "planning cycle rate (Hz, node clock)"})
     planner_odom_timeout: float = field(default=1.0, metadata={"help": "odometry older than this (s) does not count"})
@@ -82,15 +89,15 @@ class PlannerNode(Node):
         except ValueError as e:
             self.get_logger().error(f"footprint parameters rejected ({e}); using the default footprint")
             footprint = Footprint.from_config(FootprintConfig())
-        self.replanner = Replanner(rcfg, scfg, ocfg, footprint)
+        self.replanner = Replanner(rcfg, scfg, ocfg, footprint, map_resolution=self.map_cfg.map_edf_resolution)
         kernels.warm_up()  # compile or load the search kernels now, not inside the first 10 Hz cycle
         self.robot: RobotState | None = None
         self.odom_t = -math.inf
         self.odom_frame: str | None = None
         self.cycles = 0
         self.cycle_ms, self.replan_ms, self.window_ms = RateStats(), RateStats(), RateStats()
-        self._pending_map: tuple[float, OccupancyGrid] | None = None
-        self._pending_edf: dict[float, Image] = {}
+        self._pending_map: tuple[float, str, Grid] | None = None  # the newest /map still without its /edf
+        self._pending_edf: tuple[float, Image] | None = None  # the newest /edf still without its /map
         self._last_markers = -math.inf
         self._last_key = None
         self.map_note = ""
@@ -105,10 +112,7 @@ class PlannerNode(Node):
             self._load_static_map(self.ncfg.static_map)
         else:
             self.create_subscription(OccupancyGrid, self.ncfg.map_topic, self._on_map, LATCHED)
-            if self.ncfg.planner_edf_source == "edf":
-                self.create_subscription(Image, self.ncfg.edf_topic, self._on_edf, LATCHED)
-            elif self.ncfg.planner_edf_source != "map":
-                self.get_logger().error(f"planner_edf_source must be 'map' or 'edf', got {self.ncfg.planner_edf_source!r}; using 'map'")
+            self.create_subscription(Image, self.ncfg.edf_topic, self._on_edf, LATCHED)
         self.create_service(Trigger, "~/cancel", self._on_cancel)
         self.timer = self.create_timer(1.0 / max(self.ncfg.planner_rate, 1e-3), self._on_timer)
         self.diag.set(STALE, "waiting for a map and odometry", state=IDLE, reason="no map and no odometry yet",
@@ -121,7 +125,8 @@ class PlannerNode(Node):
     def _load_static_map(self, path: str) -> None:
         try:
             gm = GridMap.load_nav2(path, unknown_is_occupied=self.map_cfg.map_unknown_is_occupied)
-            self._use_map(gm, None, f"static map {path}")
+            self.replanner.set_map(gm)  # its EDF is computed from the file's map
+            self.map_note = f"static map {path}"
         except (ValueError, OSError) as e:
             self.map_note = f"static map unusable: {e}"
             self.get_logger().error(self.map_note)
@@ -132,13 +137,6 @@ class PlannerNode(Node):
         it stands for, so the grid is not resampled for nothing."""
         want = self.map_cfg.map_edf_resolution
         return want if abs(res - want) <= 1e-6 * want else res
-
-    def _use_map(self, gm: GridMap, edf: DistanceField | None, source: str) -> None:
-        resampled = gm.resampled(self.map_cfg.map_edf_resolution)
-        if resampled is not gm:
-            edf = None  # the published field no longer matches the grid
-        self.replanner.set_map(resampled, edf)
-        self.map_note = source
 
     def _on_map(self, msg: OccupancyGrid) -> None:
         try:
@@ -151,40 +149,39 @@ class PlannerNode(Node):
             self.diag.event(WARN, f"map ignored: {e}")
             self.get_logger().warning(f"map ignored: {e}", throttle_duration_sec=2.0)
             return
-        t = stamp_to_sec(msg.header.stamp)
-        if self.ncfg.planner_edf_source == "edf":
-            self._pending_map = (t, grid)
-            self._pair()
-            return
-        gm = GridMap.from_occupancy(grid.data, self._resolution(grid.resolution), grid.origin[:2],
-                                    self.ncfg.planner_occupancy_threshold,
-                                    unknown_is_occupied=self.map_cfg.map_unknown_is_occupied)
-        self._use_map(gm, None, f"/map at {t:.2f} s")
+        self._pending_map = (stamp_to_sec(msg.header.stamp), msg.header.frame_id, grid)
+        self._pair()
 
     def _on_edf(self, msg: Image) -> None:
-        self._pending_edf = {stamp_to_sec(msg.header.stamp): msg}  # the newest only
+        self._pending_edf = (stamp_to_sec(msg.header.stamp), msg)
         self._pair()
 
     def _pair(self) -> None:
-        """With planner_edf_source 'edf': use a /map and the /edf of the same stamp together."""
-        if self._pending_map is None:
-            return
-        t, grid = self._pending_map
-        msg = self._pending_edf.get(t)
-        if msg is None:
-            return
+        """A /map and the /edf of the same stamp make one map update: the EDF as published, the obstacles
+        from its sign (the mapping node's policy), the unknown cells from /map."""
+        if self._pending_map is None or self._pending_edf is None or self._pending_map[0] != self._pending_edf[0]:
+            return  # the other half is still on its way (an older unpaired half is replaced by the next)
+        (t, frame, grid), (_, msg) = self._pending_map, self._pending_edf
+        self._pending_map = self._pending_edf = None
         try:
+            if msg.header.frame_id != frame:
+                raise ValueError(f"/edf in frame '{msg.header.frame_id}', its /map in '{frame}'")
             values = edf_from_msg(msg)
             if values.shape != grid.data.shape:
-                raise ValueError(f"EDF {values.shape} does not match the map {grid.data.shape}")
+                raise ValueError(f"/edf is {values.shape[0]} x {values.shape[1]} cells, its /map "
+                                 f"{grid.data.shape[0]} x {grid.data.shape[1]}")
+            if not np.all(np.isfinite(values)):
+                raise ValueError("/edf holds non-finite distances")
+            res = self._resolution(grid.resolution)
+            gm = GridMap(values < 0, res, grid.origin[:2], unknown=grid.data < 0)
+            edf = published_field(values, res, grid.origin[:2])
         except ValueError as e:
-            self.diag.event(WARN, f"EDF ignored: {e}")
+            why = f"map update at {t:.2f} s refused: /map and /edf do not match: {e}"
+            self.diag.event(WARN, why)
+            self.get_logger().warning(why, throttle_duration_sec=2.0)
             return
-        res = self._resolution(grid.resolution)
-        gm = GridMap.from_occupancy(grid.data, res, grid.origin[:2], self.ncfg.planner_occupancy_threshold,
-                                    unknown_is_occupied=self.map_cfg.map_unknown_is_occupied)
-        self._use_map(gm, DistanceField(values, res, grid.origin[:2]), f"/map + /edf at {t:.2f} s")
-        self._pending_map = None
+        self.replanner.set_map(gm, edf)  # resampled (and its EDF computed) off map_edf_resolution
+        self.map_note = f"/map + /edf at {t:.2f} s"
 
     def _on_odom(self, msg: Odometry) -> None:
         try:
@@ -255,7 +252,7 @@ class PlannerNode(Node):
         if out.reference is not None:
             ts, p, v, a = out.reference
             self.traj_pub.publish(reference_to_msg(Reference(ts, p, v, a, frame)))
-            rest = self.replanner.trajectory_samples(t)
+            rest = sample_path(self.replanner.plan, t)
             self.path_pub.publish(path_to_msg(rest, frame, t))
         if out.new_plan and out.plan_waypoints is not None:
             self.plan_pub.publish(path_to_msg(out.plan_waypoints, frame, t))
@@ -274,10 +271,15 @@ class PlannerNode(Node):
         state, reason, level = out.state, out.reason, LEVELS[out.level]
         if not ready and out.goal is None:
             missing = " and ".join(n for n, ok in (("a map", self.replanner.edf is not None), ("odometry", robot is not None)) if not ok)
-            reason, level = f"waiting for {missing}" + (f" ({self.map_note})" if "unusable" in self.map_note else ""), STALE
+            note = self.map_note if "unusable" in self.map_note else ""
+            if self.replanner.edf is None and self._pending_map is not None:
+                note = f"/map at {self._pending_map[0]:.2f} s waits for the /edf of its stamp on {self.ncfg.edf_topic}"
+            reason, level = f"waiting for {missing}" + (f" ({note})" if note else ""), STALE
         elif state == IDLE and ready and out.reason == "no goal yet":
             reason = "ready: waiting for a goal"
+        ocfg = self.replanner.nto_cfg
         values = dict(state=state, reason=reason, ready=ready, map=self.map_note,
+                      ellipse_v_mx=float(ocfg.nto_v_mx), ellipse_v_my=float(ocfg.nto_v_my),
                       goal="-" if out.goal is None else " ".join(f"{g:.3f}" for g in out.goal),
                       **{k: v for k, v in st.items() if isinstance(v, int) and not isinstance(v, bool)},
                       **self.cycle_ms.summary("cycle"), **self.replan_ms.summary("replan"),
@@ -308,7 +310,7 @@ class PlannerNode(Node):
         vel.pose.orientation.w = 1.0
         vel.scale.x = 0.02
         vel.color = ColorRGBA(r=1.0, g=0.4, b=0.1, a=1.0)
-        along = self.replanner.velocities_along(t)
+        along = sample_velocities(self.replanner.plan, t)
         scale = 0.25  # metres drawn per m/s
         if along is not None:
             for (x, y, yaw), (vx, vy, _) in zip(*along):

@@ -20,7 +20,8 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from agile_nav.bagio import BagWriter, QosSpec
-from agile_nav.nodes.common import OK, DiagnosticsPublisher, declare_config, make_executor
+from agile_nav.nodes.common import (LIST_PARAMS, OK, DiagnosticsPublisher, declare_config, list_parameters,
+                                    make_executor, warn_unknown_overrides)
 
 DEFAULT_TOPICS = [
     "/clock", "/points", "/imu", "/joint_states", "/joint_commands", "/ground_truth/odom", "/odom",
@@ -56,9 +57,13 @@ def _qos_spec(p: QoSProfile) -> QosSpec:
 
 
 class Recorder(Node):
-    def __init__(self):
-        super().__init__("recorder")
+    def __init__(self, open_bag: bool = True, **node_kwargs):
+        """open_bag False: parameters only (for --list-params), no bag is created."""
+        super().__init__("recorder", **node_kwargs)
         self.cfg = declare_config(self, RecorderConfig)
+        self.writer = None
+        if not open_bag:
+            return
         out = self.cfg.output or time.strftime("rosbag2_%Y_%m_%d-%H_%M_%S")
         self.writer = BagWriter(out, self.cfg.storage, self.cfg.overwrite)  # raises on an existing bag
         self._subs = {}
@@ -109,16 +114,20 @@ class Recorder(Node):
         self.writer.write(topic, self.get_clock().now().nanoseconds, data)
 
     def close(self) -> None:
+        if self.writer is None:
+            return
         self.writer.close()
         counts = ", ".join(f"{t}: {n}" for t, n in sorted(self.writer.counts.items()))
         self.get_logger().info(f"bag {self.writer.path} closed ({counts or 'no messages'})")
 
 
 def main(args=None) -> int:
+    args = list(args if args is not None else sys.argv)
+    if LIST_PARAMS in args:
+        return list_parameters(lambda: Recorder(open_bag=False), args)
     # Our own signal handling: rclpy's would shut the context down at once and lose what is still
     # queued; we stop spinning, take what is queued, and close the bag.
-    rclpy.init(args=args if args is not None else sys.argv,
-               signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
+    rclpy.init(args=args, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
     stop = {"now": False}
 
     def _on_signal(signum, frame):
@@ -132,6 +141,7 @@ def main(args=None) -> int:
         print(f"[recorder] fatal: {e}", file=sys.stderr)
         rclpy.shutdown()
         return 1
+    warn_unknown_overrides(node)
     executor = make_executor("events")  # recording is per-message work: the cheaper executor
     executor.add_node(node)
     try:

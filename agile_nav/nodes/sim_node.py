@@ -90,7 +90,7 @@ class SimNode(Node):
             self.sim = Simulator(sim_cfg, world)
         except ValueError as e:
             self._startup_error(f"simulator parameters rejected ({e}); using the defaults")
-            self.sim = Simulator(SimConfig(lidar_stream=True), world)
+            self.sim = Simulator(SimConfig(), world)
         self.sim.reset(self.start)
         dt = sim_cfg.control_dt
         self._every = {name: max(1, int(round(1.0 / (rate * dt)))) if rate > 0 else 0

@@ -6,6 +6,10 @@ inside that band as misses (each cell at most once per scan, hits win), with cla
 removed obstacle fades after a few scans. Beams are clipped to the square local window around the
 robot (the paper's 6 m perception radius) and to the grid; nothing outside the grid is stored.
 `LocalMapper` is the pipeline the node drives: lidar extrinsic, trunk-relative height band, window.
+
+The occupancy policy (`occupied_percent`, `unknown_is_occupied`) is the mapping node's, and the planner
+plans on the EDF made under it (`/edf`): an obstacle is an observed cell whose /map value is at least
+`occupied_percent`, or (by default) a never-observed cell.
 """
 from __future__ import annotations
 
@@ -15,6 +19,7 @@ import numpy as np
 
 from agile_nav.geometry import pose_matrix
 from agile_nav.gridmap import DistanceField, GridMap
+from agile_nav.robot import model as robot
 
 
 def logit(p: float) -> float:
@@ -31,9 +36,13 @@ class MappingConfig:
     p_min: float = field(default=0.12, metadata={"help": "lower clamp of the cell probability"})
     p_max: float = field(default=0.95, metadata={
         "help": "upper clamp of the cell probability (bounds how long a removed obstacle lingers)"})
-    occupied_threshold: float = field(default=0.5, metadata={
-        "help": "cells above this probability are obstacles in the EDF (/map carries the probability itself)"})
-    unknown_is_occupied: bool = field(default=False, metadata={"help": "treat never-observed cells as obstacles in the EDF"})
+    # the occupancy policy: which cells are obstacles in the EDF (/map carries the probability itself)
+    occupied_percent: int = field(default=51, metadata={
+        "help": "obstacle: an observed cell whose /map value (occupancy probability in percent, rounded) is at "
+                "or above this"})
+    unknown_is_occupied: bool = field(default=True, metadata={
+        "help": "never-observed cells are obstacles in the EDF (the planner reaches unknown space through "
+                "frontier targets)"})
     z_min: float = field(default=-0.2, metadata={
         "help": "lowest point height relative to the trunk that counts (m); below is ground"})
     z_max: float = field(default=0.5, metadata={
@@ -42,8 +51,9 @@ class MappingConfig:
         "help": "half side of the square local window around the robot that scans update (m)"})
     clear_margin: float = field(default=0.05, metadata={
         "help": "beams stop clearing this far before their endpoint (m), so a hit does not erase its own wall"})
-    lidar_extrinsic: list = field(default_factory=lambda: [0.12, 0.0, 0.117, 0.0, 0.0, 0.0], metadata={
-        "help": "pose of lidar_link in base_link [x, y, z, roll, pitch, yaw] (m, rad)"})
+    lidar_extrinsic: list = field(default_factory=lambda: list(robot.LIDAR_EXTRINSIC), metadata={
+        "help": "pose of lidar_link in base_link [x, y, z, roll, pitch, yaw] (m, rad); default: the a1.xml site "
+                "(agile_nav/robot/model.py)"})
 
 
 @dataclass
@@ -67,6 +77,8 @@ class OccupancyGrid:
             raise ValueError(f"bad grid: resolution {cfg.resolution}, bounds {cfg.bounds}")
         if not (0 < cfg.p_min < cfg.p_miss < 0.5 < cfg.p_hit < cfg.p_max < 1):
             raise ValueError("need 0 < p_min < p_miss < 0.5 < p_hit < p_max < 1")
+        if not (0 < cfg.occupied_percent <= 100):
+            raise ValueError(f"occupied_percent must lie in 1..100, got {cfg.occupied_percent!r}")
         self.cfg = cfg
         self.resolution = float(cfg.resolution)
         self.origin_xy = (xmin, ymin)
@@ -74,7 +86,6 @@ class OccupancyGrid:
         self.height = int(round((ymax - ymin) / self.resolution))
         self.l_hit, self.l_miss = logit(cfg.p_hit), logit(cfg.p_miss)
         self.l_min, self.l_max = logit(cfg.p_min), logit(cfg.p_max)
-        self.l_occ = logit(cfg.occupied_threshold)
         self.clear()
 
     def clear(self) -> None:
@@ -188,25 +199,29 @@ class OccupancyGrid:
     def probabilities(self) -> np.ndarray:
         return 1.0 / (1.0 + np.exp(-self.log_odds))
 
-    def occupied(self) -> np.ndarray:
-        """bool (H, W): cells above the occupied threshold."""
-        return self.log_odds > self.l_occ
-
     def ros_values(self) -> np.ndarray:
         """int8 (H, W) as nav_msgs/OccupancyGrid wants: -1 unknown, else probability in percent."""
         out = np.rint(100.0 * self.probabilities()).astype(np.int8)
         out[~self.observed] = -1
         return out
 
-    def to_gridmap(self) -> GridMap:
-        occ = self.occupied()
-        unknown = ~self.observed
-        if self.cfg.unknown_is_occupied:
-            occ = occ | unknown
-        return GridMap(occ, self.resolution, self.origin_xy, unknown)
+    def occupied(self, values: np.ndarray | None = None) -> np.ndarray:
+        """bool (H, W): observed cells that are obstacles under the policy (`occupied_percent` of their /map
+        value); `values` = `ros_values()` when already at hand."""
+        values = self.ros_values() if values is None else values
+        return values >= self.cfg.occupied_percent
 
-    def distance_field(self) -> DistanceField:
-        return DistanceField.from_gridmap(self.to_gridmap())
+    def to_gridmap(self, values: np.ndarray | None = None) -> GridMap:
+        """The grid under the occupancy policy (obstacles: occupied cells, and never-observed ones with
+        unknown_is_occupied; `unknown`: never observed), made from the /map values exactly as a reader of
+        /map makes it (`GridMap.from_occupancy`); `values` = `ros_values()` when already at hand."""
+        values = self.ros_values() if values is None else values
+        return GridMap.from_occupancy(values, self.resolution, self.origin_xy, self.cfg.occupied_percent,
+                                      unknown_is_occupied=self.cfg.unknown_is_occupied)
+
+    def distance_field(self, values: np.ndarray | None = None) -> DistanceField:
+        """The signed EDF of `to_gridmap(values)` (with its border ring; `edf_on_grid` crops it)."""
+        return DistanceField.from_gridmap(self.to_gridmap(values))
 
 
 def edf_on_grid(edf: DistanceField, grid: OccupancyGrid) -> np.ndarray:

@@ -19,6 +19,7 @@ from kiss_icp.kiss_icp import KissICP
 from scipy.spatial.transform import Rotation
 
 from agile_nav.geometry import pose_matrix, quat_from_rpy, rot_from_quat
+from agile_nav.robot import model as robot
 
 
 @dataclass
@@ -38,8 +39,9 @@ class OdometryConfig:
     convergence_criterion: float = field(default=1e-3, metadata={
         "help": "ICP stops when the update is smaller (library: 1e-4; 1e-3 cost a third less, no more drift here)"})
     max_num_threads: int = field(default=1, metadata={"help": "KISS-ICP threads (0 = all cores; more did not help on 2 cores)"})
-    lidar_extrinsic: list = field(default_factory=lambda: [0.12, 0.0, 0.117, 0.0, 0.0, 0.0], metadata={
-        "help": "pose of lidar_link in base_link [x, y, z, roll, pitch, yaw] (m, rad); default: the a1.xml site"})
+    lidar_extrinsic: list = field(default_factory=lambda: list(robot.LIDAR_EXTRINSIC), metadata={
+        "help": "pose of lidar_link in base_link [x, y, z, roll, pitch, yaw] (m, rad); default: the a1.xml site "
+                "(agile_nav/robot/model.py)"})
     initial_pose: list = field(default_factory=lambda: [0.0, 0.0, 0.0], metadata={
         "help": "base_link pose in odom at the first scan: [x, y, yaw] or [x, y, z, roll, pitch, yaw]"})
     min_points: int = field(default=200, metadata={"help": "scans with fewer valid points are skipped"})
@@ -114,6 +116,16 @@ def kiss_config(cfg: OdometryConfig) -> KISSConfig:
     return kc
 
 
+class _LevelledRegistration:
+    """KISS-ICP's registration with a correction applied to the pose it returns."""
+
+    def __init__(self, registration, correct):
+        self._registration, self._correct = registration, correct
+
+    def align_points_to_map(self, **kwargs) -> np.ndarray:
+        return self._correct(self._registration.align_points_to_map(**kwargs))
+
+
 class LidarOdometry:
     """KISS-ICP on scans expressed in base_link, so its poses are base_link motions."""
 
@@ -183,22 +195,17 @@ class LidarOdometry:
         return ScanResult(True, "", est, dropped)
 
     def _register_frame(self, frame: np.ndarray, timestamps: np.ndarray, level_rp) -> None:
-        """`KissICP.register_frame`'s steps, with the gravity levelling between the ICP and the map update
-        (KissICP has no hook for it)."""
-        icp = self._icp
-        frame = icp.preprocessor.preprocess(frame, timestamps, icp.last_delta)
-        source, frame_downsample = icp.voxelize(frame)
-        sigma = icp.adaptive_threshold.get_threshold()
-        initial_guess = icp.last_pose @ icp.last_delta
-        new_pose = icp.registration.align_points_to_map(
-            points=source, voxel_map=icp.local_map, initial_guess=initial_guess,
-            max_correspondance_distance=3 * sigma, kernel=sigma)
-        if level_rp is not None:
-            new_pose = self._levelled(new_pose, level_rp)
-        icp.adaptive_threshold.update_model_deviation(np.linalg.inv(initial_guess) @ new_pose)
-        icp.local_map.update(frame_downsample, new_pose)
-        icp.last_delta = np.linalg.inv(icp.last_pose) @ new_pose
-        icp.last_pose = new_pose
+        """`KissICP.register_frame`, with the gravity levelling applied to the ICP's pose before the map
+        update: the registration step is wrapped (KissICP has no hook between the two)."""
+        if level_rp is None:
+            self._icp.register_frame(frame, timestamps)
+            return
+        registration = self._icp.registration
+        self._icp.registration = _LevelledRegistration(registration, lambda pose: self._levelled(pose, level_rp))
+        try:
+            self._icp.register_frame(frame, timestamps)
+        finally:
+            self._icp.registration = registration
 
     def _levelled(self, start_from_base: np.ndarray, level_rp) -> np.ndarray:
         """The pose with its roll and pitch in the (gravity-aligned) odom frame set to `level_rp`."""

@@ -4,12 +4,12 @@
          [--out FILE.json] [--plot FILE.png] [--dt S]
 
 Exit 0 with a plan, 1 when no plan exists (reason in the JSON), 2 on bad input (message on stderr).
-`plan_on_map` is the one place the pipeline (map -> EDF -> search -> optimizer) runs.
+`plan_on_map` runs the planning pipeline (`agile_nav.planning.pipeline`: map -> EDF -> search -> optimizer,
+the same one the planner node's replanner runs) and turns its result into that JSON.
 """
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import math
 import sys
@@ -19,11 +19,14 @@ from pathlib import Path
 
 import numpy as np
 
-from agile_nav.geometry import wrap_angle, world_to_body_xy
+from agile_nav.ellipse import VelocityEllipse
+from agile_nav.geometry import wrap_angle
+from agile_nav.gridmap import GridMap, MapConfig
 from agile_nav.params import config_path, from_dict, read_ros_params
 from agile_nav.planning.footprint import Footprint, FootprintConfig
-from agile_nav.gridmap import DistanceField, GridMap, MapConfig
-from agile_nav.planning.search import KinodynamicSearch, Reason, SearchConfig
+from agile_nav.planning.optimizer import OptimizerConfig
+from agile_nav.planning.pipeline import Pipeline
+from agile_nav.planning.search import Reason, SearchConfig
 
 EXIT_OK, EXIT_NO_PLAN, EXIT_BAD_INPUT = 0, 1, 2
 NODE_NAME = "planner"
@@ -58,22 +61,28 @@ def _config(cls, params: dict):
 
 def plan_on_map(gridmap: GridMap, start, goal, params: dict | None = None, optimize: bool = True,
                 yaw: bool = True, start_velocity=None, keep_objects: bool = False) -> dict:
-    """Plan on a map: EDF, kinodynamic search, then (optionally) the optimizer. Returns the JSON-ready
-    result dict of the CLI; with keep_objects, also '_objects' (edf, footprint, search result,
-    final trajectory) for plots and tests. Raises BadInput on unusable parameters or inputs."""
+    """Plan on a map with the planning pipeline (`agile_nav.planning.pipeline`: EDF, kinodynamic search,
+    then, optionally, the optimizer). Returns the JSON-ready result dict of the CLI; with keep_objects,
+    also '_objects' (edf, footprint, search result, final trajectory, gridmap) for plots and tests.
+    Raises BadInput on unusable parameters or inputs."""
     params = dict(params or {})
     map_cfg, fp_cfg = _config(MapConfig, params), _config(FootprintConfig, params)
     search_cfg, plan_cfg = _config(SearchConfig, params), _config(PlanConfig, params)
     if not (plan_cfg.plan_output_dt > 0):
         raise BadInput("plan_output_dt must be > 0")
+    try:  # malformed optimizer parameters cost the optimizer stage, not the plan (said in optimizer_note)
+        nto_cfg, nto_error = from_dict(OptimizerConfig, params, strict=False), None
+    except ValueError as e:
+        nto_cfg, nto_error = OptimizerConfig(), e
     try:
-        footprint = Footprint.from_config(fp_cfg)
-        gm = gridmap.resampled(map_cfg.map_edf_resolution)
-        edf = DistanceField.from_gridmap(gm)
-        searcher = KinodynamicSearch(edf, footprint, gm.bounds, search_cfg)
+        pipe = Pipeline(search_cfg, nto_cfg, Footprint.from_config(fp_cfg), yaw=yaw,
+                        optimize=optimize and nto_error is None, map_resolution=map_cfg.map_edf_resolution)
+        pipe.set_map(gridmap)
+        pipe.searcher  # noqa: B018  (built now: bad search settings are bad input)
     except ValueError as e:
         raise BadInput(str(e)) from e
-    found = searcher.plan(start, goal, start_velocity=start_velocity, yaw=yaw)
+    plan = pipe.plan(start, goal, start_velocity=start_velocity)
+    found, edf, footprint = plan.search, pipe.edf, pipe.footprint
     if found.reason == Reason.INVALID_INPUT:
         raise BadInput(found.stats.get("message", "invalid start or goal"))
     stats = {"search_ms": found.stats["search_ms"], "optimize_ms": 0.0, "yaw_planned": bool(yaw),
@@ -84,53 +93,38 @@ def plan_on_map(gridmap: GridMap, start, goal, params: dict | None = None, optim
         out["message"] = found.stats["message"]
     traj, report = found.trajectory, None
     stats["trajectory_source"] = "search"
+    res, error = plan.optimized, nto_error or plan.exception
     if not optimize:
         stats["optimizer_note"] = "--no-optimize: search trajectory (KD-T) returned"
+    elif found.ok and error is not None:  # keep the search plan rather than lose everything
+        stats["optimizer_note"] = f"optimizer raised {type(error).__name__}: {error}; search trajectory returned"
     elif found.ok:
-        traj, report, source, note = _optimize_hook(found, edf, footprint, params, yaw, stats)
-        stats["trajectory_source"] = source
-        if note:
-            stats["optimizer_note"] = note
+        stats["optimize_ms"] = float(res.stats.get("optimize_ms", 0.0))
+        stats["optimizer"] = {k: v for k, v in res.stats.items() if isinstance(v, (int, float, str, bool))}
+        if res.ok and res.trajectory is not None:
+            traj, report = res.trajectory, res.feasibility
+            stats["trajectory_source"] = "optimizer"
+        else:
+            stats["optimizer_note"] = f"optimizer failed ({res.reason}); search trajectory returned"
     if traj is not None:
         out["trajectory"] = sample_json(traj, plan_cfg.plan_output_dt)
-        stats.update(_dense_metrics(traj, edf, footprint, params))
+        if nto_error is not None:  # the ellipse's own parameters may still be good (else: ValueError, exit 2)
+            nto_cfg = from_dict(OptimizerConfig, {k: params[k] for k in ("nto_v_mx", "nto_v_my") if k in params})
+        stats.update(_dense_metrics(traj, edf, footprint, VelocityEllipse(nto_cfg.nto_v_mx, nto_cfg.nto_v_my)))
         if report is not None:  # the optimizer's own dense check (same figures, all constraints)
             stats.update({k: float(getattr(report, k)) for k in ("duration_s", "max_ellipse", "min_clearance_m")})
     if keep_objects:
         out["_objects"] = {"edf": edf, "footprint": footprint, "search": found, "trajectory": traj,
-                           "gridmap": gm}
+                           "gridmap": pipe.gridmap}
     return out
 
 
-def _optimize_hook(found, edf, footprint, params, yaw, stats):
-    """The optimizer stage: (trajectory, feasibility report, source, note). Falls back to the search trajectory, saying why,
-    when `agile_nav.planning.optimizer` is missing, fails, or returns an infeasible result."""
-    try:
-        from agile_nav.planning import optimizer as nto
-    except ImportError as e:
-        return found.trajectory, None, "search", f"optimizer not available ({e}); search trajectory returned"
-    try:
-        cfg = from_dict(nto.OptimizerConfig, params, strict=False)
-        if not yaw and hasattr(cfg, "nto_tie_yaw_to_heading"):  # NOY-T
-            cfg = dataclasses.replace(cfg, nto_tie_yaw_to_heading=True)
-        res = nto.optimize(found, edf, footprint, cfg)
-    except Exception as e:  # keep the search plan rather than lose everything
-        return found.trajectory, None, "search", f"optimizer raised {type(e).__name__}: {e}; search trajectory returned"
-    stats["optimize_ms"] = float(res.stats.get("optimize_ms", 0.0))
-    stats["optimizer"] = {k: v for k, v in res.stats.items() if isinstance(v, (int, float, str, bool))}
-    if res.ok and res.trajectory is not None:
-        return res.trajectory, getattr(res, "feasibility", None), "optimizer", None
-    return found.trajectory, None, "search", f"optimizer failed ({res.reason}); search trajectory returned"
-
-
-def _dense_metrics(traj, edf, footprint, params, dt: float = 0.01) -> dict:
+def _dense_metrics(traj, edf, footprint, ellipse: VelocityEllipse, dt: float = 0.01) -> dict:
     """duration, max ellipse value (Eq. 7) and min footprint clearance, sampled every dt."""
     t = traj.uniform_times(dt)
     p, v, _ = traj.sample(t)
-    v_mx, v_my = float(params.get("nto_v_mx", 2.4)), float(params.get("nto_v_my", 1.2))  # Eq. 7 semi-axes
-    vbx, vby = world_to_body_xy(v[:, 0], v[:, 1], p[:, 2])
     clear = footprint.clearance(edf, p[:, 0], p[:, 1], p[:, 2])
-    return {"duration_s": traj.duration, "max_ellipse": float(np.max((vbx / v_mx) ** 2 + (vby / v_my) ** 2)),
+    return {"duration_s": traj.duration, "max_ellipse": float(np.max(ellipse.value_world(v[:, 0], v[:, 1], p[:, 2]))),
             "min_clearance_m": float(clear.min())}
 
 

@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from agile_nav.ellipse import VelocityEllipse
 from agile_nav.geometry import angle_diff, world_to_body_xy
 from agile_nav.planning.minco import derivatives_at_end, derivatives_at_start
 
@@ -47,13 +48,6 @@ class FeasibilityReport:
                 f"{self.max_omega:.2f}, |w_dot| {self.max_omega_dot:.2f}, clearance {self.min_clearance_m:.3f} m; "
                 f"violations: {bad}")
 
-    def as_dict(self) -> dict:
-        keys = ("ok", "duration_s", "max_ellipse", "max_lateral_velocity", "max_speed_xy", "max_acc_xy",
-                "max_omega", "max_omega_dot", "min_clearance_m", "continuity_error", "start_error", "goal_error")
-        d = {k: (bool(getattr(self, k)) if k == "ok" else float(getattr(self, k))) for k in keys}
-        d["violations"] = {k: float(v) for k, v in self.violations.items()}
-        return d
-
 
 def check_trajectory(traj, edf, footprint, cfg, start_state: np.ndarray | None = None,
                      goal_state: np.ndarray | None = None, dt: float | None = None) -> FeasibilityReport:
@@ -72,7 +66,7 @@ def check_trajectory(traj, edf, footprint, cfg, start_state: np.ndarray | None =
     viol = rep.violations
 
     vbx, vby = world_to_body_xy(v[:, 0], v[:, 1], p[:, 2])
-    ell = (vbx / cfg.nto_v_mx) ** 2 + (vby / cfg.nto_v_my) ** 2
+    ell = VelocityEllipse(cfg.nto_v_mx, cfg.nto_v_my).value(vbx, vby)
     ratios = {
         "ellipse": np.sqrt(ell),
         "velocity": np.max(np.abs(v[:, :2]), axis=1) / cfg.nto_v_max,

@@ -100,16 +100,6 @@ def free_end_xy_arc_length(dp_xy, v0_xy, T) -> np.ndarray:
     return T * (speed @ _GL_W)
 
 
-def bezier_points(coeffs, T: float) -> np.ndarray:
-    """The 4 Bezier control points (4, D) of one cubic segment (coeffs (4, D)) on [0, T]; the curve
-    lies in their convex hull."""
-    c0, c1, c2, c3 = coeffs
-    b1 = c0 + c1 * (T / 3.0)
-    b2 = b1 + (c1 * (T / 3.0) + c2 * (T * T / 3.0))
-    b3 = c0 + T * (c1 + T * (c2 + T * c3))
-    return np.stack([c0, b1, b2, b3])
-
-
 def sample_edge(coeffs, T: float, dt: float) -> np.ndarray:
     """Positions (S, D) of one cubic edge (coeffs (4, D)) at n + 1 equal steps <= dt, both ends included."""
     n = max(1, math.ceil(T / dt - 1e-9))

@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from agile_nav.ellipse import PAPER_V_MX, PAPER_V_MY
 from agile_nav.planning.costs import TrajectoryCost
 from agile_nav.planning.feasibility import FeasibilityReport, check_trajectory
 from agile_nav.planning.lbfgs import lbfgs
@@ -31,8 +32,8 @@ SOLVERS = ("lbfgs", "nlopt_mma", "nlopt_lbfgs", "scipy_lbfgsb")
 @dataclass
 class OptimizerConfig:
     # limits (paper Fig. 6)
-    nto_v_mx: float = field(default=2.4, metadata={"help": "ellipse semi-axis: max forward body velocity, m/s"})
-    nto_v_my: float = field(default=1.2, metadata={"help": "ellipse semi-axis: max lateral body velocity, m/s"})
+    nto_v_mx: float = field(default=PAPER_V_MX, metadata={"help": "ellipse semi-axis: max forward body velocity, m/s"})
+    nto_v_my: float = field(default=PAPER_V_MY, metadata={"help": "ellipse semi-axis: max lateral body velocity, m/s"})
     nto_v_max: float = field(default=1.2, metadata={"help": "max |v_x|, |v_y| per world axis, m/s"})
     nto_w_max: float = field(default=1.8, metadata={"help": "max |yaw rate|, rad/s"})
     nto_a_max: float = field(default=1.6, metadata={"help": "max |a_x|, |a_y| per world axis, m/s^2"})
@@ -236,8 +237,8 @@ def optimize(initial, edf, footprint, cfg: OptimizerConfig | None = None,
 
     start_state (k <= 4, 3): p, v, a, j to start from instead of the initial guess's (a replan from the
     state of the trajectory being followed keeps continuity up to jerk); its position replaces the first
-    waypoint. A search result planned without yaw (stats['yaw_planned'] False) is optimized with yaw
-    tied to the direction of travel (NOY-T), as with nto_tie_yaw_to_heading."""
+    waypoint. Yaw is tied to the direction of travel (NOY-T) with cfg.nto_tie_yaw_to_heading, which the
+    planning pipeline sets for a search planned without yaw (`pipeline.optimizer_config`)."""
     cfg = cfg or OptimizerConfig()
     t0 = time.perf_counter()
     try:
@@ -249,8 +250,6 @@ def optimize(initial, edf, footprint, cfg: OptimizerConfig | None = None,
             head[: len(st)] = st
     except (ValueError, TypeError) as e:
         return OptimizationResult(False, f"bad initial guess: {e}", None, None, {"optimize_ms": 0.0})
-    if getattr(initial, "stats", None) and initial.stats.get("yaw_planned") is False and not cfg.nto_tie_yaw_to_heading:
-        cfg = dataclasses.replace(cfg, nto_tie_yaw_to_heading=True)  # a KDY-T search result: optimize NOY-T
     res = solve_and_repair(head, tail, q, T, edf, footprint, cfg)
     res.stats["optimize_ms"] = (time.perf_counter() - t0) * 1e3
     return res

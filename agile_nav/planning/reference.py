@@ -3,7 +3,8 @@
 `TimedTrajectory` is a PiecewisePolynomial placed at an absolute start time; `BrakeTrajectory` slows any
 reference down to a stop along its own path; `state_at` reads p, v, a, j of either; `as_polynomial`
 turns any of them into 7th-order pieces (to prefix a new plan with exactly what was published);
-`sample_reference` is what gets published and `first_collision` checks it against a new EDF.
+`sample_reference` is what gets published (`sample_path` and `sample_velocities` what gets drawn) and
+`first_collision` checks it against a new EDF.
 """
 from __future__ import annotations
 
@@ -93,6 +94,25 @@ def sample_reference(plan, t: float, horizon: float, dt: float):
     n = int(math.ceil(horizon / dt - 1e-9))
     ts = t + np.arange(n + 1) * dt
     return (ts, *plan.evaluate_orders(ts, (0, 1, 2)))
+
+
+def sample_path(plan, t: float, dt: float = 0.1) -> np.ndarray | None:
+    """(N, 3) poses of the rest of a reference from t every dt s, its end included (for /trajectory_path
+    and markers), or None without one."""
+    if plan is None:
+        return None
+    ts = np.append(np.arange(t, max(plan.t_end, t), dt), max(plan.t_end, t))
+    return plan.evaluate(ts, 0)
+
+
+def sample_velocities(plan, t: float, dt: float = 0.5) -> tuple[np.ndarray, np.ndarray] | None:
+    """(poses (N, 3), velocities (N, 3)) of the rest of a reference from t every dt s (for the velocity
+    markers), or None without one."""
+    if plan is None:
+        return None
+    ts = np.arange(t, max(plan.t_end, t) + 1e-9, dt)
+    p, v = plan.evaluate_orders(ts, (0, 1))
+    return p, v
 
 
 def first_collision(plan, t: float, edf, footprint, clearance: float, dt: float) -> float | None:

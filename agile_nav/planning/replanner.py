@@ -1,26 +1,32 @@
 """The planner's online loop (paper Sections II, III-A/B) without ROS: goal -> replanned COM reference.
 
-`Replanner.step(t, robot)` runs once per cycle (10 Hz) and reads as the loop's steps:
-  1. a new goal: plan from the reference state `lead_time` ahead (or from the robot when nothing is
-     followed) to a local target (the goal, or the best point toward it within `horizon`, see
-     `frontier.GoalGuidance`);
-  2. else check the remaining reference against the newest EDF: in collision -> replan from the
-     reference `lead_time` ahead (the first `lead_time` seconds stay exactly as published, and p, v, a, j
-     are continuous after them); when no plan leaves that state (too fast to turn), try from the
-     reference slowed down along its path, then from a stop along it; nothing safe -> brake along the
-     current path to a stop, say so, retry every `retry_period` for `retry_time`;
-  3. the robot drifted beyond a tolerance -> replan from the robot's own state;
-  4. an intermediate target running out, or a better one on a grown map -> replan (receding horizon);
-  5. otherwise re-optimize the local window ahead (`optimizer.reoptimize_window`);
-  6. reached when the final plan has ended and position and wrapped yaw are within tolerance.
+`Replanner.step(t, robot)` runs once per cycle (10 Hz). A cycle (`_cycle`) runs these steps in this
+order and ends with the first one that acts:
+  1. a new goal: plan from the reference state `lead_time` ahead when the robot is on a reference in
+     motion, else from the robot, to a local target (the goal, or the best point toward it within
+     `horizon`, see `frontier.GoalGuidance`); a goal that came before the map is checked against it first;
+  2. reached: nothing to do until the next goal;
+  3. failed: try again every `retry_period`; give the goal up after failing for `retry_time`;
+  4. the remaining reference against the newest EDF: an obstacle less than `lead_time` ahead -> brake
+     along the path to a stop and fail (step 3 retries); later -> replan from the reference `lead_time`
+     ahead (the first `lead_time` seconds stay exactly as published, and p, v, a, j are continuous after
+     them); when no plan leaves that state (too fast to turn), try from the reference slowed down along
+     its path, then from a stop along it; nothing safe -> brake along the current path to a stop, say so
+     (step 3 retries);
+  5. the robot drifted beyond a tolerance -> replan from the robot's own state;
+  6. the goal in use was moved off the requested one (its footprint collided, e.g. with unknown space)
+     and the requested one is free now -> replan to it;
+  7. the final reference has ended: reached when position and wrapped yaw are within tolerance, else
+     replan from the robot once `settle_time` has passed;
+  8. an intermediate target running out, or a better one on a grown map -> replan (receding horizon);
+  9. otherwise re-optimize the local window ahead (`optimizer.reoptimize_window`).
 Every plan ends at rest, so a reference that is not refreshed still stops the robot.
 
-A plan is search (`KinodynamicSearch.plan`) -> optimizer (`initial_guess` + `solve_and_repair` with the
-head state replaced by the reference's p, v, a, j, which is what keeps the reference continuous).
+A plan is the planning pipeline (`pipeline.Pipeline.plan`: search, then the optimizer with the head state
+replaced by the reference's p, v, a, j, which is what keeps the reference continuous).
 """
 from __future__ import annotations
 
-import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
@@ -28,15 +34,16 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from agile_nav.geometry import angle_diff
-from agile_nav.planning import optimizer as nto
+from agile_nav.gridmap import DistanceField, GridMap, MapConfig
 from agile_nav.params import from_dict
+from agile_nav.planning import optimizer as nto
 from agile_nav.planning.footprint import Footprint, FootprintConfig
 from agile_nav.planning.frontier import GoalGuidance, Target, nearest_free_pose
-from agile_nav.gridmap import DistanceField, GridMap
 from agile_nav.planning.minco import NSTATE
+from agile_nav.planning.pipeline import Pipeline
 from agile_nav.planning.reference import (BrakeTrajectory, TimedTrajectory, as_polynomial, first_collision,
                                           sample_reference, state_at)
-from agile_nav.planning.search import KinodynamicSearch, SearchConfig, SearchResult
+from agile_nav.planning.search import SearchConfig
 from agile_nav.planning.trajectory import PiecewisePolynomial, concat, crop
 
 IDLE, PLANNING, FOLLOWING, REACHED, FAILED = "idle", "planning", "following", "reached", "failed"
@@ -108,17 +115,14 @@ class PlannerOutput:
 # ---- the loop ---------------------------------------------------------------------------------
 class Replanner:
     def __init__(self, cfg: ReplannerConfig | None = None, search_cfg: SearchConfig | None = None,
-                 nto_cfg: nto.OptimizerConfig | None = None, footprint: Footprint | None = None):
+                 nto_cfg: nto.OptimizerConfig | None = None, footprint: Footprint | None = None,
+                 map_resolution: float | None = None):
         self.cfg = cfg or ReplannerConfig()
-        self.search_cfg = search_cfg or SearchConfig()
-        self.nto_cfg = nto_cfg or nto.OptimizerConfig()
-        if not self.cfg.replanner_plan_yaw:
-            self.nto_cfg = dataclasses.replace(self.nto_cfg, nto_tie_yaw_to_heading=True)
-        self.footprint = footprint or Footprint.from_rectangle()
-        self.gridmap: GridMap | None = None
-        self.edf: DistanceField | None = None
+        self.pipeline = Pipeline(search_cfg, nto_cfg, footprint, yaw=self.cfg.replanner_plan_yaw,
+                                 optimize=self.cfg.replanner_optimize, map_resolution=map_resolution)
+        self.search_cfg, self.nto_cfg = self.pipeline.search_cfg, self.pipeline.nto_cfg
+        self.footprint = self.pipeline.footprint
         self.map_version = 0
-        self._search: KinodynamicSearch | None = None
         self._guidance: GoalGuidance | None = None
         self.goal: np.ndarray | None = None  # goal in use (moved out of collision if needed)
         self.requested_goal: np.ndarray | None = None  # the goal as asked for
@@ -137,11 +141,18 @@ class Replanner:
                        "windows": 0, "windows_rejected": 0, "brakes": 0, "failed_plans": 0}
 
     # ---- inputs -------------------------------------------------------------------------------
+    @property
+    def gridmap(self) -> GridMap | None:
+        return self.pipeline.gridmap
+
+    @property
+    def edf(self) -> DistanceField | None:
+        return self.pipeline.edf
+
     def set_map(self, gridmap: GridMap, edf: DistanceField | None = None) -> None:
-        self.gridmap = gridmap
-        self.edf = edf if edf is not None else DistanceField.from_gridmap(gridmap)
+        """Plan on this map from the next cycle on; its EDF as given, or computed (`Pipeline.set_map`)."""
+        self.pipeline.set_map(gridmap, edf)
         self.map_version += 1
-        self._search = None
         self._guidance = None
 
     def set_goal(self, x: float, y: float, yaw: float) -> tuple[bool, str]:
@@ -195,88 +206,127 @@ class Replanner:
                              self._new_plan, None if self.goal is None else self.goal.copy(), stats)
 
     def _cycle(self, t: float, robot: RobotState, stats: dict) -> None:
-        cfg = self.cfg
-        if self._goal_pending:
-            self._goal_pending = False
-            if self._goal_unchecked and self._inside_map(self.goal):
-                ok, msg = self.set_goal(*self.goal)  # a goal that came before the map: check it now
-                self._goal_pending = False
-                if not ok:
-                    self.goal = None
-                    self._stop(t, FAILED, msg, "error")
-                    return
-            self._replan(t, robot, "new goal", stats, from_robot=not self._following(t, robot))
-            return
-        if self.state == REACHED:
-            return
-        if self.state == FAILED:
-            if self._fail_since is not None and t - self._fail_since > cfg.replanner_retry_time:
-                self.goal = None
-                self._set(FAILED, f"gave the goal up after {cfg.replanner_retry_time:g} s: {self.reason}", "error")
-            elif t - self._last_retry >= cfg.replanner_retry_period:
-                self._last_retry = t
-                self._replan(t, robot, "retry", stats, from_robot=not self._following(t, robot))
-            return
-        # 2. the remaining reference against the newest EDF
-        t_hit = self._first_collision(t)
-        if t_hit is not None:
-            self.counts["replans_collision"] += 1
-            if t_hit < t + cfg.replanner_lead_time:
-                self._brake(t)
-                self._stop(t, FAILED, f"obstacle {t_hit - t:.2f} s ahead on the reference: braking", "error")
+        """The steps of the module docstring, in order; the first that acts ends the cycle."""
+        for step_ in (self._new_goal, self._reached, self._retry, self._avoid_collision, self._correct_drift,
+                      self._requested_goal_free, self._final_reference_ended, self._recede_horizon,
+                      self._refine_window):
+            if step_(t, robot, stats):
                 return
-            self._replan(t, robot, f"reference in collision {t_hit - t:.1f} s ahead", stats, from_robot=False,
-                         brake_on_failure=True)
-            return
-        # 3. drift
+
+    def _new_goal(self, t: float, robot: RobotState, stats: dict) -> bool:
+        """1. a new goal (checked against the map when it came before one): plan to it."""
+        if not self._goal_pending:
+            return False
+        self._goal_pending = False
+        if self._goal_unchecked and self._inside_map(self.goal):
+            ok, msg = self.set_goal(*self.goal)  # a goal that came before the map: check it now
+            self._goal_pending = False
+            if not ok:
+                self.goal = None
+                self._stop(t, FAILED, msg, "error")
+                return True
+        self._replan(t, robot, "new goal", stats, from_robot=not self._following(t, robot))
+        return True
+
+    def _reached(self, t: float, robot: RobotState, stats: dict) -> bool:
+        """2. reached: nothing to do."""
+        return self.state == REACHED
+
+    def _retry(self, t: float, robot: RobotState, stats: dict) -> bool:
+        """3. failed: retry every retry_period, give up after retry_time."""
+        if self.state != FAILED:
+            return False
+        cfg = self.cfg
+        if self._fail_since is not None and t - self._fail_since > cfg.replanner_retry_time:
+            self.goal = None
+            self._set(FAILED, f"gave the goal up after {cfg.replanner_retry_time:g} s: {self.reason}", "error")
+        elif t - self._last_retry >= cfg.replanner_retry_period:
+            self._last_retry = t
+            self._replan(t, robot, "retry", stats, from_robot=not self._following(t, robot))
+        return True
+
+    def _avoid_collision(self, t: float, robot: RobotState, stats: dict) -> bool:
+        """4. the remaining reference against the newest EDF: brake, or replan from the reference."""
+        cfg = self.cfg
+        t_hit = self._first_collision(t)
+        if t_hit is None:
+            return False
+        self.counts["replans_collision"] += 1
+        if t_hit < t + cfg.replanner_lead_time:
+            self._brake(t)
+            self._stop(t, FAILED, f"obstacle {t_hit - t:.2f} s ahead on the reference: braking", "error")
+            return True
+        self._replan(t, robot, f"reference in collision {t_hit - t:.1f} s ahead", stats, from_robot=False,
+                     brake_on_failure=True)
+        return True
+
+    def _correct_drift(self, t: float, robot: RobotState, stats: dict) -> bool:
+        """5. the robot drifted off the reference: replan from the robot."""
+        cfg = self.cfg
         ref = state_at(self.plan, t)
         err_p = float(np.hypot(robot.x - ref[0, 0], robot.y - ref[0, 1]))
         err_y = abs(float(angle_diff(robot.yaw, ref[0, 2])))
         stats.update(tracking_error_m=err_p, tracking_error_yaw=err_y)
-        if (err_p > cfg.replanner_drift_position or err_y > cfg.replanner_drift_yaw) and \
-                t - self._last_replan >= cfg.replanner_min_replan_interval:
+        if not ((err_p > cfg.replanner_drift_position or err_y > cfg.replanner_drift_yaw)
+                and t - self._last_replan >= cfg.replanner_min_replan_interval):
+            return False
+        self.counts["replans_drift"] += 1
+        self._replan(t, robot, f"robot drifted {err_p:.2f} m / {err_y:.2f} rad from the reference", stats,
+                     from_robot=True)
+        return True
+
+    def _requested_goal_free(self, t: float, robot: RobotState, stats: dict) -> bool:
+        """6. a goal moved off the requested one (e.g. still unknown space then) is free now: go there."""
+        if not (self.target is not None and self.target.final and self.requested_goal is not None
+                and np.hypot(*(self.goal[:2] - self.requested_goal[:2])) > 1e-9
+                and t - self._last_replan >= self.cfg.replanner_min_replan_interval
+                and self.footprint.is_free(self.edf, *self.requested_goal)[0]):
+            return False
+        self.goal = self.requested_goal.copy()
+        self._replan(t, robot, "the requested goal is free on the current map", stats, from_robot=False)
+        return True
+
+    def _final_reference_ended(self, t: float, robot: RobotState, stats: dict) -> bool:
+        """7. the final reference has ended: reached, or (after settle_time) replan from the robot."""
+        cfg = self.cfg
+        if not (self.target is not None and self.target.final and t >= self.plan.t_end):
+            return False
+        e_p = float(np.hypot(robot.x - self.goal[0], robot.y - self.goal[1]))
+        e_y = abs(float(angle_diff(robot.yaw, self.goal[2])))
+        if e_p <= cfg.replanner_goal_tolerance and e_y <= cfg.replanner_goal_yaw_tolerance:
+            self._set(REACHED, f"goal reached ({e_p:.3f} m, {e_y:.3f} rad)", "ok")
+        elif t - self.plan.t_end > cfg.replanner_settle_time:
             self.counts["replans_drift"] += 1
-            self._replan(t, robot, f"robot drifted {err_p:.2f} m / {err_y:.2f} rad from the reference", stats,
+            self._replan(t, robot, f"reference ended {e_p:.2f} m / {e_y:.2f} rad from the goal", stats,
                          from_robot=True)
-            return
-        # 6. a goal moved off the requested one (e.g. still unknown space then) is free now: go there
-        if self.target is not None and self.target.final and self.requested_goal is not None \
-                and np.hypot(*(self.goal[:2] - self.requested_goal[:2])) > 1e-9 \
-                and t - self._last_replan >= cfg.replanner_min_replan_interval \
-                and self.footprint.is_free(self.edf, *self.requested_goal)[0]:
-            self.goal = self.requested_goal.copy()
-            self._replan(t, robot, "the requested goal is free on the current map", stats, from_robot=False)
-            return
-        # 7. reached, or the final reference ended elsewhere
-        if self.target is not None and self.target.final and t >= self.plan.t_end:
-            e_p = float(np.hypot(robot.x - self.goal[0], robot.y - self.goal[1]))
-            e_y = abs(float(angle_diff(robot.yaw, self.goal[2])))
-            if e_p <= cfg.replanner_goal_tolerance and e_y <= cfg.replanner_goal_yaw_tolerance:
-                self._set(REACHED, f"goal reached ({e_p:.3f} m, {e_y:.3f} rad)", "ok")
-                return
-            if t - self.plan.t_end > cfg.replanner_settle_time:
-                self.counts["replans_drift"] += 1
-                self._replan(t, robot, f"reference ended {e_p:.2f} m / {e_y:.2f} rad from the goal", stats,
-                             from_robot=True)
-            return
-        # 4. receding horizon
-        if self.target is not None and not self.target.final and isinstance(self.plan, TimedTrajectory) \
-                and t - self._last_replan >= cfg.replanner_min_replan_interval:
-            why = None
-            if self.plan.t_end - t < cfg.replanner_refresh_remaining:
-                why = "intermediate target close"
-            elif self._guidance is None:  # the map changed: would a new target be much better?
-                new, _ = self._target_from(state_at(self.plan, t + cfg.replanner_lead_time)[0])
-                if new is not None and (new.final or self.target.cost_to_go - new.cost_to_go > cfg.replanner_refresh_gain):
-                    why = "the map grew: better target"
-            if why:
-                self.counts["replans_horizon"] += 1
-                self._replan(t, robot, why, stats, from_robot=False)
-                return
-        # 5. refine the window ahead
+        return True
+
+    def _recede_horizon(self, t: float, robot: RobotState, stats: dict) -> bool:
+        """8. receding horizon: the intermediate target is close, or a grown map offers a better one."""
+        cfg = self.cfg
+        if not (self.target is not None and not self.target.final and isinstance(self.plan, TimedTrajectory)
+                and t - self._last_replan >= cfg.replanner_min_replan_interval):
+            return False
+        why = None
+        if self.plan.t_end - t < cfg.replanner_refresh_remaining:
+            why = "intermediate target close"
+        elif self._guidance is None:  # the map changed: would a new target be much better?
+            new, _ = self._target_from(state_at(self.plan, t + cfg.replanner_lead_time)[0])
+            if new is not None and (new.final or self.target.cost_to_go - new.cost_to_go > cfg.replanner_refresh_gain):
+                why = "the map grew: better target"
+        if not why:
+            return False
+        self.counts["replans_horizon"] += 1
+        self._replan(t, robot, why, stats, from_robot=False)
+        return True
+
+    def _refine_window(self, t: float, robot: RobotState, stats: dict) -> bool:
+        """9. re-optimize the local window ahead."""
+        cfg = self.cfg
         if cfg.replanner_reoptimize and cfg.replanner_optimize and isinstance(self.plan, TimedTrajectory) \
                 and t - self._last_window >= cfg.replanner_reoptimize_period:
             self._reoptimize_window(t, stats)
+        return True
 
     # ---- planning -----------------------------------------------------------------------------
     def _following(self, t: float, robot: RobotState) -> bool:
@@ -347,25 +397,23 @@ class Replanner:
 
     def _plan_to(self, head: np.ndarray, target: Target):
         """(PiecewisePolynomial from head to target | None, message)."""
-        search = self._searcher()
-        found: SearchResult = search.plan(head[0], target.pose, start_velocity=head[1], yaw=self.cfg.replanner_plan_yaw)
+        # a few optimizer iterations (window re-optimizations refine later); the full budget only from
+        # rest, where a long cycle cannot put the reference behind the robot
+        budgets = [self.cfg.replanner_replan_iterations]
+        if not np.any(np.abs(head[1:]) > 1e-9):
+            budgets.append(self.nto_cfg.nto_max_iterations)
+        plan = self.pipeline.plan(head[0], target.pose, start_velocity=head[1], start_state=head, budgets=budgets)
+        found = plan.search
         if not found.ok:
             return None, f"search failed: {found.reason} ({found.stats.get('message', '')})"
         self.waypoints = found.waypoints
         if not self.cfg.replanner_optimize:
             return found.trajectory, "search trajectory (KD-T)"
-        _, tail, q, T = nto.initial_guess(found, self.nto_cfg)
-        # a few iterations (window re-optimizations refine later); the full budget only from rest, where
-        # a long cycle cannot put the reference behind the robot
-        budgets = [self.cfg.replanner_replan_iterations]
-        if not np.any(np.abs(head[1:]) > 1e-9):
-            budgets.append(self.nto_cfg.nto_max_iterations)
-        for its in budgets:
-            cfg = dataclasses.replace(self.nto_cfg, nto_max_iterations=its)
-            res = nto.solve_and_repair(head, tail, q, T, self.edf, self.footprint, cfg)
-            if res.ok:
-                return res.trajectory, f"search {found.stats['search_ms']:.0f} ms, optimized ({its} iterations)"
-        return None, f"optimizer failed: {res.reason}"  # never hand out a reference that fails the check
+        if plan.exception is not None:
+            raise plan.exception
+        if plan.optimized.ok:
+            return plan.trajectory, f"search {found.stats['search_ms']:.0f} ms, optimized ({plan.iterations} iterations)"
+        return None, f"optimizer failed: {plan.optimized.reason}"  # never hand out a reference that fails the check
 
     def _target_from(self, start_pose, horizon: float | None = None) -> tuple[Target | None, str]:
         if self._guidance is None:
@@ -391,11 +439,6 @@ class Replanner:
             return None, "no free pose near the best point toward the goal"
         tg.pose = free
         return tg, "intermediate"
-
-    def _searcher(self) -> KinodynamicSearch:
-        if self._search is None:
-            self._search = KinodynamicSearch(self.edf, self.footprint, self.gridmap.bounds, self.search_cfg)
-        return self._search
 
     def _prefix(self, t: float, t_start: float) -> PiecewisePolynomial:
         """The reference on [t, t_start], exactly as published (polynomial) or matched to jerk (brake)."""
@@ -469,20 +512,6 @@ class Replanner:
     def _reference(self, t: float):
         return sample_reference(self.plan, t, self.cfg.replanner_reference_horizon, self.cfg.replanner_reference_dt)
 
-    def trajectory_samples(self, t: float, dt: float = 0.1) -> np.ndarray | None:
-        """(N, 3) the rest of the reference, for /trajectory_path and markers."""
-        if self.plan is None:
-            return None
-        ts = np.append(np.arange(t, max(self.plan.t_end, t), dt), max(self.plan.t_end, t))
-        return self.plan.evaluate(ts, 0)
-
-    def velocities_along(self, t: float, dt: float = 0.5) -> tuple[np.ndarray, np.ndarray] | None:
-        if self.plan is None:
-            return None
-        ts = np.arange(t, max(self.plan.t_end, t) + 1e-9, dt)
-        p, v = self.plan.evaluate_orders(ts, (0, 1))
-        return p, v
-
     def _unknown_at(self, pose) -> bool:
         """The pose lies on a cell never observed (its collision is judged once the map shows it)."""
         gm = self.gridmap
@@ -497,6 +526,6 @@ class Replanner:
 
 def replanner_from_params(params: dict) -> Replanner:
     """A Replanner from the flat parameters of `config/planner.yaml` (unknown keys ignored)."""
-    rc, sc, oc, fc = (from_dict(cls, params, strict=False)
-                      for cls in (ReplannerConfig, SearchConfig, nto.OptimizerConfig, FootprintConfig))
-    return Replanner(rc, sc, oc, Footprint.from_config(fc))
+    rc, sc, oc, fc, mc = (from_dict(cls, params, strict=False)
+                          for cls in (ReplannerConfig, SearchConfig, nto.OptimizerConfig, FootprintConfig, MapConfig))
+    return Replanner(rc, sc, oc, Footprint.from_config(fc), map_resolution=mc.map_edf_resolution)

@@ -104,12 +104,6 @@ class KinodynamicSearch:
         inside = (cx >= 0) & (cx < rm.nx) & (cy >= 0) & (cy < rm.ny)
         self._nbr = np.where(inside, cy * rm.nx + cx, rm.size + 2)
 
-    def set_distance_field(self, edf: DistanceField) -> None:
-        """Use an updated EDF of the same map extent (e.g. the next mapping update), keeping the roadmap."""
-        self.edf = edf
-        self.roadmap.prune(edf, self.footprint)
-        self._tables = kernels.EdfTables(edf, self.footprint)
-
     @classmethod
     def from_gridmap(cls, gm: GridMap, footprint: Footprint, config: SearchConfig | None = None):
         return cls(DistanceField.from_gridmap(gm), footprint, gm.bounds, config)

@@ -1,11 +1,14 @@
 """What every room needs to know about the A1-class robot described by `a1.xml`.
 
-The MJCF is the single source of truth for kinematics and inertia; this module names its parts in the
-project-wide order (joints FL, FR, RL, RR x hip, thigh, calf; feet FL, FR, RL, RR) and holds the motor
-figures that the file cannot express (torque and velocity limits are those of the A1's motors).
+The MJCF is the single source of truth for kinematics, inertia and sensor mounts; this module names its
+parts in the project-wide order (joints FL, FR, RL, RR x hip, thigh, calf; feet FL, FR, RL, RR), reads the
+lidar and IMU mounts from the file's sites, and holds the motor figures that the file cannot express
+(torque and velocity limits are those of the A1's motors). Every other default for a mount or a limit
+(the sim's motors, the controller, the odometry and mapping extrinsics) is taken from here.
 """
 from __future__ import annotations
 
+import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import numpy as np
@@ -22,8 +25,26 @@ BASE_BODY = "trunk"          # the body carrying the free joint; REP-105 `base_l
 FREE_JOINT = "floating_base"
 LIDAR_SITE = "lidar_link"
 IMU_SITE = "imu_link"
-LIDAR_OFFSET = (0.12, 0.0, 0.117)  # lidar_link in base_link (identity rotation), as in a1.xml
-IMU_OFFSET = (0.0, 0.0, 0.0)       # imu_link in base_link (identity rotation)
+
+
+def site_pose(name: str, mjcf: Path = MJCF_PATH) -> tuple[float, float, float, float, float, float]:
+    """Pose of a site fixed to the trunk in base_link, [x, y, z, roll, pitch, yaw] (m, rad), read from
+    the MJCF. Sites with a rotation or on another body are refused rather than guessed at."""
+    trunk = next((b for b in ET.parse(mjcf).getroot().iter("body") if b.get("name") == BASE_BODY), None)
+    site = None if trunk is None else next((s for s in trunk.findall("site") if s.get("name") == name), None)
+    if site is None:
+        raise ValueError(f"{mjcf}: no site {name!r} on the {BASE_BODY!r} body")
+    if any(site.get(k) is not None for k in ("quat", "euler", "axisangle", "xyaxes", "zaxis")):
+        raise ValueError(f"{mjcf}: site {name!r} is rotated; only a translated mount is read here")
+    x, y, z = (float(v) for v in (site.get("pos") or "0 0 0").split())
+    return x, y, z, 0.0, 0.0, 0.0
+
+
+LIDAR_EXTRINSIC = site_pose(LIDAR_SITE)  # lidar_link in base_link [x, y, z, roll, pitch, yaw]
+IMU_EXTRINSIC = site_pose(IMU_SITE)      # imu_link in base_link [x, y, z, roll, pitch, yaw]
+LIDAR_OFFSET = LIDAR_EXTRINSIC[:3]       # translation only (the mounts are not rotated)
+IMU_OFFSET = IMU_EXTRINSIC[:3]
+IMU_ROTATION = IMU_EXTRINSIC[3:]         # [roll, pitch, yaw] of imu_link in base_link
 ROBOT_GEOM_GROUP = 1         # every robot geom; the world is group 0 (the lidar sees only group 0)
 
 NUM_JOINTS = 12

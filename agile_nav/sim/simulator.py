@@ -20,11 +20,12 @@ Deviations from / additions to the brief (kept backward compatible):
 - `set_command(..., kp=None, kd=None)` accepts per-joint gain overrides (12) for that command.
 - `step(n=1)` may advance several control periods at once.
 - `lidar_scan()` casts every ray from the pose at the call (an instantaneous scan); its `times` are the
-  rays' nominal offsets in [0, scan_period) from the scan start. For motion-true scans set
-  `cfg.lidar_stream = True`: step() then fires the rays during the scan period, in
+  rays' nominal offsets in [0, scan_period) from the scan start. With `cfg.lidar_stream` (the default,
+  motion-true scans) step() also fires the rays during the scan period, in
   cfg.lidar_stream_slices bursts (default 10, i.e. every 10 ms), each from the pose at that moment with
   its points in lidar_link at that moment; `pop_scan()` returns each finished `Scan` (stamp = scan start,
-  times = the actual firing offsets from it, so deskewing with them is exact). The node uses this.
+  times = the actual firing offsets from it, so deskewing with them is exact). The node uses this;
+  in-process tools that only call lidar_scan() set lidar_stream=False.
 - `base_state()` returns a `BaseState` named tuple (pos, quat wxyz, lin_vel world, ang_vel body) and
   `joint_state()` a `JointStateSample` (q, dq, tau); both unpack like plain tuples.
 - `reset(pose, q=None, keep_time=False)`: optional joint pose; keep_time keeps sim time running forward.
@@ -75,8 +76,9 @@ class SimConfig:
     lidar_min_range: float = field(default=0.1, metadata={"help": "closer hits are dropped, m"})
     lidar_max_range: float = field(default=40.0, metadata={"help": "farther hits are dropped, m"})
     lidar_range_noise: float = field(default=0.02, metadata={"help": "Gaussian range noise std, m"})
-    lidar_stream: bool = field(default=False,
-                               metadata={"help": "fire lidar rays during step() at their own times (pop_scan)"})
+    lidar_stream: bool = field(default=True, metadata={
+        "help": "fire lidar rays during step() at their own times (motion-true scans, pop_scan); false: "
+                "lidar_scan() casts an instantaneous scan when called"})
     lidar_stream_slices: int = field(default=10,
                                      metadata={"help": "streamed scans are fired in this many bursts per scan"})
     imu_gyro_noise: float = field(default=0.005, metadata={"help": "gyro white noise std, rad/s"})

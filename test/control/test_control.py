@@ -11,9 +11,9 @@ import pytest
 
 from agile_nav.control.controller import Controller, ControllerConfig
 from agile_nav.control.gait import GaitScheduler, trot
-from agile_nav.control.reference import (ReferenceManager, ReferenceSettings, Trajectory, clamp_to_safe_set,
-                                         limit_to_ellipse)
+from agile_nav.control.reference import ReferenceManager, ReferenceSettings, Trajectory, clamp_to_safe_set
 from agile_nav.control.robot_model import RobotModel
+from agile_nav.control.safety import SafetySettings
 from agile_nav.control.srb_mpc import MpcSettings, SrbMpc, safety_value
 from agile_nav.control.state import RobotState, make_state_source
 from agile_nav.control.swing import foothold, swing_point
@@ -171,8 +171,12 @@ def test_foothold_raibert_feedback_and_reach():
 
 
 # ----------------------------------------------------------------------------------------------- MPC
-def _stand_problem(rm, settings, v_ref=(0.0, 0.0), wz_ref=0.0, contacts=None):
-    mpc = SrbMpc(rm.mass, rm.nominal_inertia, settings)
+MU = 0.6  # friction coefficient of these unit tests (the controller's default)
+
+
+def _stand_problem(rm, settings, v_ref=(0.0, 0.0), wz_ref=0.0, contacts=None, torque_limit=robot.TORQUE_LIMIT,
+                   safety=None):
+    mpc = SrbMpc(rm.mass, rm.nominal_inertia, settings, MU, torque_limit, safety)
     N = settings.horizon
     kin = rm.update(np.array([0, 0, robot.STANDING_HEIGHT]), np.array([1.0, 0, 0, 0]), np.zeros(3), np.zeros(3),
                     robot.STANDING_Q, np.zeros(12))
@@ -196,17 +200,17 @@ def test_mpc_standing_carries_the_weight(rm):
 
 
 def test_mpc_respects_contacts_friction_and_torque_limits(rm):
-    s = MpcSettings(torque_limit=12.0, torque_margin=0.0)
+    s = MpcSettings(torque_margin=0.0)
     N = s.horizon
     contacts = np.zeros((N, 4), dtype=bool)
     contacts[:, [0, 3]] = True
-    _, res = _stand_problem(rm, s, v_ref=(1.0, 0.0), contacts=contacts)
+    _, res = _stand_problem(rm, s, v_ref=(1.0, 0.0), contacts=contacts, torque_limit=12.0)
     assert res.ok
     f = res.forces
     assert np.all(f[:, [1, 2]] == 0.0)
     fz = f[:, :, 2]
     tol = 5e-2
-    assert np.all(np.abs(f[:, :, 0]) <= s.mu * fz + tol) and np.all(np.abs(f[:, :, 1]) <= s.mu * fz + tol)
+    assert np.all(np.abs(f[:, :, 0]) <= MU * fz + tol) and np.all(np.abs(f[:, :, 1]) <= MU * fz + tol)
     kin = rm.update(np.array([0, 0, robot.STANDING_HEIGHT]), np.array([1.0, 0, 0, 0]), np.zeros(3), np.zeros(3),
                     robot.STANDING_Q, np.zeros(12))
     for leg in (0, 3):
@@ -216,11 +220,11 @@ def test_mpc_respects_contacts_friction_and_torque_limits(rm):
 
 
 def test_mpc_safety_constraint_limits_combined_speed_and_yaw_rate(rm):
-    base = dict(weights=(20, 20, 10, 2, 2, 50, 0.5, 0.5, 5.0, 5.0, 5.0, 1.0), safety_l1=1.0, safety_ltheta=0.3,
-                safety_threshold=0.5)
+    s = MpcSettings(weights=(20, 20, 10, 2, 2, 50, 0.5, 0.5, 5.0, 5.0, 5.0, 1.0))
+    h = dict(l1=1.0, ltheta=0.3, threshold=0.5)
     ref = dict(v_ref=(1.0, 0.0), wz_ref=1.5)
-    mpc_off, off = _stand_problem(rm, MpcSettings(safety=False, **base), **ref)
-    mpc_on, on = _stand_problem(rm, MpcSettings(safety=True, **base), **ref)
+    mpc_off, off = _stand_problem(rm, s, safety=SafetySettings(enabled=False, **h), **ref)
+    mpc_on, on = _stand_problem(rm, s, safety=SafetySettings(enabled=True, **h), **ref)
     assert off.ok and on.ok
     h_off = [safety_value(x[9:11], x[8], 1.0, 0.3, 0.5) for x in off.states[1:]]
     h_on = [safety_value(x[9:11], x[8], 1.0, 0.3, 0.5) for x in on.states[1:]]
@@ -233,7 +237,7 @@ def test_mpc_safety_constraint_limits_combined_speed_and_yaw_rate(rm):
 
 # ----------------------------------------------------------------------------------------------- WBC
 def test_wbc_standing_statics(rm):
-    wbc = WholeBodyController(WbcSettings(), rm.joint_damping)
+    wbc = WholeBodyController(WbcSettings(), rm.joint_damping, MU, robot.TORQUE_LIMIT)
     kin = rm.update(np.array([0, 0, robot.STANDING_HEIGHT]), np.array([1.0, 0, 0, 0]), np.zeros(3), np.zeros(3),
                     robot.STANDING_Q, np.zeros(12))
     f_des = np.zeros((4, 3))
@@ -250,7 +254,7 @@ def test_wbc_standing_statics(rm):
 
 
 def test_wbc_swing_foot_follows_and_carries_no_force(rm):
-    wbc = WholeBodyController(WbcSettings(), rm.joint_damping)
+    wbc = WholeBodyController(WbcSettings(), rm.joint_damping, MU, robot.TORQUE_LIMIT)
     kin = rm.update(np.array([0, 0, robot.STANDING_HEIGHT]), np.array([1.0, 0, 0, 0]), np.zeros(3), np.zeros(3),
                     robot.STANDING_Q, np.zeros(12))
     contacts = np.array([False, True, True, False])
@@ -269,8 +273,9 @@ def test_wbc_swing_foot_follows_and_carries_no_force(rm):
 
 # ----------------------------------------------------------------------------------------- reference
 def test_ellipse_and_safe_set_limits():
-    assert limit_to_ellipse(0.5, 0.2, 1.5, 0.6) == (0.5, 0.2)
-    vx, vy = limit_to_ellipse(3.0, 1.2, 1.5, 0.6)
+    ellipse = ReferenceSettings(v_max_x=1.5, v_max_y=0.6).ellipse
+    assert ellipse.limit(0.5, 0.2) == (0.5, 0.2)
+    vx, vy = ellipse.limit(3.0, 1.2)
     assert (vx / 1.5) ** 2 + (vy / 0.6) ** 2 == pytest.approx(1.0)
     assert vy / vx == pytest.approx(0.4)
     vx, vy, wz = clamp_to_safe_set(1.5, 0.0, 2.0, 1.0, 0.3, 1.9)

@@ -45,7 +45,7 @@ def _diag(name, **values):
         values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])])
 
 
-def write_mission_bag(path, with_gt=True, fall=False):
+def write_mission_bag(path, with_gt=True, fall=False, planner_ellipse=None):
     """Robot goes 1 m/s along +x from (1, 0) to (9, 0) in 8 s after a goal at t = 1 s, turning at
     0.5 rad/s between t = 3 and 4 s in place of nothing else (yaw comes back by t = 5 s)."""
     w = BagWriter(path)
@@ -75,6 +75,10 @@ def write_mission_bag(path, with_gt=True, fall=False):
             w.write("/diagnostics", int(round(t * 1e9)),
                     ser(_diag("controller", mpc_p50_ms=3.5, wbc_p50_ms=0.6),
                         "diagnostic_msgs/msg/DiagnosticArray"))
+            if planner_ellipse is not None:
+                w.write("/diagnostics", int(round(t * 1e9)),
+                        ser(_diag("planner", state="following", ellipse_v_mx=planner_ellipse[0],
+                                  ellipse_v_my=planner_ellipse[1]), "diagnostic_msgs/msg/DiagnosticArray"))
     w.close()
 
 
@@ -88,7 +92,8 @@ def test_table_metrics_from_known_motion(tmp_path):
     assert m["v_max_mps"] == pytest.approx(1.0)
     assert m["w_max_radps"] == pytest.approx(0.5)
     assert m["w_ave_radps"] == pytest.approx(1.0 / 7.8, abs=0.01)  # 2 s at 0.5 rad/s
-    assert m["max_ellipse"] == pytest.approx(1.0 / 2.4 ** 2, rel=1e-3)
+    assert m["max_ellipse"] == pytest.approx(1.0 / 2.4 ** 2, rel=1e-3)  # no ellipse in the bag: the planner's defaults
+    assert m["ellipse"]["v_mx"] == 2.4 and m["ellipse"]["source"].startswith("planner defaults")
     assert m["path_length_m"] == pytest.approx(7.8, abs=0.02)
     assert m["controller"]["mpc_p50_ms"] == pytest.approx(3.5)
     saved = json.loads((tmp_path / "out/report.json").read_text())
@@ -97,6 +102,15 @@ def test_table_metrics_from_known_motion(tmp_path):
     assert "| time [s] | v_ave [m/s]" in md
     for fig in ("path.png", "velocities.png", "ellipse.png"):
         assert (tmp_path / "out" / fig).stat().st_size > 1000
+
+
+def test_the_ellipse_is_the_planners_from_its_diagnostics(tmp_path):
+    """A mission planned with nto_v_mx:=2.0 nto_v_my:=1.0 is scored against that ellipse, and says so."""
+    write_mission_bag(tmp_path / "bag", planner_ellipse=(2.0, 1.0))
+    m = make_report(tmp_path / "bag", tmp_path / "out")
+    assert m["max_ellipse"] == pytest.approx(1.0 / 2.0 ** 2, rel=1e-3)
+    assert m["ellipse"] == {"v_mx": 2.0, "v_my": 1.0, "source": "planner diagnostics"}
+    assert "| velocity ellipse [m/s] | 2 x 1 (planner diagnostics) |" in (tmp_path / "out/report.md").read_text()
 
 
 def test_fall_is_not_success(tmp_path):

@@ -15,10 +15,13 @@ from conftest import collect, make_node, spin_until
 
 
 def _start(ctx, executor):
+    # instantaneous scans and h_th 1.9, as this test has always run (the deployment streams its scans and
+    # runs h_th 3.0; at these speeds the safety constraint does not bind either way)
     sim_params = {"world": "open", "lockstep": True, "lockstep_timeout": 0.5, "lidar_rays": 200,
-                  "imu_rate": 50.0, "use_world_start": False, "start": [0.0, 0.0, 0.0]}
+                  "imu_rate": 50.0, "use_world_start": False, "start": [0.0, 0.0, 0.0], "lidar_stream": False}
     sim = SimNode(context=ctx, parameter_overrides=[Parameter(k, value=v) for k, v in sim_params.items()])
-    ctl = ControllerNode(context=ctx, parameter_overrides=[Parameter("diagnostics_every", value=100)])
+    ctl = ControllerNode(context=ctx, parameter_overrides=[Parameter("diagnostics_every", value=100),
+                                                           Parameter("safety.threshold", value=1.9)])
     executor.add_node(sim)
     executor.add_node(ctl)
     return sim, ctl

@@ -119,6 +119,8 @@ def test_odometry_and_mapping_nodes_chain_in_sim_time(ros_context, executor, cor
     free = (grid.data >= 0) & (grid.data < 30)
     assert occupied.sum() > 500 and free.sum() > 5000
     assert np.all(edf[occupied] < 0) and edf[free].min() > 0
+    # one occupancy policy, the planner's: obstacle = /map value >= occupied_percent (51) or unknown
+    np.testing.assert_array_equal(edf < 0, (grid.data >= 51) | (grid.data < 0))
     assert markers and {mk.ns for mk in markers[-1].markers} == {"local_window", "local_occupied"}
 
     # skips are reported on /diagnostics with their reasons; processing time too

@@ -12,11 +12,12 @@ from nav_msgs.msg import OccupancyGrid, Odometry, Path
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import Image
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 from visualization_msgs.msg import MarkerArray
 
-from agile_nav.conversions import (Grid, OdomState, grid_to_msg, odometry_to_msg, path_from_msg,
+from agile_nav.conversions import (Grid, OdomState, edf_to_msg, grid_to_msg, odometry_to_msg, path_from_msg,
                                    pose_stamped, reference_from_msg, sec_to_stamp)
 from agile_nav.geometry import quat_from_yaw, world_to_body_xy
 from agile_nav.nodes.common import diagnostic_values
@@ -69,6 +70,7 @@ class Drive:
         self.odom_pub = io.create_publisher(Odometry, "/odom", 10)
         self.goal_pub = io.create_publisher(PoseStamped, "/goal_pose", 10)
         self.map_pub = io.create_publisher(OccupancyGrid, "/map", LATCHED)
+        self.edf_pub = io.create_publisher(Image, "/edf", LATCHED)
         self.trajs = collect(io, MultiDOFJointTrajectory, "/trajectory")
         self.plans = collect(io, Path, "/plan", LATCHED)
         self.markers = collect(io, MarkerArray, "/planner/markers", 1)
@@ -85,9 +87,13 @@ class Drive:
     def t(self) -> float:
         return self.t_ns * 1e-9
 
-    def publish_map(self, gm: GridMap) -> None:
+    def publish_map(self, gm: GridMap, edf_values=None, edf_frame: str = "map") -> None:
+        """/map and its /edf, as the mapping node publishes them (the EDF of `gm` on its cells unless given)."""
+        if edf_values is None:
+            edf_values = DistanceField.from_gridmap(gm).values[1:-1, 1:-1]
         self.map_pub.publish(grid_to_msg(Grid(np.where(gm.occupied, 100, 0).astype(np.int8), gm.resolution,
                                               (*gm.origin_xy, 0.0)), "map", self.t))
+        self.edf_pub.publish(edf_to_msg(edf_values, edf_frame, self.t))
 
     def goal(self, x, y, yaw, frame="map") -> None:
         msg = pose_stamped(0.0, 0.0, 0.0, frame, self.t)
@@ -244,26 +250,44 @@ def test_bad_inputs_get_a_diagnostic_and_the_node_keeps_serving(ros_context, exe
     assert d.run_until(lambda: d.state() == "reached", 15.0), d.planner_status()[-1]
 
 
-def test_edf_from_the_mapping_node_is_used_with_its_map(ros_context, executor):
-    from sensor_msgs.msg import Image
-    from agile_nav.conversions import edf_to_msg
-    d = Drive(ros_context, executor, {"planner_edf_source": "edf"})
-    edf_pub = d.io.create_publisher(Image, "/edf", LATCHED)
+def test_the_published_edf_is_planned_on_with_its_map_and_a_mismatch_is_refused(ros_context, executor):
+    d = Drive(ros_context, executor, {})
     gm = room((4.0, 2.0, 5.0, 4.0))
-    field = DistanceField.from_gridmap(gm)
-    values = field.values[1:-1, 1:-1] + 0.25  # on the /map cells (no border ring); shifted to tell it apart
-    d.publish_map(gm)
+    values = DistanceField.from_gridmap(gm).values[1:-1, 1:-1] + 0.01  # shifted: not what the map would give
+    occ = np.where(gm.occupied, 100, 0).astype(np.int8)
+    occ[:, :3] = -1  # unknown cells: the guidance's frontier comes from /map's -1 cells
+    d.map_pub.publish(grid_to_msg(Grid(occ, RES, (0.0, 0.0, 0.0)), "map", d.t))
     d.step()
     assert d.node.replanner.edf is None  # a /map alone waits for its /edf
-    edf_pub.publish(edf_to_msg(values, "map", d.t))  # a stamp no /map has: not paired
+    assert d.saw(lambda s: "waits for the /edf" in s["reason"])
+    d.edf_pub.publish(edf_to_msg(values, "map", d.t + 0.05))  # a stamp no /map has: not paired
     d.step()
     assert d.node.replanner.edf is None
-    d.publish_map(gm)
-    edf_pub.publish(edf_to_msg(values, "map", d.t))
+    d.map_pub.publish(grid_to_msg(Grid(occ, RES, (0.0, 0.0, 0.0)), "map", d.t))
+    d.edf_pub.publish(edf_to_msg(values, "map", d.t))
     assert spin_until(executor, lambda: d.node.replanner.edf is not None, 3.0)
-    assert np.allclose(d.node.replanner.edf.values, values, atol=1e-6)
+    rp = d.node.replanner
+    # the published values themselves (float32 as sent), inside the obstacle ring around the map edge
+    np.testing.assert_array_equal(rp.edf.values[1:-1, 1:-1], values.astype(np.float32).astype(np.float64))
+    assert rp.edf.origin_xy == (-RES, -RES) and np.all(rp.edf.values[[0, -1], :] < 0)
+    assert rp.edf.distance(np.array([[2.0, 3.0]]))[0] == pytest.approx(
+        DistanceField.from_gridmap(gm).distance(np.array([[2.0, 3.0]]))[0] + 0.01, abs=1e-6)
+    np.testing.assert_array_equal(rp.gridmap.occupied, values < 0)  # obstacles: the EDF's sign
+    np.testing.assert_array_equal(rp.gridmap.unknown, occ < 0)
     d.step()
     assert d.saw(lambda s: s["ready"] == "True" and "/edf" in s["map"])
+    assert d.saw(lambda s: s.get("ellipse_v_mx") == "2.4" and s.get("ellipse_v_my") == "1.2")
     d.goal(7.0, 3.0, 0.0)
     d.step()
-    assert d.state() == "following" and d.plans
+    assert d.saw(lambda s: s["state"] == "following") and d.plans
+
+    version = rp.map_version
+    cases = [(dict(edf_values=values[:-1]), "119 x 200 cells, its /map 120 x 200"),
+             (dict(edf_frame="odom"), "/edf in frame 'odom', its /map in 'map'")]
+    for kw, expect in cases:
+        n = len(d.diags)
+        d.publish_map(room(), **kw)
+        assert d.saw(lambda s: "refused" in s["message"] and expect in s["message"], n), (expect, d.planner_status(n))
+        assert rp.map_version == version  # the map in use stays
+    d.publish_map(room())
+    assert spin_until(executor, lambda: rp.map_version == version + 1, 3.0)

@@ -126,8 +126,10 @@ def test_log_odds_clamped_and_removed_obstacle_fades(mapper):
     face = cell_of(g, 3.02, 0.0)
     assert g.log_odds[face] == pytest.approx(g.l_max, abs=1e-5)
     assert g.log_odds.min() >= g.l_min - 1e-6
-    # saturated at p_max: k scans of misses bring it below the threshold, k = ceil((l_max - l_occ) / |l_miss|)
-    bound = int(np.ceil((g.l_max - g.l_occ) / -g.l_miss))
+    # saturated at p_max: k scans of misses bring it below the threshold, k = ceil((l_max - l_occ) / |l_miss|),
+    # l_occ the log-odds whose probability rounds to occupied_percent
+    l_occ = np.log((g.cfg.occupied_percent - 0.5) / (100.5 - g.cfg.occupied_percent))
+    bound = int(np.ceil((g.l_max - l_occ) / -g.l_miss))
     (r0, c0), (r1, c1) = cell_of(g, 3.0, -0.5), cell_of(g, 3.4, 0.5)
     assert g.occupied()[r0:r1 + 1, c0:c1 + 1].any()
     scans_to_clear = None
@@ -356,15 +358,16 @@ def test_removed_obstacle_cleared_within_few_updates(corridor):
 
 
 def test_config_files_load_strictly_into_the_node_configs():
-    """config/odometry.yaml and config/mapping.yaml hold exactly the nodes' parameters (no typos)."""
+    """config/odometry.yaml and config/mapping.yaml hold only the nodes' parameters (no typos), and they
+    load into the configs (test/ground/test_parameters.py checks that they restate no default)."""
     from agile_nav.nodes.mapping_node import MappingNodeConfig
     from agile_nav.nodes.odometry_node import OdometryNodeConfig
-    from agile_nav.params import config_path, from_dict, read_ros_params
+    from agile_nav.params import config_path, flatten, from_dict, read_ros_params
     for node, classes in (("odometry", (OdometryNodeConfig, OdometryConfig)),
                           ("mapping", (MappingNodeConfig, MappingConfig))):
-        values = read_ros_params(config_path(node), node)
-        names = [f for cls in classes for f in cls.__dataclass_fields__]
-        assert sorted(values) == sorted(names), node
+        values = flatten(read_ros_params(config_path(node), node))
+        names = {f for cls in classes for f in cls.__dataclass_fields__} | {"use_sim_time"}
+        assert set(values) <= names, node
         for cls in classes:
             from_dict(cls, {k: v for k, v in values.items() if k in cls.__dataclass_fields__})
     LidarOdometry(from_dict(OdometryConfig, {k: v for k, v in read_ros_params(config_path("odometry"), "odometry").items()

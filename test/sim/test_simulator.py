@@ -16,7 +16,7 @@ def _world(obstacles=(), start=(0.0, 0.0, 0.0)):
 
 @pytest.fixture(scope="module")
 def open_sim():
-    return Simulator(SimConfig(), World.load("open"))
+    return Simulator(SimConfig(lidar_stream=False), World.load("open"))
 
 
 def test_pd_stand_holds_standing_height_for_10s(open_sim):
@@ -85,7 +85,7 @@ def test_torque_is_clamped_and_bad_commands_raise(open_sim):
 
 
 def test_lidar_ranges_to_a_box_at_known_distance():
-    cfg = SimConfig(lidar_rays=20000, lidar_range_noise=0.02)
+    cfg = SimConfig(lidar_rays=20000, lidar_range_noise=0.02, lidar_stream=False)
     sim = Simulator(cfg, _world([Box((3.0, 0.0), (1.0, 4.0), 0.0, 2.0)]))
     points, geoms = sim.lidar_hits()
     site = sim.data.site(rm.LIDAR_SITE)
@@ -108,7 +108,7 @@ def test_lidar_ranges_to_a_box_at_known_distance():
 
 
 def test_lidar_field_of_view_noise_free_floor_and_non_repetition():
-    cfg = SimConfig(lidar_rays=5000, lidar_range_noise=0.0, lidar_max_range=40.0)
+    cfg = SimConfig(lidar_rays=5000, lidar_range_noise=0.0, lidar_max_range=40.0, lidar_stream=False)
     sim = Simulator(cfg, World.load("open"))
     p1, t1 = sim.lidar_scan()
     p2, _ = sim.lidar_scan()
@@ -173,7 +173,7 @@ def test_imu_at_rest_reads_gravity_and_no_rotation(open_sim):
 
 
 def test_collision_with_an_obstacle_is_reported_once_per_contact():
-    sim = Simulator(SimConfig(), _world([Box((0.45, 0.0), (0.5, 2.0), 0.0, 1.0)]))
+    sim = Simulator(SimConfig(lidar_stream=False), _world([Box((0.45, 0.0), (0.5, 2.0), 0.0, 1.0)]))
     for _ in range(50):
         sim.set_command(rm.STANDING_Q, ZERO, ZERO)
         sim.step()
@@ -189,9 +189,9 @@ def test_collision_with_an_obstacle_is_reported_once_per_contact():
 
 def test_bad_config_is_rejected():
     with pytest.raises(ValueError, match="multiple"):
-        Simulator(SimConfig(physics_dt=0.0015, control_dt=0.002), World.load("open"))
+        Simulator(SimConfig(physics_dt=0.0015, control_dt=0.002, lidar_stream=False), World.load("open"))
     with pytest.raises(ValueError, match="kp"):
-        Simulator(SimConfig(kp=[1.0, 2.0]), World.load("open"))
+        Simulator(SimConfig(kp=[1.0, 2.0], lidar_stream=False), World.load("open"))
 
 
 def test_same_seed_same_run():
