@@ -127,13 +127,6 @@ class KinodynamicSearch:
         # the map's inscribed-circle components (the precheck's and the guide's grid), built with the map
         self._passable = guide.Passable(edf, footprint) if self.cfg.search_precheck else None
 
-    def set_distance_field(self, edf: DistanceField) -> None:
-        """Use an updated EDF of the same map extent (e.g. the next mapping update), keeping the roadmap."""
-        self.edf = edf
-        self.roadmap.prune(edf, self.footprint)
-        self._tables = kernels.EdfTables(edf, self.footprint)
-        self._passable = None
-
     def _passable_cells(self) -> guide.Passable:
         if getattr(self, "_passable", None) is None:
             self._passable = guide.Passable(self.edf, self.footprint)
