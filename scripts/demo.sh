@@ -2,7 +2,7 @@
 # The main job: a closed-loop navigation mission through the whole ROS graph (sim, controller,
 # odometry, mapping, planner, recorder; each with `ros2 run agile_nav <node>`), recorded to a bag,
 # then `report` with the paper's Table I metrics and figures. Sets itself up first.
-#   scripts/demo.sh [--world corridor|doorway|forest|open|FILE.yaml] [--goal X Y YAW]
+#   scripts/demo.sh [--world corridor|doorway|forest|open|rooms|narrow_door|clutter|FILE.yaml] [--goal X Y YAW]
 #                   [--state-source ground_truth|odometry] [--planner full|search-only|no-yaw]
 #                   [--timeout SIM_S] [--out DIR]
 set -euo pipefail
