@@ -146,6 +146,32 @@ def poses_free(poses, values, lower_pad, sc, it, circles, need, outer_need):
 
 
 @_jit
+def _edge_xy_length(dx, dy, v0x, v0y, t, at_rest, gl_w, gl_q, gl_x):
+    """xy arc length of one OBVP edge over (dx, dy) in time t from velocity (v0x, v0y), Gauss-Legendre."""
+    acc = 0.0
+    if at_rest:
+        # ending at rest (Hermite): v(s T) = v0 + 2 c2 T s + 3 c3 T^2 s^2
+        c2x = (3.0 * dx - 2.0 * v0x * t) / (t * t)
+        c2y = (3.0 * dy - 2.0 * v0y * t) / (t * t)
+        c3x = (-2.0 * dx + v0x * t) / (t * t * t)
+        c3y = (-2.0 * dy + v0y * t) / (t * t * t)
+        for g in range(gl_w.shape[0]):
+            s = gl_x[g]
+            vx = v0x + 2.0 * c2x * t * s + 3.0 * c3x * t * t * s * s
+            vy = v0y + 2.0 * c2y * t * s + 3.0 * c3y * t * t * s * s
+            acc += gl_w[g] * math.sqrt(vx * vx + vy * vy)
+    else:
+        # free end: v(s T) = v0 + a (s^2 / 2 - s), a = -3 (dp - v0 T) / T
+        ax = (dx - v0x * t) * (-3.0 / t)
+        ay = (dy - v0y * t) * (-3.0 / t)
+        for g in range(gl_w.shape[0]):
+            vx = v0x + ax * gl_q[g]
+            vy = v0y + ay * gl_q[g]
+            acc += gl_w[g] * math.sqrt(vx * vx + vy * vy)
+    return t * acc
+
+
+@_jit
 def connect(p_n, v_n, targets_xy, inv_v, inv_w, last_is_goal, goal_yaw, gl_w, gl_q, gl_x):
     """search.connect: OBVP edges from (p_n, v_n) to every target (K, 2) -> target states (K, 3),
     durations (K,), wrapped yaw changes (K,), xy arc lengths (K,). goal_yaw NaN: the goal keeps the
@@ -174,27 +200,7 @@ def connect(p_n, v_n, targets_xy, inv_v, inv_w, last_is_goal, goal_yaw, gl_w, gl
         p1[e, 2] = a + yaw0
         t = max(max(dist * inv_v, abs(a) * inv_w), 1e-3)
         T[e] = t
-        acc = 0.0
-        if last_is_goal and e == k - 1:
-            # ending at rest (Hermite): v(s T) = v0 + 2 c2 T s + 3 c3 T^2 s^2
-            c2x = (3.0 * dx - 2.0 * v0x * t) / (t * t)
-            c2y = (3.0 * dy - 2.0 * v0y * t) / (t * t)
-            c3x = (-2.0 * dx + v0x * t) / (t * t * t)
-            c3y = (-2.0 * dy + v0y * t) / (t * t * t)
-            for g in range(gl_w.shape[0]):
-                s = gl_x[g]
-                vx = v0x + 2.0 * c2x * t * s + 3.0 * c3x * t * t * s * s
-                vy = v0y + 2.0 * c2y * t * s + 3.0 * c3y * t * t * s * s
-                acc += gl_w[g] * math.sqrt(vx * vx + vy * vy)
-        else:
-            # free end: v(s T) = v0 + a (s^2 / 2 - s), a = -3 (dp - v0 T) / T
-            ax = (dx - v0x * t) * (-3.0 / t)
-            ay = (dy - v0y * t) * (-3.0 / t)
-            for g in range(gl_w.shape[0]):
-                vx = v0x + ax * gl_q[g]
-                vy = v0y + ay * gl_q[g]
-                acc += gl_w[g] * math.sqrt(vx * vx + vy * vy)
-        length[e] = t * acc
+        length[e] = _edge_xy_length(dx, dy, v0x, v0y, t, last_is_goal and e == k - 1, gl_w, gl_q, gl_x)
     return p1, T, dyaw, length
 
 
@@ -222,25 +228,7 @@ def connect_yaw(p_n, v_n, targets, inv_v, inv_w, last_at_rest, gl_w, gl_q, gl_x)
         p1[e, 2] = a + yaw0
         t = max(max(dist * inv_v, abs(a) * inv_w), 1e-3)
         T[e] = t
-        acc = 0.0
-        if last_at_rest and e == k - 1:
-            c2x = (3.0 * dx - 2.0 * v0x * t) / (t * t)
-            c2y = (3.0 * dy - 2.0 * v0y * t) / (t * t)
-            c3x = (-2.0 * dx + v0x * t) / (t * t * t)
-            c3y = (-2.0 * dy + v0y * t) / (t * t * t)
-            for g in range(gl_w.shape[0]):
-                s = gl_x[g]
-                vx = v0x + 2.0 * c2x * t * s + 3.0 * c3x * t * t * s * s
-                vy = v0y + 2.0 * c2y * t * s + 3.0 * c3y * t * t * s * s
-                acc += gl_w[g] * math.sqrt(vx * vx + vy * vy)
-        else:
-            ax = (dx - v0x * t) * (-3.0 / t)
-            ay = (dy - v0y * t) * (-3.0 / t)
-            for g in range(gl_w.shape[0]):
-                vx = v0x + ax * gl_q[g]
-                vy = v0y + ay * gl_q[g]
-                acc += gl_w[g] * math.sqrt(vx * vx + vy * vy)
-        length[e] = t * acc
+        length[e] = _edge_xy_length(dx, dy, v0x, v0y, t, last_at_rest and e == k - 1, gl_w, gl_q, gl_x)
     return p1, T, dyaw, length
 
 
