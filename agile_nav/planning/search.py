@@ -521,26 +521,21 @@ class KinodynamicSearch:
         stats["search_ms"] = (time.perf_counter() - t0) * 1e3
         return SearchResult(True, reason, traj.knot_states(0), traj.knot_times, traj.knot_states(1), traj, stats)
 
-    def _shortcut_keep_yaw(self, states, v0, plan_yaw: bool):
-        """Greedy shortcutting like `_shortcut`, but each target keeps the yaw the guided search found for
-        it (a door may need a yaw the travel direction would not give). Returns (coeffs, durations, cost,
-        checks), coeffs None when some step has no collision-free edge (the A* path is then kept)."""
+    def _greedy_shortcut(self, start, v0, m: int, plan_yaw: bool, connect_to):
+        """The shortcut loop of `_shortcut` and `_shortcut_keep_yaw`: from each kept node i, the farthest
+        later node j that one collision-free edge `connect_to(p, v, j, last)` reaches becomes the next."""
         cfg = self.cfg
-        inv_v, inv_w = 1.0 / cfg.search_v_ref, 1.0 / cfg.search_w_ref
-        gl = (kernels.GL_W, kernels.GL_Q, kernels.GL_X)
-        tg = np.ascontiguousarray(states, dtype=float)
-        m = len(states) - 1
-        p, v = np.array(states[0], dtype=float), np.array(v0, dtype=float)
+        p, v = np.array(start, dtype=float), np.array(v0, dtype=float)
         coeffs, durations, cost, checks, i = [], [], 0.0, 0, 0
         while i < m:
             for j in range(m, i, -1):
                 last = j == m
-                p1, T, dyaw, length = kernels.connect_yaw(p, v, tg[j:j + 1], inv_v, inv_w, last, *gl)
+                p1, T, dyaw, length = connect_to(p, v, j, last)
                 rows = _edge_rows(p.tolist(), v.tolist(), p1[0].tolist(), float(T[0]), last)
                 checks += 1
                 if plan_yaw:
                     free = self._edge_free(rows, float(T[0]), True)
-                else:
+                else:  # check the travel-direction yaw of the pieces the output will have
                     pieces, piece_t = split_segments([rows], [float(T[0])], self._piece_time())
                     free = all(self._edge_free(c, t, False) for c, t in zip(pieces, piece_t.tolist()))
                 if free:
@@ -556,6 +551,18 @@ class KinodynamicSearch:
             v = np.array([a + 2.0 * t * b + 3.0 * t * t * c for a, b, c in zip(c1, c2, c3)])
             i = j
         return np.array(coeffs), np.array(durations), cost, checks
+
+    def _shortcut_keep_yaw(self, states, v0, plan_yaw: bool):
+        """Greedy shortcutting like `_shortcut`, but each target keeps the yaw the guided search found for
+        it (a door may need a yaw the travel direction would not give). Returns (coeffs, durations, cost,
+        checks), coeffs None when some step has no collision-free edge (the A* path is then kept)."""
+        cfg = self.cfg
+        inv_v, inv_w = 1.0 / cfg.search_v_ref, 1.0 / cfg.search_w_ref
+        gl = (kernels.GL_W, kernels.GL_Q, kernels.GL_X)
+        tg = np.ascontiguousarray(states, dtype=float)
+        m = len(states) - 1
+        return self._greedy_shortcut(states[0], v0, m, plan_yaw, lambda p, v, j, last: kernels.connect_yaw(
+            p, v, tg[j:j + 1], inv_v, inv_w, last, *gl))
 
     # ---- pieces ---------------------------------------------------------------------------------
     def _edge_free(self, rows, T: float, plan_yaw: bool) -> bool:
@@ -615,32 +622,8 @@ class KinodynamicSearch:
         gl = (kernels.GL_W, kernels.GL_Q, kernels.GL_X)
         xy = np.ascontiguousarray(states[:, :2])
         m = len(states) - 1
-        p, v = np.array(states[0], dtype=float), np.array(v0, dtype=float)
-        coeffs, durations, cost, checks, i = [], [], 0.0, 0, 0
-        while i < m:
-            for j in range(m, i, -1):
-                last = j == m
-                p1, T, dyaw, length = kernels.connect(p, v, xy[j:j + 1], inv_v, inv_w, last, goal_yaw, *gl)
-                rows = _edge_rows(p.tolist(), v.tolist(), p1[0].tolist(), float(T[0]), last)
-                checks += 1
-                if plan_yaw:
-                    free = self._edge_free(rows, float(T[0]), True)
-                else:  # check the travel-direction yaw of the pieces the output will have
-                    pieces, piece_t = split_segments([rows], [float(T[0])], self._piece_time())
-                    free = all(self._edge_free(c, t, False) for c, t in zip(pieces, piece_t.tolist()))
-                if free:
-                    break
-            else:
-                return None, None, math.inf, checks
-            t = float(T[0])
-            coeffs.append(rows)
-            durations.append(t)
-            cost += cfg.search_lambda_yaw * float(dyaw[0]) ** 2 + float(length[0])
-            _, c1, c2, c3 = rows
-            p = p1[0]
-            v = np.array([a + 2.0 * t * b + 3.0 * t * t * c for a, b, c in zip(c1, c2, c3)])
-            i = j
-        return np.array(coeffs), np.array(durations), cost, checks
+        return self._greedy_shortcut(states[0], v0, m, plan_yaw, lambda p, v, j, last: kernels.connect(
+            p, v, xy[j:j + 1], inv_v, inv_w, last, goal_yaw, *gl))
 
     @staticmethod
     def _tree(arrival, expansions, samples: int = 8) -> np.ndarray:
