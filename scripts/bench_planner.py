@@ -10,6 +10,10 @@ to the baseline measured in the same run: planning the whole way to the goal eve
 optimizer on the full map, `plan_on_map`).
 
     .venv/bin/python scripts/bench_planner.py [--world corridor] [--radius 6] [--unknown occupied|free|both]
+
+`--maps-from BAG` replays the maps a mission recorded instead (/map + /edf pairs, as the planner node
+reads them, each from its stamp on): the replanner's decisions on what the lidar really saw, without the
+sim, e.g. to reproduce a mission's planner failure in seconds.
 """
 from __future__ import annotations
 
@@ -41,7 +45,29 @@ def stats(xs) -> str:
     return f"median {np.median(xs):6.1f}  p95 {np.percentile(xs, 95):6.1f}  max {xs.max():6.1f} ms  (n={xs.size})"
 
 
-def run(world: World, params: dict, radius: float, unknown_occupied: bool, map_period: float, t_max: float):
+def recorded_maps(bag) -> list[tuple[float, GridMap, DistanceField]]:
+    """(stamp, map, EDF) of every /map + /edf pair of a mission bag, in stamp order, built as the
+    planner node builds them."""
+    from agile_nav.bagio import read_bag
+    from agile_nav.conversions import edf_from_msg, grid_from_msg, stamp_to_sec
+    from agile_nav.planning.pipeline import published_field
+    maps, edfs = {}, {}
+    for m in read_bag(bag, ["/map", "/edf"]):
+        msg = m.decode()
+        (maps if m.topic == "/map" else edfs)[stamp_to_sec(msg.header.stamp)] = msg
+    out = []
+    for t in sorted(set(maps) & set(edfs)):
+        grid, values = grid_from_msg(maps[t]), edf_from_msg(edfs[t])
+        res = 0.05 if abs(grid.resolution - 0.05) < 1e-6 else grid.resolution
+        out.append((t, GridMap(values < 0, res, grid.origin[:2], unknown=grid.data < 0),
+                    published_field(values, res, grid.origin[:2])))
+    if not out:
+        raise SystemExit(f"{bag}: no /map + /edf pairs recorded")
+    return out
+
+
+def run(world: World, params: dict, radius: float, unknown_occupied: bool, map_period: float, t_max: float,
+        replay=None, verbose=False):
     occ, origin = world.rasterize(0.05)
     occ = occ > 0
     truth = GridMap(occ, 0.05, origin)
@@ -52,7 +78,16 @@ def run(world: World, params: dict, radius: float, unknown_occupied: bool, map_p
     rp = replanner_from_params(params)
     fp = rp.footprint
 
-    def reveal(x, y):
+    t0 = replay[0][0] if replay else 0.0  # replay: bench time 0 is the first recorded map's stamp
+    shown = [-1]
+
+    def reveal(x, y, t=0.0):
+        if replay:
+            k = max(i for i, (ts, _, _) in enumerate(replay) if ts <= t0 + t + 1e-9)
+            if k != shown[0]:
+                shown[0] = k
+                rp.set_map(replay[k][1], replay[k][2])
+            return
         observed[(np.abs(X - x) <= radius) & (np.abs(Y - y) <= radius)] = True
         unknown = ~observed
         known_occ = occ & observed
@@ -64,13 +99,16 @@ def run(world: World, params: dict, radius: float, unknown_occupied: bool, map_p
     assert ok, msg
     cyc, win, rep, driven = [], [], [], []
     cyc_cpu, win_cpu, rep_cpu = [], [], []
-    t, last_map, out = 0.0, 0.0, None
+    t, last_map, out, last_reason = 0.0, 0.0, None, None
     while t <= t_max:
         if t - last_map >= map_period - 1e-9:
-            reveal(robot.x, robot.y)
+            reveal(robot.x, robot.y, t)
             last_map = t
         c0 = time.process_time()
         out = rp.step(t, robot)
+        if verbose and out.reason != last_reason:
+            print(f"  {t0 + t:7.2f} s  {out.state}: {out.reason}  ({out.stats['cycle_ms']:.0f} ms)")
+            last_reason = out.reason
         cyc_cpu.append((time.process_time() - c0) * 1e3)
         cyc.append(out.stats["cycle_ms"])
         if "window_ms" in out.stats:
@@ -119,17 +157,24 @@ def main() -> int:
     ap.add_argument("--map-period", type=float, default=0.5, help="map update period (s), 2 Hz like the mapping node")
     ap.add_argument("--t-max", type=float, default=90.0, help="simulated time limit (s)")
     ap.add_argument("--params", default=str(config_path("planner")))
+    ap.add_argument("--maps-from", metavar="BAG", help="replay a mission bag's /map + /edf instead of revealing the world")
+    ap.add_argument("--events", action="store_true", help="print every change of the replanner's state or reason")
     args = ap.parse_args()
     params = read_ros_params(args.params, "planner")
     world = World.load(args.world)
     modes = {"occupied": [True], "free": [False], "both": [True, False],
              "config": [from_dict(MapConfig, params, strict=False).map_unknown_is_occupied]}[args.unknown]
+    replay = recorded_maps(args.maps_from) if args.maps_from else None
+    if replay:
+        modes = [True]
+        args.map_period = 0.1
+        print(f"replaying {len(replay)} maps of {args.maps_from} ({replay[0][0]:.2f}-{replay[-1][0]:.2f} s)")
     base = baseline(world, params)
     print(f"world {world.name}: start {world.start} goal {world.goal}, perception radius {args.radius} m, "
           f"map every {args.map_period} s")
     print(f"baseline, whole-way plan every cycle (plan_on_map): {stats(base)}")
     for unknown_occupied in modes:
-        r = run(world, params, args.radius, unknown_occupied, args.map_period, args.t_max)
+        r = run(world, params, args.radius, unknown_occupied, args.map_period, args.t_max, replay, args.events)
         c = r["counts"]
         print(f"\nunknown cells {'occupied (frontier targets)' if unknown_occupied else 'free (optimistic)'}:")
         print(f"  cycle time        {stats(r['cycle'])}")

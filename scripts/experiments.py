@@ -3,10 +3,12 @@
 w_ref 1.0 rad/s) and the doorway mission (Fig. 6 parameters) for NO-T, KD-T and NOY-T, with one
 comparison table beside the paper's own numbers. The corridor is driven on the mapping node's map (6 m perception, unknown
 space = obstacle); the doorway missions get the world's map (`--known-map`), as Fig. 6 is about
-tracking a planned trajectory through the door. The table and figures go into `docs/experiments/`
+tracking a planned trajectory through the door. Beside them, on the mapping node's map: `clutter` (a
+30 x 8 m corridor as dense as the paper's, Table I's parameters), `rooms` and `narrow_door` (office
+doors of 0.55-0.8 m, the planner's defaults). The table and figures go into `docs/experiments/`
 and, between the markers `<!-- experiments:begin -->` / `<!-- experiments:end -->`, into README.md.
 
-    scripts/experiments.py [--only corridor|doorway] [--timeout SIM_S] [--no-readme]
+    scripts/experiments.py [--only WORLD] [--timeout SIM_S] [--no-readme]
 """
 from __future__ import annotations
 
@@ -41,7 +43,11 @@ PAPER = {
     ("doorway", "no-yaw"): dict(note="falls (paper)"),
 }
 LABEL = {"full": "NO-T (proposed)", "search-only": "KD-T (search only)", "no-yaw": "NOY-T (no yaw)"}
-RUNS = [("corridor", "full"), ("doorway", "full"), ("doorway", "search-only"), ("doorway", "no-yaw")]
+RUNS = [("corridor", "full"), ("clutter", "full"), ("doorway", "full"), ("doorway", "search-only"),
+        ("doorway", "no-yaw"), ("rooms", "full"), ("narrow_door", "full")]
+# on the mapping node's map like the corridor: clutter (Table I's parameters: a corridor as dense as the
+# paper's), rooms and narrow_door (the planner's defaults: office doors of 0.55-0.8 m)
+MAPPED = ("corridor", "clutter", "rooms", "narrow_door")
 # Table I: v_ref 1.5 m/s, w_ref 1.0 rad/s; the per-axis speed bound of the NTO follows v_ref
 CORRIDOR_PARAMS = ["search_v_ref:=1.5", "search_w_ref:=1.0", "nto_v_max:=1.5"]
 # Fig. 6: v_ref 0.8 m/s, w_ref 1.2 rad/s; v_mx 2.4, v_my 1.2, v_max 1.2, w_max 1.8, a_max 1.6 and
@@ -55,8 +61,10 @@ def run(world: str, planner: str, timeout: float, known_map: bool) -> dict:
         shutil.rmtree(out)
     cmd = [str(ROOT / "scripts/demo.sh"), "--world", world, "--planner", planner, "--timeout",
            str(timeout), "--out", str(out)]
-    if world == "corridor":
+    if world in ("corridor", "clutter"):
         cmd += ["--planner-param", *CORRIDOR_PARAMS]
+    elif world in MAPPED:
+        pass
     else:
         cmd += ["--planner-param", *DOORWAY_PARAMS]
         if known_map:  # Fig. 6 is about tracking a planned trajectory through the door: a known map
@@ -146,7 +154,7 @@ def write_readme(md: str, figures: list[str]) -> None:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--only", choices=["corridor", "doorway"])
+    p.add_argument("--only", choices=sorted({w for w, _ in RUNS}))
     p.add_argument("--unknown-doorway", action="store_true",
                    help="doorway missions on the mapping node's map too (no --known-map)")
     p.add_argument("--timeout", type=float, default=150.0)

@@ -7,6 +7,11 @@ safety constraint on, to its safe set (`agile_nav.control.safety`); then rate-li
 into a reference pose (a "carrot") kept within a short leash of the measured pose, so tracking has
 position feedback but a push never winds it up.
 A stale or NaN input makes the robot slow to a stand; `reason` says why.
+
+A trajectory is tracked with its error saturated: the reference is pulled to within `track_error_max`
+(and `track_yaw_error_max`) of the robot, so a reference that jumped away (a pose jump, a late plan)
+is approached at the MPC's normal pace instead of chased. One farther than `brake_distance` (or
+`brake_yaw`) is not followed at all: the robot slows to a stand until a new trajectory arrives.
 """
 from __future__ import annotations
 
@@ -31,6 +36,10 @@ class ReferenceSettings:
     trajectory_timeout: float = param(1.0, "a trajectory not refreshed for this long stops the robot [s]")
     leash_xy: float = param(0.1, "cmd_vel: the reference pose stays within this distance of the robot [m]")
     leash_yaw: float = param(0.2, "cmd_vel: the reference yaw stays within this of the robot's [rad]")
+    track_error_max: float = param(0.25, "trajectory: position error saturated at this distance [m]")
+    track_yaw_error_max: float = param(0.5, "trajectory: yaw error saturated at this [rad]")
+    brake_distance: float = param(0.5, "trajectory farther than this from the robot: brake to a stand until a new one comes [m]")
+    brake_yaw: float = param(1.0, "trajectory yaw farther than this from the robot's: brake until a new one comes [rad]")
 
     @property
     def ellipse(self) -> VelocityEllipse:
@@ -79,6 +88,8 @@ class ReferenceManager:
         self.reason = "no reference: standing"
         self.mode = "stand"
         self._last_t = None
+        self._offset = np.zeros(3)  # trajectory: shift that saturates the tracking error
+        self._braking_on = None  # trajectory_time of the trajectory that was too far away, while braking
 
     # ---- inputs -------------------------------------------------------------------------------
     def set_cmd_vel(self, t, vx, vy, wz) -> str | None:
@@ -126,16 +137,33 @@ class ReferenceManager:
         """Advance the twist ramp and carrot to time t; call once per MPC solve."""
         dt = 0.0 if self._last_t is None else max(0.0, t - self._last_t)
         self._last_t = t
+        too_far = None
         if self._trajectory_usable(t):
-            self.mode = "trajectory"
-            self.reason = "following trajectory" if t <= self.trajectory.times[-1] else "trajectory finished: holding"
             p, v = self.trajectory.sample(t)
-            bx, by = world_to_body_xy(v[0, 0], v[0, 1], yaw)
-            self.twist = np.array([bx, by, v[0, 2]])
-            self.carrot = None
-            return
+            err = p[0, :2] - (x, y)
+            dist = float(np.hypot(*err))
+            e_yaw = float(angle_diff(p[0, 2], yaw))
+            if self._braking_on is not None and self._braking_on >= self.trajectory_time:
+                too_far = self.reason  # still the same far-away trajectory
+            elif dist > self.s.brake_distance or abs(e_yaw) > self.s.brake_yaw:
+                self._braking_on = self.trajectory_time
+                too_far = (f"trajectory {dist:.2f} m / {abs(e_yaw):.2f} rad from the robot (beyond "
+                           f"{self.s.brake_distance} m / {self.s.brake_yaw} rad): braking until a new one comes")
+            else:
+                self._braking_on = None
+                self.mode = "trajectory"
+                self.reason = "following trajectory" if t <= self.trajectory.times[-1] else "trajectory finished: holding"
+                self._offset[:2] = err * max(0.0, 1.0 - self.s.track_error_max / dist) if dist > 0 else 0.0
+                self._offset[2] = np.sign(e_yaw) * max(0.0, abs(e_yaw) - self.s.track_yaw_error_max)
+                bx, by = world_to_body_xy(v[0, 0], v[0, 1], yaw)
+                self.twist = np.array([bx, by, v[0, 2]])
+                self.carrot = None
+                return
         target = self.cmd
-        if t - self.cmd_time > self.s.cmd_timeout:
+        if too_far is not None:
+            target = np.zeros(3)
+            self.reason = too_far
+        elif t - self.cmd_time > self.s.cmd_timeout:
             target = np.zeros(3)
             if np.isfinite(self.cmd_time):
                 self.reason = f"cmd_vel stale ({t - self.cmd_time:.2f} s old): stopping"
@@ -168,7 +196,7 @@ class ReferenceManager:
             pos, vel = self.trajectory.sample(times)
             pos = pos.copy()
             pos[:, 2] += yaw_now + angle_diff(pos[0, 2], yaw_now) - pos[0, 2]
-            return pos, vel
+            return pos - self._offset, vel
         tau = times - self._last_t
         vx, vy, wz = self.twist
         yaw = yaw_now + angle_diff(self.carrot[2], yaw_now) + wz * tau

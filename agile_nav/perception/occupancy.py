@@ -49,6 +49,10 @@ class MappingConfig:
         "help": "highest point height relative to the trunk that counts (m); above is overhang"})
     local_radius: float = field(default=6.0, metadata={
         "help": "half side of the square local window around the robot that scans update (m)"})
+    surface_offset: float = field(default=0.02, metadata={
+        "help": "the EDF puts obstacle surfaces this far inside the outer edge of their cells (m, below half a "
+                "cell so every obstacle cell keeps a negative value): a beam endpoint lies anywhere in its cell, "
+                "half a cell in on average, so edges narrowed every door by a cell (a 0.55 m door mapped 0.45 m)"})
     clear_margin: float = field(default=0.05, metadata={
         "help": "beams stop clearing this far before their endpoint (m), so a hit does not erase its own wall"})
     lidar_extrinsic: list = field(default_factory=lambda: list(robot.LIDAR_EXTRINSIC), metadata={
@@ -79,6 +83,9 @@ class OccupancyGrid:
             raise ValueError("need 0 < p_min < p_miss < 0.5 < p_hit < p_max < 1")
         if not (0 < cfg.occupied_percent <= 100):
             raise ValueError(f"occupied_percent must lie in 1..100, got {cfg.occupied_percent!r}")
+        if not 0.0 <= cfg.surface_offset < 0.5 * cfg.resolution:
+            raise ValueError(f"surface_offset must lie in [0, half a cell = {0.5 * cfg.resolution}), got "
+                             f"{cfg.surface_offset!r}")
         self.cfg = cfg
         self.resolution = float(cfg.resolution)
         self.origin_xy = (xmin, ymin)
@@ -220,8 +227,12 @@ class OccupancyGrid:
                                       unknown_is_occupied=self.cfg.unknown_is_occupied)
 
     def distance_field(self, values: np.ndarray | None = None) -> DistanceField:
-        """The signed EDF of `to_gridmap(values)` (with its border ring; `edf_on_grid` crops it)."""
-        return DistanceField.from_gridmap(self.to_gridmap(values))
+        """The signed EDF of `to_gridmap(values)` (with its border ring; `edf_on_grid` crops it), its
+        surfaces `surface_offset` inside the obstacle cells' edges."""
+        edf = DistanceField.from_gridmap(self.to_gridmap(values))
+        if self.cfg.surface_offset == 0.0:
+            return edf
+        return DistanceField(edf.values + self.cfg.surface_offset, edf.resolution, edf.origin_xy)
 
 
 def edf_on_grid(edf: DistanceField, grid: OccupancyGrid) -> np.ndarray:

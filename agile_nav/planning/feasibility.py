@@ -55,7 +55,8 @@ def check_trajectory(traj, edf, footprint, cfg, start_state: np.ndarray | None =
 
     start_state / goal_state: (k, 3) rows p, v, a, (j) that the ends must match exactly (yaw compared
     wrapped). Limits pass with a relative tolerance cfg.nto_check_tolerance; clearance must be >= margin -
-    cfg.nto_check_clearance_tolerance.
+    cfg.nto_check_clearance_tolerance (a trajectory that starts inside the margin must not get closer
+    than its start until it is out: `Footprint.required_clearance`).
     """
     dt = cfg.nto_check_dt if dt is None else dt
     tol = cfg.nto_check_tolerance
@@ -93,7 +94,7 @@ def check_trajectory(traj, edf, footprint, cfg, start_state: np.ndarray | None =
 
     clear = footprint.clearance(edf, p[:, 0], p[:, 1], p[:, 2])
     rep.min_clearance_m = float(clear.min())
-    short = footprint.margin - clear
+    short = footprint.required_clearance(clear, footprint.margin) - clear
     if short.max() > cfg.nto_check_clearance_tolerance:
         viol["clearance"] = float(short.max())
     cv = np.zeros(traj.num_segments)

@@ -108,6 +108,19 @@ class Footprint:
         rows = np.arange(len(k))
         return clear[rows, k], grad[rows, k]
 
+    @staticmethod
+    def required_clearance(clear: np.ndarray, clearance: float, tolerance: float = 1e-3) -> np.ndarray:
+        """(N,) the clearance each sample of a motion must keep, given its clearances `clear` in time order:
+        `clearance`, except while a motion that starts closer (a map that grew around a standing robot)
+        has not yet got out to it; there it must not get closer than it started (less `tolerance`). A
+        start below 0 is in collision: nothing is relaxed."""
+        need = np.full(len(clear), float(clearance))
+        if len(clear) and 0.0 <= clear[0] < clearance:
+            out = np.flatnonzero(clear >= clearance)
+            k = int(out[0]) if len(out) else len(clear)
+            need[:k] = clear[0] - tolerance
+        return need
+
     def is_free(self, edf: DistanceField, x, y, yaw) -> np.ndarray:
         """(N,) True where clearance >= margin."""
         return self.clearance(edf, x, y, yaw) >= self.margin

@@ -80,7 +80,7 @@ class GoalGuidance:
     """Cost-to-go toward one goal on one map; `target(start, horizon)` picks the local target."""
 
     def __init__(self, gridmap: GridMap, edf: DistanceField, footprint: Footprint, goal, cell: float = 0.2,
-                 detour_factor: float = 3.0):
+                 detour_factor: float = 3.0, passage_slack: float = 0.0):
         self.goal = np.asarray(goal, dtype=float).reshape(3)
         self.cell = float(cell)
         x0, y0, x1, y1 = gridmap.bounds
@@ -96,7 +96,10 @@ class GoalGuidance:
         # narrower than a coarse cell stay open (a 0.55 m door has a 6 cm strip of valid origins)
         need = float(footprint.inner_radius + footprint.margin)
         self._sub = (np.arange(4) + 0.5) / 4 * cell - 0.5 * cell
-        self.plannable = (self._block_max(edf) >= need).reshape(self.h, self.w)
+        # targets are chosen on the planning map only through passages with `passage_slack` to spare: a
+        # door seen half (its far jamb still unknown, so occupied) can leave a strip of a few mm, which
+        # the search cannot thread; the target then stays on this side until the lidar sees the door
+        self.plannable = (self._block_max(edf) >= need + passage_slack).reshape(self.h, self.w)
         self._plan_graph = None
         self.guide_ok = self._guide(gridmap, need, detour_factor)
 
@@ -143,10 +146,11 @@ class GoalGuidance:
         k = self._cell_of(xy)
         return float(self.cost.ravel()[k]) if k is not None else float(np.hypot(*(np.asarray(xy)[:2] - self.goal[:2])))
 
-    def target(self, start, horizon: float, final_reach: float | None = None) -> Target | None:
+    def target(self, start, horizon: float, final_reach: float | None = None, max_candidates: int = 1):
         """The local target from start (x, y, ...) within `horizon` m of coarse path distance on the
         planning map (the goal itself when it lies within `final_reach`, default 1.5 horizon, so no
-        short last leg is left over); None when nothing is reachable."""
+        short last leg is left over); None when nothing is reachable. With max_candidates > 1, the
+        intermediate targets come as a list, best first (the final goal stays a single Target)."""
         final_reach = 1.5 * horizon if final_reach is None else max(final_reach, horizon)
         start = np.asarray(start, dtype=float)
         s = self._start_cell(start[:2])
@@ -165,11 +169,13 @@ class GoalGuidance:
         reach &= dist <= horizon + 1e-9
         cost = np.where(reach, self.cost.ravel(), np.inf)
         # ties (e.g. a straight-line ranking beyond the map edge) go to the farther cell
-        k = int(np.lexsort((-dist, cost))[0]) if reach.any() else s
-        if not np.isfinite(cost[k]):
+        order = np.lexsort((-dist, cost)) if reach.any() else np.array([s])
+        ranked = [int(k) for k in order[:max_candidates] if np.isfinite(cost[k])]
+        if not ranked:
             return None
-        xy = self.centers[k]
-        return Target(np.array([xy[0], xy[1], self._heading(k)]), False, float(cost[k]), float(dist[k]))
+        out = [Target(np.array([*self.centers[k], self._heading(k)]), False, float(cost[k]), float(dist[k]))
+               for k in ranked]
+        return out if max_candidates > 1 else out[0]
 
     def _start_cell(self, xy) -> int | None:
         """The planning cell of the start, or the nearest plannable one within 1 m."""

@@ -117,7 +117,7 @@ def sample_velocities(plan, t: float, dt: float = 0.5) -> tuple[np.ndarray, np.n
 
 def first_collision(plan, t: float, edf, footprint, clearance: float, dt: float) -> float | None:
     """Absolute time of the first sample (every dt from t to the end) of `plan` whose footprint clearance is
-    below `clearance`, or None. The EDF lower-bound screen (`Footprint.all_free_poses`) answers the usual
+    below `clearance` (or, while a reference that starts closer gets out, below its start's), or None. The EDF lower-bound screen (`Footprint.all_free_poses`) answers the usual
     case, a reference in free space, without the exact clearance of every sample."""
     if plan is None or t >= plan.t_end:
         return None
@@ -126,5 +126,5 @@ def first_collision(plan, t: float, edf, footprint, clearance: float, dt: float)
     if footprint.margin >= clearance and footprint.all_free_poses(edf, p):
         return None
     clear = footprint.clearance(edf, p[:, 0], p[:, 1], p[:, 2])
-    bad = np.flatnonzero(clear < clearance)
+    bad = np.flatnonzero(clear < footprint.required_clearance(clear, clearance))
     return float(ts[bad[0]]) if len(bad) else None

@@ -27,6 +27,8 @@ replaced by the reference's p, v, a, j, which is what keeps the reference contin
 """
 from __future__ import annotations
 
+import dataclasses
+
 import math
 import time
 from dataclasses import dataclass, field
@@ -58,6 +60,12 @@ class ReplannerConfig:
     replanner_guidance_cell: float = field(default=0.2, metadata={"help": "cell of the coarse goal guidance grid (m)"})
     replanner_detour_factor: float = field(default=3.0, metadata={
         "help": "guidance ranks cells not connected to the goal by this times their straight distance"})
+    replanner_search_cpu_limit: float = field(default=0.5, metadata={
+        "help": "CPU seconds one search call of the replanner may take before it gives up (its search_cpu_limit "
+                "when that is 0): a cycle that thinks for seconds leaves the robot on a stale reference"})
+    replanner_passage_slack: float = field(default=0.01, metadata={
+        "help": "targets lie beyond a passage only where its EDF exceeds the footprint's inscribed circle plus "
+                "margin by this much (m): a half-seen door stays a frontier until the lidar sees it"})
     replanner_refresh_remaining: float = field(default=3.0, metadata={
         "help": "replan toward the goal when an intermediate plan has this little time left (s)"})
     replanner_refresh_gain: float = field(default=1.5, metadata={
@@ -118,6 +126,9 @@ class Replanner:
                  nto_cfg: nto.OptimizerConfig | None = None, footprint: Footprint | None = None,
                  map_resolution: float | None = None):
         self.cfg = cfg or ReplannerConfig()
+        search_cfg = search_cfg or SearchConfig()
+        if search_cfg.search_cpu_limit == 0:
+            search_cfg = dataclasses.replace(search_cfg, search_cpu_limit=self.cfg.replanner_search_cpu_limit)
         self.pipeline = Pipeline(search_cfg, nto_cfg, footprint, yaw=self.cfg.replanner_plan_yaw,
                                  optimize=self.cfg.replanner_optimize, map_resolution=map_resolution)
         self.search_cfg, self.nto_cfg = self.pipeline.search_cfg, self.pipeline.nto_cfg
@@ -418,12 +429,13 @@ class Replanner:
     def _target_from(self, start_pose, horizon: float | None = None) -> tuple[Target | None, str]:
         if self._guidance is None:
             self._guidance = GoalGuidance(self.gridmap, self.edf, self.footprint, self.goal,
-                                          self.cfg.replanner_guidance_cell, self.cfg.replanner_detour_factor)
+                                          self.cfg.replanner_guidance_cell, self.cfg.replanner_detour_factor,
+                                          self.cfg.replanner_passage_slack)
         horizon = self.cfg.replanner_horizon if horizon is None else horizon
-        tg = self._guidance.target(start_pose, horizon, 1.5 * self.cfg.replanner_horizon)
+        tg = self._guidance.target(start_pose, horizon, 1.5 * self.cfg.replanner_horizon, max_candidates=25)
         if tg is None:
             return None, "the start is not on free space of the map"
-        if tg.final:  # the map may have changed since the goal was accepted: snap the requested goal anew
+        if isinstance(tg, Target):  # the final goal. The map may have changed since the goal was accepted: snap the requested goal anew
             free = nearest_free_pose(self.edf, self.footprint, self.requested_goal,
                                      self.cfg.replanner_goal_snap_radius)
             if free is None:
@@ -432,13 +444,21 @@ class Replanner:
             moved = float(np.hypot(*(free[:2] - self.requested_goal[:2])))
             self.goal = tg.pose = free
             return tg, "goal" if moved < 1e-9 else f"goal moved {moved:.2f} m out of collision on the current map"
-        if np.hypot(*(tg.pose[:2] - np.asarray(start_pose)[:2])) < 2 * self.cfg.replanner_guidance_cell:
+        # the best ranked point toward the goal with a free pose near it (facing along the way, or else
+        # any of 8 yaws); a point next to the start, or not closer to the goal than it, is no progress
+        here = self._guidance.cost_to_go(np.asarray(start_pose)[:2])
+        far = [c for c in tg if np.hypot(*(c.pose[:2] - np.asarray(start_pose)[:2])) >= 2 * self.cfg.replanner_guidance_cell
+               and c.cost_to_go < here - self.cfg.replanner_guidance_cell]
+        if not far:
             return None, "no reachable point closer to the goal on the map"
-        free = nearest_free_pose(self.edf, self.footprint, tg.pose, self.cfg.replanner_goal_snap_radius)
-        if free is None:
-            return None, "no free pose near the best point toward the goal"
-        tg.pose = free
-        return tg, "intermediate"
+        for c in far:
+            for dyaw in (0.0, *np.arange(1, 8) * (np.pi / 4)):
+                free = nearest_free_pose(self.edf, self.footprint, c.pose + (0.0, 0.0, dyaw),
+                                         self.cfg.replanner_goal_snap_radius)
+                if free is not None:
+                    c.pose = free
+                    return c, "intermediate"
+        return None, "no free pose near the best points toward the goal"
 
     def _prefix(self, t: float, t_start: float) -> PiecewisePolynomial:
         """The reference on [t, t_start], exactly as published (polynomial) or matched to jerk (brake)."""

@@ -54,6 +54,7 @@ class SearchConfig:
     search_guided_iterations: int = field(default=4000, metadata={"help": "guided search: max nodes closed per densification round"})
     search_densify_rounds: int = field(default=2, metadata={"help": "guided search: rounds that halve the cell of an extra perturbed grid around the guide path when a round fails"})
     search_densify_band: float = field(default=1.0, metadata={"help": "guided search: the extra grid covers points within this distance of the guide path (m)"})
+    search_cpu_limit: float = field(default=0.0, metadata={"help": "give up (iteration_limit) after this many CPU seconds of one search call; 0: no limit (the online replanner sets its own, replanner_search_cpu_limit)"})
 
 
 def check_config(cfg: SearchConfig) -> None:
@@ -68,7 +69,8 @@ def check_config(cfg: SearchConfig) -> None:
              ("search_guide_weight", cfg.search_guide_weight >= 0), ("search_guide_spacing", cfg.search_guide_spacing > 0),
              ("search_heuristic_weight", cfg.search_heuristic_weight >= 0),
              ("search_guided_iterations", cfg.search_guided_iterations >= 1),
-             ("search_densify_rounds", cfg.search_densify_rounds >= 0), ("search_densify_band", cfg.search_densify_band > 0)]
+             ("search_densify_rounds", cfg.search_densify_rounds >= 0), ("search_densify_band", cfg.search_densify_band > 0),
+             ("search_cpu_limit", cfg.search_cpu_limit >= 0)]
     for name, ok in rules:
         value = getattr(cfg, name)
         if not ok or not math.isfinite(value):
@@ -114,6 +116,8 @@ class KinodynamicSearch:
         self.roadmap = Roadmap(self.bounds, self.cfg.search_grid_size, self.cfg.search_grid_bias,
                                self.cfg.search_seed).prune(edf, footprint)
         self._tables = kernels.EdfTables(edf, footprint)
+        self._cpu_t0 = 0.0  # thread CPU time at the start of the current plan() call
+        self._start_relief = None  # (start xy, need reduction) while planning out of a start inside the margin
         self.offsets = neighbour_offsets(self.cfg.search_neighbor_radius)
         self._offsets_with_self = np.vstack([[0, 0], self.offsets])
         rm = self.roadmap
@@ -141,6 +145,7 @@ class KinodynamicSearch:
         """Search from start (x, y, yaw) with start_velocity (vx, vy, wz; default rest) to goal (x, y, yaw).
         yaw=False ties yaw to the direction of travel (the paper's KDY-T)."""
         t0 = time.perf_counter()
+        self._cpu_t0 = time.thread_time()
         global _PLANS_IN_PROCESS
         stats: dict = {"yaw_planned": bool(yaw), "process_start": "cold" if _PLANS_IN_PROCESS == 0 else "warm"}
         _PLANS_IN_PROCESS += 1
@@ -159,8 +164,13 @@ class KinodynamicSearch:
             return self._fail(Reason.GOAL_OUTSIDE_MAP, f"goal {goal[:2].tolist()} is outside the map {list(self.bounds)}", stats, t0)
         fp, edf = self.footprint, self.edf
         start_clear = float(fp.clearance(edf, start[0], start[1], start[2])[0])
-        if start_clear < fp.margin:
-            return self._fail(Reason.START_IN_COLLISION, f"start footprint clearance {start_clear:.3f} m < margin {fp.margin} m", stats, t0)
+        if start_clear < 0.0:
+            return self._fail(Reason.START_IN_COLLISION, f"start footprint clearance {start_clear:.3f} m < 0", stats, t0)
+        # a start inside the margin (the map grew around a standing robot): edges leaving it need only
+        # not get closer than it is (Footprint.required_clearance; the dense check holds them to it)
+        self._start_relief = (start[:2].copy(), max(0.0, fp.margin - start_clear + 1e-3)) if start_clear < fp.margin else None
+        if self._start_relief is not None:
+            stats["start_clearance_m"] = start_clear
         reason = Reason.OK
         if not fp.is_free(edf, goal[0], goal[1], goal[2])[0]:
             rm = self.roadmap
@@ -294,7 +304,8 @@ class KinodynamicSearch:
             f, neg_g, c, eid, j = heapq.heappop(heap)
             if closed[c]:
                 continue
-            if counts["iterations"] >= cfg.search_max_iterations:
+            if counts["iterations"] >= cfg.search_max_iterations or (
+                    cfg.search_cpu_limit > 0 and counts["iterations"] % 64 == 0 and self._over_cpu_limit()):
                 result_reason = Reason.ITERATION_LIMIT
                 break
             counts["iterations"] += 1
@@ -386,9 +397,13 @@ class KinodynamicSearch:
                 return self._guided_result(coeffs, durations, g_goal, states, v0, plan_yaw, reason, stats, t0)
             result_reason = out[0] if out is not None else Reason.UNREACHABLE
             del radius
+            if cfg.search_cpu_limit > 0 and self._over_cpu_limit():
+                stats["cpu_limited"] = True
+                break
         stats.update(totals)
         stats["stage"] = "guided"
-        msg = (f"guided search failed after {cfg.search_densify_rounds + 1} rounds ({result_reason})")
+        msg = (f"guided search failed after {stats['rounds']} rounds ({result_reason}"
+               + (f", CPU limit {cfg.search_cpu_limit} s" if stats.get("cpu_limited") else "") + ")")
         return self._fail(result_reason, msg, stats, t0)
 
     def _guided_round(self, start, v0, goal, plan_yaw, xy, trees, field_, totals, stats):
@@ -474,7 +489,8 @@ class KinodynamicSearch:
             f, neg_g, c, eid, j = heapq.heappop(heap)
             if closed[c]:
                 continue
-            if its >= cfg.search_guided_iterations:
+            if its >= cfg.search_guided_iterations or (
+                    cfg.search_cpu_limit > 0 and its % 64 == 0 and self._over_cpu_limit()):
                 return (Reason.ITERATION_LIMIT,)
             its += 1
             totals["iterations"] += 1
@@ -565,6 +581,9 @@ class KinodynamicSearch:
             p, v, tg[j:j + 1], inv_v, inv_w, last, *gl))
 
     # ---- pieces ---------------------------------------------------------------------------------
+    def _over_cpu_limit(self) -> bool:
+        return time.thread_time() - self._cpu_t0 > self.cfg.search_cpu_limit
+
     def _edge_free(self, rows, T: float, plan_yaw: bool) -> bool:
         # rows: the cubic coefficients (4, 3) as nested lists (see _edge_rows); kernels.edge_free screens
         # with the edge's Bezier hull, then samples the footprint every search_collision_dt
@@ -572,8 +591,12 @@ class KinodynamicSearch:
         if not plan_yaw:  # check the yaw the output will have: the travel-direction cubic
             coeffs[:, 2] = obvp.heading_cubic(coeffs[None], np.array([T]))[0]
         tab = self._tables
+        need, outer = tab.need, tab.outer_need
+        relief = self._start_relief
+        if relief is not None and abs(coeffs[0, 0] - relief[0][0]) < 1e-9 and abs(coeffs[0, 1] - relief[0][1]) < 1e-9:
+            need, outer = need - relief[1], outer - relief[1]  # an edge out of a start inside the margin
         return kernels.edge_free(coeffs, T, self.cfg.search_collision_dt, tab.values, tab.lower_pad, tab.scalars,
-                                 tab.ints, tab.circles, tab.need, tab.outer_need, tab.outer_need)
+                                 tab.ints, tab.circles, need, outer, outer)
 
     def _build_result(self, goal_node, start_node, arrival, expansions, state_p, state_v, g_closed,
                       plan_yaw, reason, stats, t0, tree) -> SearchResult:

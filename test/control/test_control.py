@@ -391,3 +391,21 @@ def test_closed_loop(name):
         assert m["max_tracking_error_m"] < 0.2
         # the in-stride trunk velocity stays inside the ellipse (0.945 with the flying trot, 0.78 without)
         assert m["max_ellipse_raw"] < 0.9
+
+
+def test_reference_error_saturated_and_far_reference_brakes():
+    ref = ReferenceManager(ReferenceSettings(track_error_max=0.25, brake_distance=0.5, trajectory_timeout=5.0))
+    t = np.linspace(0.0, 10.0, 11)
+    line = np.column_stack([0.5 * t, 0 * t, 0 * t])
+    ref.set_trajectory(0.0, t, line, np.column_stack([0 * t + 0.5, 0 * t, 0 * t]))
+    ref.update(0.8, 0.0, 0.0, 0.0)  # reference 0.4 m ahead: followed, error saturated at 0.25 m
+    assert ref.mode == "trajectory"
+    pos, _ = ref.sample(np.array([0.8, 1.0]), 0.0)
+    assert abs(pos[0, 0] - 0.25) < 1e-9 and abs((pos[1, 0] - pos[0, 0]) - 0.1) < 1e-9  # shifted, same motion
+    ref.update(1.2, 0.0, 0.0, 0.0)  # 0.6 m away: brake, and stay braked on this trajectory
+    assert ref.mode != "trajectory" and "braking" in ref.reason
+    ref.update(1.25, 0.45, 0.0, 0.0)
+    assert ref.mode != "trajectory" and "braking" in ref.reason
+    ref.set_trajectory(1.3, t + 1.3, np.zeros((11, 3)) + [0.45, 0, 0], np.zeros((11, 3)))  # a new plan from the robot
+    ref.update(1.3, 0.45, 0.0, 0.0)
+    assert ref.mode == "trajectory" and ref.reason == "following trajectory"

@@ -182,6 +182,27 @@ def test_edf_signed_on_map_grid_and_ros_values(mapper):
     assert ros[cell_of(mapper.grid, 3.02, 0.0)] >= 90 and ros[cell_of(mapper.grid, 9.0, 3.5)] == -1
 
 
+def test_a_mapped_door_keeps_its_width():
+    """A 0.55 m door scanned from in front with 2 cm range noise: endpoints land anywhere in their cells
+    and on both sides of the wall face, so with the surfaces at the cell edges the door came out two cells
+    narrower (EDF 0.225 m at its middle for the true 0.275), leaving the 0.5 x 0.3 m footprint (0.222 m
+    with its margin) a strip of 7 mm; `surface_offset` gives back 2 cm a side."""
+    wall = [[3.0, -4.0, 0.0, 3.1, -0.275, 1.0], [3.0, 0.275, 0.0, 3.1, 4.0, 1.0]]
+    edf_mid = {}
+    for offset in (0.0, 0.02):
+        m = LocalMapper(MappingConfig(bounds=[-2.0, -4.0, 10.0, 4.0], surface_offset=offset))
+        rng = np.random.default_rng(4)
+        for k in range(20):
+            T = base_pose(1.0 + 0.05 * k, 0.3 * np.sin(k), 0.0)
+            m.integrate(scan_at(T, m.base_from_lidar, wall, rng, noise=0.02), T)
+        ys = np.linspace(-0.2, 0.2, 81)
+        edf_mid[offset] = float(m.distance_field().distance(np.column_stack([np.full_like(ys, 3.05), ys])).max())
+    assert edf_mid[0.0] < 0.23, edf_mid
+    assert edf_mid[0.02] == pytest.approx(edf_mid[0.0] + 0.02, abs=1e-6) and edf_mid[0.02] >= 0.24, edf_mid
+    with pytest.raises(ValueError, match="surface_offset"):
+        LocalMapper(MappingConfig(surface_offset=0.03))  # half a cell would turn thin obstacles free
+
+
 def test_bad_grid_parameters_rejected():
     with pytest.raises(ValueError):
         OccupancyGrid(MappingConfig(bounds=[0.0, 0.0, -1.0, 1.0]))

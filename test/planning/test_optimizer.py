@@ -315,3 +315,29 @@ def test_window_rejects_bad_time(corridor):
     _, _, edf, _, res = corridor
     assert not reoptimize_window(res.trajectory, float("nan"), edf, FOOTPRINT).ok
     assert not reoptimize_window(res.trajectory, res.trajectory.duration, edf, FOOTPRINT).ok
+
+
+def test_a_start_inside_the_margin_plans_out_and_never_gets_closer():
+    """A map that grew around a standing robot leaves it inside the margin (not in collision): the search
+    and the optimizer plan it out, keeping at least the start's clearance until it is out of the margin;
+    a start in collision is still refused."""
+    occ = np.zeros((120, 200), bool)
+    occ[:, 100:104] = True  # a wall at x = 5.0 .. 5.2
+    occ[50:70, 100:104] = False  # with a 1 m door at y 2.5 .. 3.5
+    gm = GridMap(occ, 0.05, (0.0, 0.0))
+    fp = Footprint.from_rectangle()
+    edf = DistanceField.from_gridmap(gm)
+    start = (4.64, 1.0, 0.0)  # 2 cm from the wall: inside the 0.05 m margin
+    c0 = float(fp.clearance(edf, *start)[0])
+    assert 0.0 <= c0 < fp.margin
+    found = KinodynamicSearch(edf, fp, gm.bounds, SearchConfig()).plan(start, (8.0, 3.0, 0.0))
+    assert found.ok, found.stats.get("message")
+    res = optimize(found, edf, fp, OptimizerConfig())
+    assert res.ok, res.reason
+    ts = np.linspace(0.0, res.trajectory.duration, 400)
+    p = res.trajectory.evaluate(ts, 0)
+    clear = fp.clearance(edf, p[:, 0], p[:, 1], p[:, 2])
+    out = int(np.flatnonzero(clear >= fp.margin)[0])
+    assert clear[:out].min() >= c0 - 2e-3 and clear[out:].min() >= fp.margin - 2e-3
+    bad = KinodynamicSearch(edf, fp, gm.bounds, SearchConfig()).plan((4.7, 1.0, 0.0), (8.0, 3.0, 0.0))
+    assert bad.reason == "start_in_collision"

@@ -201,16 +201,24 @@ def test_no_safe_plan_brakes_along_the_reference_and_says_so():
     closed = room(boxes=[(x_wall, 0.0, x_wall + 0.2, 6.0)])  # a wall across the whole room
     rp.set_map(closed)
     out = rp.step(t, robot)
-    assert out.state == FAILED and "no safe plan" in out.reason and "braking" in out.reason, out.reason
-    assert isinstance(rp.plan, BrakeTrajectory) and rp.counts["brakes"] == 1
+    # either no plan from t + lead avoids the wall: brake along the reference; or one does after slowing
+    # down along it first (to the best point before the wall)
+    if out.state == FAILED:
+        assert "no safe plan" in out.reason and "braking" in out.reason, out.reason
+        assert isinstance(rp.plan, BrakeTrajectory) and rp.counts["brakes"] == 1
+    else:
+        assert out.state == FOLLOWING and "after slowing down" in out.reason, out.reason
     for k in range(3):  # p, v, a do not jump where braking starts
         assert np.allclose(rp.plan.evaluate([t], k), old.evaluate([t], k), atol=1e-9)
     ts, p, v, a = out.reference
-    assert np.allclose(v[-1], 0.0) and np.allclose(a[-1], 0.0)
     edf = DistanceField.from_gridmap(closed)
     assert rp.footprint.clearance(edf, p[:, 0], p[:, 1], p[:, 2]).min() > 0.0  # stops before the wall
-    t, robot, out = drive(rp, robot, round(t + 0.1, 10), 3.0)
-    assert out.state == FAILED and rp.goal is None and "gave the goal up" in out.reason
+    for _ in range(300):  # the goal behind a closed wall is given up; the robot never hits the wall
+        t, robot, out = drive(rp, robot, round(t + 0.1, 10), 0.1)
+        assert rp.footprint.clearance(edf, robot.x, robot.y, robot.yaw)[0] > 0.0
+        if rp.goal is None:
+            break
+    assert out.state == FAILED and rp.goal is None and "gave the goal up" in out.reason, out.reason
 
 
 def test_goal_in_an_obstacle_is_moved_or_rejected_and_bad_goals_are_refused():
@@ -270,3 +278,29 @@ def test_goal_moved_while_its_area_was_unseen_returns_to_the_requested_goal():
     t, robot, out = drive(rp, robot, t, 20.0, until=lambda o: o.state == REACHED)
     assert out.state == REACHED
     assert np.hypot(robot.x - 8.0, robot.y - 3.0) < 0.2 and np.allclose(rp.goal, [8.0, 3.0, 0.0])
+
+
+def test_a_half_seen_door_is_a_frontier_until_it_is_seen():
+    """A door whose far jamb is still unknown (so occupied) leaves a strip of mm for the footprint: the
+    replanner does not aim through it (the search cannot thread it; it would think for seconds) but
+    stops in front of the door; once the far side is seen it goes through to the goal."""
+    def door_map(seen: bool) -> GridMap:
+        gm = room(boxes=[(5.0, 0.0, 5.1, 2.7), (5.0, 3.3, 5.1, 6.0)])  # a wall at x = 5 with a 0.6 m door
+        unknown = np.zeros_like(gm.occupied)
+        if not seen:  # the lidar's shadow behind the lower jamb
+            unknown[int(2.7 / RES):int(2.85 / RES), int(5.1 / RES):int(5.25 / RES)] = True
+            unknown[:, int(6.5 / RES):] = True  # and the room beyond, not seen yet
+        return GridMap(gm.occupied | unknown, RES, (0.0, 0.0), unknown)
+
+    rp = Replanner(fast_config())
+    rp.set_map(door_map(False))
+    ok, msg = rp.set_goal(9.0, 3.0, 0.0)
+    assert ok, msg
+    robot, t = RobotState(1.0, 3.0, 0.0), 0.0
+    out = rp.step(t, robot)
+    assert out.state == FOLLOWING and not rp.target.final and rp.target.pose[0] < 5.0, (out.reason, rp.target)
+    t, robot, out = drive(rp, robot, 0.1, 6.0)
+    assert robot.x < 5.0 and rp.goal is not None, out.reason  # waits in front of the door (retrying)
+    rp.set_map(door_map(True))
+    t, robot, out = drive(rp, robot, t, 20.0, until=lambda o: o.state == REACHED or rp.goal is None)
+    assert out.state == REACHED, out.reason
