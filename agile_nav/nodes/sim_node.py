@@ -6,6 +6,8 @@ and `~/status` (std_msgs/String JSON, transient local: fallen, fall_reason, coll
 Subscribes /joint_commands (sensor_msgs/JointState, matched by name: position = q_des, velocity =
 dq_des, effort = feed-forward torque; an empty array drops that term). Service `~/reset`
 (std_srvs/Trigger): robot standing at the start pose again; sim time keeps running forward.
+With `serialized_io` (default) the 500 Hz topics go out as CDR bytes built by agile_nav/cdr.py and
+/joint_commands is read raw: the same wire format, without rclpy's message classes.
 
 Time. `lockstep: false`: the sim paces itself to `real_time_factor` (<= 0: as fast as it can).
 `lockstep: true`, while some node publishes /joint_commands: after publishing the state of time t
@@ -34,6 +36,7 @@ from sensor_msgs.msg import Imu, JointState, PointCloud2
 from std_msgs.msg import Header, String
 from std_srvs.srv import Trigger
 
+from agile_nav import cdr
 from agile_nav import conversions as conv
 from agile_nav.geometry import rot_from_quat
 from agile_nav.nodes.common import (ERROR, LOCKSTEP_DONE_TOPIC, OK, WARN, DiagnosticsPublisher, declare_config,
@@ -71,6 +74,9 @@ class SimNodeConfig:
                 "node reported done on /lockstep/done (period + latency budget), once it has reported"})
     lockstep_follower_timeout: float = field(default=5.0, metadata={
         "help": "lockstep: a follower silent for this many wall seconds is no longer waited for (until it reports again)"})
+    serialized_io: bool = field(default=True, metadata={
+        "help": "publish /joint_states, /imu, /clock, /ground_truth/odom as CDR bytes built with numpy and read "
+                "/joint_commands raw (agile_nav/cdr.py), skipping rclpy's message classes; false = rclpy messages"})
 
 
 class SimNode(Node):
@@ -109,7 +115,11 @@ class SimNode(Node):
         latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self.pub_status = self.create_publisher(String, "~/status", latched)
-        self.create_subscription(JointState, "/joint_commands", self._on_command, 10)
+        if self.cfg.serialized_io:
+            self._command_decoder = cdr.JointStateDecoder()
+            self.create_subscription(JointState, "/joint_commands", self._on_command_bytes, 10, raw=True)
+        else:
+            self.create_subscription(JointState, "/joint_commands", self._on_command, 10)
         self._followers = self._parse_followers(self.cfg.lockstep_followers)
         self._done: dict[str, tuple[float, float]] = {}  # follower -> (sim time done, wall time heard)
         self._command_ready = False  # lockstep: the command is in, a follower holds the step
@@ -132,6 +142,7 @@ class SimNode(Node):
         self._anchor = (time.monotonic(), self.sim.time)
         self._created = time.monotonic()
         self._next_hold_publish = 0.0
+        self._imu_covariances = [np.diag([var] * 3).ravel() for var in self._imu_variances()]  # for serialized_io
         self._publish_state()
         self._publish_status()
         self.create_timer(0.002, self._tick)
@@ -240,19 +251,27 @@ class SimNode(Node):
 
     def _publish_state(self) -> None:
         sim, t, k = self.sim, self.sim.time, self.steps
+        raw = self.cfg.serialized_io
+        sec, nanosec = cdr.stamp_from_sec(t)
         # joint states first: in lockstep the controller can start on them while the rest goes out
         if self._every["joints"] and k % self._every["joints"] == 0:
             q, dq, tau = sim.joint_state()
-            self.pub_joints.publish(conv.joint_state_to_msg(robot.JOINT_NAMES, t, q, dq, tau))
+            self.pub_joints.publish(cdr.encode_joint_state(sec, nanosec, "", robot.JOINT_NAMES, q, dq, tau) if raw
+                                    else conv.joint_state_to_msg(robot.JOINT_NAMES, t, q, dq, tau))
         if self._every["clock"] and k % self._every["clock"] == 0:
-            self.pub_clock.publish(Clock(clock=conv.sec_to_stamp(t)))
+            self.pub_clock.publish(cdr.encode_clock(sec, nanosec) if raw else Clock(clock=conv.sec_to_stamp(t)))
         if self._every["odom"] and k % self._every["odom"] == 0:
             pos, quat, v_world, w_body = sim.base_state()
             v_body = rot_from_quat(*quat).T @ v_world
-            self.pub_odom.publish(conv.odometry_to_msg(conv.OdomState(
-                t, pos, quat, v_body, w_body, self.cfg.world_frame, "base_link")))
+            if raw:
+                self.pub_odom.publish(cdr.encode_odometry(
+                    sec, nanosec, self.cfg.world_frame, "base_link", pos, (quat[1], quat[2], quat[3], quat[0]),
+                    v_body, w_body))
+            else:
+                self.pub_odom.publish(conv.odometry_to_msg(conv.OdomState(
+                    t, pos, quat, v_body, w_body, self.cfg.world_frame, "base_link")))
         if self._every["imu"] and k % self._every["imu"] == 0:
-            self.pub_imu.publish(self._imu_msg(t))
+            self.pub_imu.publish(self._imu_bytes(sec, nanosec) if raw else self._imu_msg(t))
         if sim.cfg.lidar_stream:
             scan = sim.pop_scan()
             while scan is not None:
@@ -262,33 +281,59 @@ class SimNode(Node):
             points, times = sim.lidar_scan()
             self.pub_points.publish(conv.cloud_to_msg(points, "lidar_link", t, time=times))
 
+    def _imu_variances(self) -> tuple[float, float, float]:
+        """Diagonal covariance entries of orientation, angular velocity, linear acceleration."""
+        c = self.sim.cfg
+        return (float(c.imu_orientation_noise) ** 2, float(np.hypot(c.imu_gyro_noise, c.imu_gyro_bias)) ** 2,
+                float(np.hypot(c.imu_accel_noise, c.imu_accel_bias)) ** 2)
+
+    def _imu_bytes(self, sec: int, nanosec: int) -> bytes:
+        s = self.sim.imu()
+        w, x, y, z = s.orientation
+        return cdr.encode_imu(sec, nanosec, "imu_link", (x, y, z, w), s.angular_velocity, s.linear_acceleration,
+                              *self._imu_covariances)
+
     def _imu_msg(self, t: float) -> Imu:
-        s, c = self.sim.imu(), self.sim.cfg
+        s = self.sim.imu()
         msg = Imu(header=conv.make_header("imu_link", t))
         msg.orientation = conv.wxyz_to_quat_msg(s.orientation)
         av, la = msg.angular_velocity, msg.linear_acceleration
         av.x, av.y, av.z = (float(v) for v in s.angular_velocity)
         la.x, la.y, la.z = (float(v) for v in s.linear_acceleration)
-        for cov, std in ((msg.orientation_covariance, c.imu_orientation_noise),
-                         (msg.angular_velocity_covariance, np.hypot(c.imu_gyro_noise, c.imu_gyro_bias)),
-                         (msg.linear_acceleration_covariance, np.hypot(c.imu_accel_noise, c.imu_accel_bias))):
-            cov[0] = cov[4] = cov[8] = float(std) ** 2
+        for cov, var in zip((msg.orientation_covariance, msg.angular_velocity_covariance,
+                             msg.linear_acceleration_covariance), self._imu_variances()):
+            cov[0] = cov[4] = cov[8] = var
         return msg
 
     # ------------------------------------------------------------------ commands
     def _on_command(self, msg: JointState) -> None:
+        self._take_command(msg, conv.stamp_to_sec(msg.header.stamp))
+
+    def _on_command_bytes(self, data: bytes) -> None:
+        """/joint_commands as CDR bytes (serialized_io): decoded with agile_nav.cdr."""
+        try:
+            msg = self._command_decoder.decode(data)
+        except ValueError as e:
+            self._reject_command(f"malformed message: {e}")
+            return
+        self._take_command(msg, msg.time)
+
+    def _reject_command(self, reason: str) -> None:
+        self.rejected += 1
+        self._last_reject = reason
+        self.get_logger().warn(f"rejected /joint_commands (previous command kept): {reason}",
+                               throttle_duration_sec=1.0)
+
+    def _take_command(self, msg, stamp: float) -> None:
+        """A JointState message or its cdr.JointStateData, stamped `stamp` (s)."""
         try:
             q_des, dq_des, tau_ff = conv.joint_state_from_msg(msg, robot.JOINT_NAMES)
             self.sim.set_command(q_des, dq_des, tau_ff)
         except ValueError as e:
-            self.rejected += 1
-            self._last_reject = str(e)
-            self.get_logger().warn(f"rejected /joint_commands (previous command kept): {e}",
-                                   throttle_duration_sec=1.0)
+            self._reject_command(str(e))
             return
         self.commands += 1
         if self.cfg.lockstep and self._waiting_since is not None:
-            stamp = conv.stamp_to_sec(msg.header.stamp)
             if stamp >= self.sim.time - 1e-6:
                 self._controller_present = True
                 if self._held_by() is None:
