@@ -13,6 +13,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from agile_nav.control.blas import limit_blas_threads
+from agile_nav.control.estimator import ContactPhase, EstimatorSettings
 from agile_nav.control.gait import GaitScheduler, trot
 from agile_nav.control.reference import ReferenceManager, ReferenceSettings
 from agile_nav.control.robot_model import RobotModel
@@ -33,7 +34,8 @@ class ControllerConfig:
     """The controller's parameters. The MPC, WBC, reference and safety settings are nested (ROS
     parameters `mpc.horizon`, `wbc.w_force`, `reference.v_max_x`, `safety.threshold`, ...); values that
     several parts use (friction, torque limit) are stated once here and passed to each."""
-    state_source: str = param("ground_truth", "where the state comes from: ground_truth (an estimator later)")
+    state_source: str = param("ground_truth", "where the state comes from: ground_truth, or estimator "
+                              "(leg kinematics + IMU, `estimator.*`)")
     control_dt: float = param(0.002, "control period [s] (the WBC runs every period)")
     mu: float = param(0.6, "friction coefficient used by MPC and WBC (the sim's feet have 0.8)")
     torque_limit: float = param(robot.TORQUE_LIMIT, "joint torque limit [N m] of the MPC, WBC and damping "
@@ -59,6 +61,8 @@ class ControllerConfig:
     wbc: WbcSettings = param(WbcSettings(), "whole-body QP")
     reference: ReferenceSettings = param(ReferenceSettings(), "cmd_vel / trajectory reference")
     safety: SafetySettings = param(SafetySettings(), "velocity safety constraint h_s (MPC and cmd_vel clamp)")
+    estimator: EstimatorSettings = param(EstimatorSettings(), "leg-kinematics + IMU state estimator "
+                                         "(state_source estimator)")
 
 
 @dataclass
@@ -112,6 +116,10 @@ class Controller:
         self.wbc_failures = 0
         self.last_h_s = 0.0
         self.gait.reset()
+
+    def contact_phase(self) -> ContactPhase:
+        """The gait's contact schedule for the next `update` (what the state estimator trusts)."""
+        return ContactPhase.from_gait(self.gait)
 
     # ---- the control step ---------------------------------------------------------------------------
     def update(self, t: float, state: RobotState, reference: ReferenceManager | None = None) -> JointCommand:

@@ -19,7 +19,7 @@ import numpy as np
 from scipy.integrate import cumulative_trapezoid
 
 from agile_nav.control.controller import Controller, ControllerConfig
-from agile_nav.control.state import GroundTruthSource
+from agile_nav.control.state import make_state_source
 from agile_nav.geometry import angle_diff, rpy_from_quat, world_to_body_xy
 from agile_nav.robot import model as robot
 
@@ -146,8 +146,10 @@ def _rmse(err, mask):
 
 
 def run(profile: Profile, cfg: ControllerConfig | None = None, seed: int = 0,
-        sim_overrides: dict | None = None) -> dict:
-    """Closed loop for profile.duration (stops at a fall); returns the metrics dict."""
+        sim_overrides: dict | None = None, on_step=None) -> dict:
+    """Closed loop for profile.duration (stops at a fall); returns the metrics dict (always of the sim's
+    true motion). With `cfg.state_source` "estimator" the controller balances on the leg + IMU estimate.
+    `on_step(sim, controller, source)`, when given, is called after every step (for benchmarks)."""
     from agile_nav.sim.simulator import SimConfig, Simulator
     from agile_nav.sim.world import World
 
@@ -158,7 +160,9 @@ def run(profile: Profile, cfg: ControllerConfig | None = None, seed: int = 0,
     sim.reset(profile.start)
     ctl = Controller(cfg)
     ctl.set_gait_mode(profile.gait_mode)
-    source = GroundTruthSource()
+    options = ({"settings": cfg.estimator, "model": ctl.model, "start": profile.start}
+               if cfg.state_source == "estimator" else {})
+    source = make_state_source(cfg.state_source, **options)
     command_ellipse = cfg.reference.ellipse  # the controller's cmd_vel limit: the command it is asked to track
     trunk = sim.model.body(robot.BASE_BODY).id
     feet_ids = [sim.model.body(b).id for b in robot.FOOT_BODIES]
@@ -187,10 +191,12 @@ def run(profile: Profile, cfg: ControllerConfig | None = None, seed: int = 0,
         if profile.push is not None:
             t0, dur, force = profile.push
             sim.data.xfrc_applied[trunk, :3] = force if t0 <= t < t0 + dur else 0.0
-        state = source.from_simulator(sim)
+        state = source.from_simulator(sim, ctl.contact_phase())
         out = ctl.update(t, state)
         sim.set_command(out.q_des, out.dq_des, out.tau_ff)
         sim.step()
+        if on_step is not None:
+            on_step(sim, ctl, source)
         # log
         pos, quat, v_world, w_body = sim.base_state()
         yaw = rpy_from_quat(*quat)[2]

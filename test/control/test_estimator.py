@@ -1,0 +1,162 @@
+"""Leg-kinematics + IMU estimator: unit tests on synthetic inputs, and the controller balancing on it."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from agile_nav.control.estimator import ContactPhase, EstimatorSettings, LegImuEstimator, stance_trust
+from agile_nav.control.gait import GaitScheduler, trot
+from agile_nav.control.robot_model import RobotModel
+from agile_nav.control.state import EstimatorSource, make_state_source
+from agile_nav.robot import model as robot
+from agile_nav.sim.imu import ImuSample
+
+DT = 0.002
+LEVEL = np.array([1.0, 0.0, 0.0, 0.0])
+AT_REST = np.array([0.0, 0.0, 9.81])  # specific force of a level body at rest
+
+
+@pytest.fixture(scope="module")
+def model():
+    return RobotModel()
+
+
+def test_trust_is_zero_in_swing_smooth_at_the_phase_ends_and_full_while_standing():
+    phase = ContactPhase(np.array([True, True, True, False]), np.array([0.0, 0.025, 0.1, 0.0]),
+                         np.array([0.1, 0.1, 0.025, 0.0]))
+    trust = stance_trust(phase, 0.05)
+    assert trust[0] == 0.0 and trust[3] == 0.0
+    assert trust[1] == pytest.approx(0.5) and trust[2] == pytest.approx(0.5)
+    assert np.all(stance_trust(ContactPhase.standing(), 0.05) == 1.0)
+    gait = GaitScheduler(trot(0.4, 0.5))
+    assert np.all(stance_trust(ContactPhase.from_gait(gait), 0.05) == 1.0)  # standing
+    gait.request(True)
+    gait.advance(0.1)  # a quarter cycle: FR/RL mid-stance, FL/RR mid-swing
+    trust = stance_trust(ContactPhase.from_gait(gait), 0.05)
+    assert trust.tolist() == [0.0, 1.0, 1.0, 0.0]
+
+
+def test_standing_still_the_estimate_does_not_drift_and_the_gyro_bias_is_learned(model):
+    rng = np.random.default_rng(1)
+    est = LegImuEstimator(EstimatorSettings(), model, start_xy=(1.0, -2.0))
+    bias = np.array([0.01, -0.02, 0.005])
+    for k in range(2500):  # 5 s
+        e = est.update(k * DT, LEVEL, bias + rng.normal(0, 0.005, 3), AT_REST + rng.normal(0, 0.05, 3) + 0.02,
+                       robot.STANDING_Q, np.zeros(12), ContactPhase.standing())
+    assert np.allclose(e.pos, [1.0, -2.0, robot.STANDING_HEIGHT], atol=2e-3)
+    assert np.linalg.norm(e.lin_vel) < 2e-3
+    assert np.allclose(e.gyro_bias, bias, atol=1e-3) and np.linalg.norm(e.ang_vel) < 0.01
+    assert np.allclose(e.feet[:, 2], robot.FOOT_RADIUS, atol=1e-3)
+
+
+def _leg_ik(model, base_pos, feet_world, q):
+    """Joint angles putting the feet at feet_world for a level base at base_pos (Newton on the legs)."""
+    q = q.copy()
+    for _ in range(20):
+        kin = model.update(base_pos, LEVEL, np.zeros(3), np.zeros(3), q, np.zeros(12))
+        err = feet_world - kin.feet
+        if np.abs(err).max() < 1e-10:
+            break
+        for i in range(4):
+            J = kin.J_feet[3 * i:3 * i + 3, 6 + 3 * i:9 + 3 * i]
+            q[3 * i:3 * i + 3] += np.linalg.solve(J, err[i])
+    return q
+
+
+def _ramp_to(v, t, t0=0.1, T=0.1):
+    """Base displacement, velocity and acceleration: at rest until t0, smoothly up to v by t0 + T, then v."""
+    u = min(max((t - t0) / T, 0.0), 1.0)
+    shift = (u ** 3 - u ** 4 / 2) * T + max(t - t0 - T, 0.0)
+    return v * shift, v * (3 * u * u - 2 * u ** 3), v * (6 * u - 6 * u * u) / T
+
+
+def test_a_constant_velocity_motion_over_planted_feet_is_tracked(model):
+    v = np.array([0.3, 0.1, 0.0])
+    start = np.array([0.0, 0.0, robot.STANDING_HEIGHT])
+    feet = model.update(start, LEVEL, np.zeros(3), np.zeros(3), robot.STANDING_Q, np.zeros(12)).feet.copy()
+    # no sphere rolling (the feet are points here), the ground at their height
+    est = LegImuEstimator(EstimatorSettings(foot_radius=0.0, ground_height=float(feet[0, 2])), model)
+    q_prev = robot.STANDING_Q.copy()
+    phase = ContactPhase(np.ones(4, dtype=bool), np.full(4, 1.0), np.full(4, 1.0))
+    vel_err, pos_err = [], []
+    for k in range(250):  # 0.5 s: still, ramp up, then 0.3 s at 0.3 m/s forward and 0.1 m/s left over fixed feet
+        t = k * DT
+        shift, vel, acc = _ramp_to(v, t)
+        q = _leg_ik(model, start + shift, feet, q_prev)
+        dq = (q - q_prev) / DT if k else np.zeros(12)
+        q_prev = q
+        e = est.update(t, LEVEL, np.zeros(3), AT_REST + acc, q, dq, phase)
+        vel_err.append(e.lin_vel - vel)
+        pos_err.append(e.pos - start - shift)
+    assert np.abs(vel_err).max() < 0.01   # backward differences of the joints lag the truth by dt / 2
+    assert np.abs(vel_err[120:]).max() < 2e-3 and np.abs(pos_err).max() < 2e-3
+
+
+def test_swing_feet_follow_the_kinematics_without_moving_the_base(model):
+    est = LegImuEstimator(EstimatorSettings(), model)
+    for k in range(50):
+        e0 = est.update(k * DT, LEVEL, np.zeros(3), AT_REST, robot.STANDING_Q, np.zeros(12), ContactPhase.standing())
+    phase = ContactPhase(np.array([False, True, True, False]), np.array([0, 1.0, 1.0, 0]), np.array([0, 1.0, 1.0, 0]))
+    q = robot.STANDING_Q.copy()
+    q[1] -= 0.4  # FL thigh swings forward ...
+    q[10] -= 0.4  # ... and RR too
+    for k in range(50, 100):
+        e = est.update(k * DT, LEVEL, np.zeros(3), AT_REST, q, np.zeros(12), phase)
+    rel, _, _ = est.foot_kinematics(LEVEL, np.zeros(3), q, np.zeros(12))
+    assert np.allclose(e.feet[0], e.pos + rel[0], atol=1e-3) and e.feet[0, 0] > e0.feet[0, 0] + 0.05
+    assert np.allclose(e.pos, e0.pos, atol=2e-3)
+
+
+def test_a_nan_input_is_rejected_with_a_clear_error_and_the_filter_keeps_going(model):
+    source = make_state_source("estimator", model=model)
+    assert isinstance(source, EstimatorSource) and source.name == "estimator" and source.state() is None
+    imu = ImuSample(LEVEL, np.zeros(3), AT_REST)
+    for k in range(100):
+        st = source.update(k * DT, imu, robot.STANDING_Q, np.zeros(12), ContactPhase.standing())
+    bad_q = robot.STANDING_Q.copy()
+    bad_q[4] = np.nan
+    with pytest.raises(ValueError, match="q is not finite"):
+        source.update(100 * DT, imu, bad_q, np.zeros(12), ContactPhase.standing())
+    with pytest.raises(ValueError, match="linear_acceleration is not finite"):
+        source.update(100 * DT, ImuSample(LEVEL, np.zeros(3), np.array([0, np.inf, 9.81])), robot.STANDING_Q,
+                      np.zeros(12), ContactPhase.standing())
+    with pytest.raises(ValueError, match="before the last sample"):
+        source.update(50 * DT, imu, robot.STANDING_Q, np.zeros(12), ContactPhase.standing())
+    assert source.state() is st and source.estimator.rejected == 3
+    after = source.update(101 * DT, imu, robot.STANDING_Q, np.zeros(12), ContactPhase.standing())
+    assert after.is_finite() and np.allclose(after.pos, st.pos, atol=1e-3) and np.linalg.norm(after.lin_vel) < 1e-3
+
+
+# ------------------------------------------------------------------------------- closed loop (MuJoCo)
+from agile_nav.eval.harness import Profile, load_controller_config, run  # noqa: E402
+from agile_nav.params import replace_leaves  # noqa: E402
+
+
+class _Errors:
+    """Estimate against the truth at the time it was made (the sim's state before the step)."""
+
+    def __init__(self):
+        self.vel, self.height = [], []
+        self._truth = None
+
+    def __call__(self, sim, ctl, source):
+        est = source.state()
+        if self._truth is not None:
+            pos, v = self._truth
+            self.vel.append(np.linalg.norm(est.lin_vel - v))
+            self.height.append(abs(est.pos[2] - pos[2]))
+        pos, _, v, _ = sim.base_state()
+        self._truth = (pos, v)
+
+
+@pytest.mark.parametrize("name, duration, command", [("stand", 3.0, None), ("trot", 6.0, (1.0, 0.0, 0.5))])
+def test_the_controller_balances_on_the_estimator(name, duration, command):
+    cfg = replace_leaves(load_controller_config(), {"state_source": "estimator"})
+    errors = _Errors()
+    m = run(Profile(name, duration, lambda t: command, settle=2.0), cfg, on_step=errors)
+    assert not m["fell"], m["fall_reason"]
+    assert np.sqrt(np.mean(np.square(errors.vel))) < 0.08 and max(errors.height) < 0.01
+    if command is None:
+        assert m["rmse_lin_raw"] < 0.02 and abs(m["mean_height"] - cfg.body_height) < 0.02
+    else:
+        assert m["rmse_lin"] < 0.1 and abs(m["mean_v"][0] - command[0]) < 0.1
