@@ -7,13 +7,16 @@ J = lambda_s * sum_j int u^T R u dt                        (Eq. 4, closed form; 
     |a_x|, |a_y| <= a_max, |w| <= w_max, |w_dot| <= w_dot_max (Eq. 3d), clearance >= footprint margin,
     and, when yaw is tied to the direction of travel (NOY-T), the lateral body velocity.
 
-The sampled terms use K + 1 trapezoid samples at t = T_j * i / K of every segment, evaluated for all
-segments at once: position/velocity/acceleration/jerk = T^-d * (A_d @ (c * T^k)), with A_d precomputed.
+The sampled terms use K + 1 trapezoid samples at t = T_j * i / K of every segment: position/velocity/
+acceleration/jerk = T^-d * (A_d @ (c * T^k)), with A_d precomputed. By default the cost and its gradient are
+one compiled pass (`cost_kernels.trajectory_cost`); the numpy code below (`compiled=False`) is the reference.
 """
 from __future__ import annotations
 
 import numpy as np
 
+from agile_nav.planning import cost_kernels as ck
+from agile_nav.planning.kernels import EdfTables
 from agile_nav.planning.minco import FALL, NCOEF
 
 
@@ -26,8 +29,9 @@ def hinge_sq(h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 class TrajectoryCost:
     """Evaluates the NTO cost for a fixed number of segments (the sampling matrices depend on K only)."""
 
-    def __init__(self, cfg, edf, footprint):
+    def __init__(self, cfg, edf, footprint, compiled: bool = True):
         self.cfg = cfg
+        self.compiled = bool(compiled)
         self.edf = edf
         self.footprint = footprint
         K = int(cfg.nto_samples_per_segment)
@@ -73,6 +77,42 @@ class TrajectoryCost:
         # to 0.14 (0.24 on the flying trot), so the ellipse gets its own extra margin
         self._s2_ellipse = (1.0 - cfg.nto_constraint_margin - cfg.nto_ellipse_margin) ** 2
         self._ix, self._iy = 1.0 / cfg.nto_v_mx ** 2, 1.0 / cfg.nto_v_my ** 2
+        if self.compiled:
+            self._kernel_args = self._kernel_tables(edf, footprint)
+            self.fall = np.ascontiguousarray(FALL, dtype=float)
+
+    def _kernel_tables(self, edf, footprint) -> tuple:
+        """The arrays `cost_kernels.trajectory_cost` reads after (coeffs, T), in its argument order."""
+        cfg = self.cfg
+        prm = np.zeros(ck.N_PARAMS)
+        prm[[ck.P_LAMBDA_S, ck.P_LAMBDA_C, ck.P_LAMBDA_T, ck.P_D_TH]] = (
+            cfg.nto_lambda_s, cfg.nto_lambda_c, cfg.nto_lambda_t, cfg.nto_d_th)
+        prm[ck.P_SPEED_FLOOR_SQ] = cfg.nto_obstacle_speed_floor ** 2
+        prm[[ck.P_RHO_ELLIPSE, ck.P_RHO_VELOCITY, ck.P_RHO_ACCELERATION, ck.P_RHO_CLEARANCE, ck.P_RHO_HEADING]] = (
+            cfg.nto_rho_ellipse, cfg.nto_rho_velocity, cfg.nto_rho_acceleration, cfg.nto_rho_clearance,
+            cfg.nto_rho_heading)
+        prm[ck.P_TIE_YAW] = float(bool(cfg.nto_tie_yaw_to_heading))
+        prm[[ck.P_S2, ck.P_S2_ELLIPSE, ck.P_IX, ck.P_IY]] = self._s2, self._s2_ellipse, self._ix, self._iy
+        prm[ck.P_INV_V2:ck.P_INV_V2 + 3] = self._inv_v2
+        prm[ck.P_INV_A2:ck.P_INV_A2 + 3] = self._inv_a2
+        prm[ck.P_CLEAR_REQUIRED] = self.clear_required
+        tab = EdfTables(edf, footprint)
+        f64 = np.ascontiguousarray
+        return (prm, f64(self.A), f64(self.alpha), f64(self.weights), f64(self._eFn), f64(self._eF),
+                np.ascontiguousarray(self._eExp, dtype=np.int64), f64(self.R, dtype=float), tab.values, tab.scalars,
+                tab.ints, tab.circles)
+
+    def objective(self, x: np.ndarray, head: np.ndarray, tail: np.ndarray, bound_only: bool = False,
+                  stop_above: float = np.inf):
+        """The compiled optimizer.NTOProblem objective: MINCO solve, this cost (or, with bound_only, its
+        lower bound) and the adjoint in one call -> (status, J, dJ/dx); see cost_kernels.nto_objective."""
+        f64 = np.ascontiguousarray
+        return ck.nto_objective(f64(x, dtype=float), f64(head, dtype=float), f64(tail, dtype=float), self.fall,
+                                *self._kernel_args, bool(bound_only), float(stop_above))
+
+    def _run_kernel(self, coeffs, T, bound_only: bool, stop_above: float):
+        return ck.trajectory_cost(np.ascontiguousarray(coeffs, dtype=float), np.ascontiguousarray(T, dtype=float),
+                                  *self._kernel_args, bound_only, float(stop_above))
 
     # ---- sampling -------------------------------------------------------------------------------
     def sample(self, coeffs: np.ndarray, T: np.ndarray, Tpow: np.ndarray | None = None) -> np.ndarray:
@@ -85,6 +125,17 @@ class TrajectoryCost:
     # ---- the cost -------------------------------------------------------------------------------
     def __call__(self, coeffs: np.ndarray, T: np.ndarray, terms: dict | None = None):
         """(J, dJ/dc (N, 8, dim), partial dJ/dT (N,)); per-term values go into `terms` when given."""
+        if not self.compiled:
+            return self.reference(coeffs, T, terms)
+        J, gc, gT, sums = self._run_kernel(coeffs, T, False, np.inf)
+        if terms is not None:
+            for name, val in zip(ck.TERM_NAMES, sums):
+                if name != "heading" or self.cfg.nto_tie_yaw_to_heading:
+                    terms[name] = float(val)
+        return float(J), gc, gT
+
+    def reference(self, coeffs: np.ndarray, T: np.ndarray, terms: dict | None = None):
+        """`__call__` in numpy: the reference the compiled kernel is tested against."""
         cfg = self.cfg
         N = len(T)
         Tk = T[:, None, None]
@@ -129,6 +180,12 @@ class TrajectoryCost:
         """A lower bound of the cost J, much cheaper: energy, time and the box-bound penalties (every
         other term is >= 0). What the line search needs to reject the huge trial steps, whose cost is
         almost all |v| and |a| penalty. Returns early (energy and time only) once above `stop_above`."""
+        if self.compiled:
+            return float(self._run_kernel(coeffs, T, True, stop_above)[0])
+        return self.reference_lower_bound(coeffs, T, stop_above)
+
+    def reference_lower_bound(self, coeffs: np.ndarray, T: np.ndarray, stop_above: float = np.inf) -> float:
+        """`lower_bound` in numpy (the reference)."""
         cfg = self.cfg
         TQ = T[:, None, None] ** self._eExp
         e_seg = np.einsum("nkd,nkd->n", coeffs * self.R, (self._eFn * TQ) @ coeffs)

@@ -57,22 +57,30 @@ def _lower_bound(x, y, lower_pad, sc, it):
 
 
 @_jit
-def _distance(x, y, values, sc, it):
-    """Bilinear signed distance of DistanceField.distance at one point."""
+def bilinear_corners(x, y, values, sc, it):
+    """The EDF cell of one point: (u, v) grid coordinates, (uc, vc) clipped to the grid, the fractions
+    (fx, fy) and the four corner values. NaN clips to index 0, never out of the table (and stays NaN
+    through u != uc)."""
     u = (x - sc[2]) * sc[0] - 0.5
     v = (y - sc[3]) * sc[0] - 0.5
-    uc = min(max(u, 0.0), sc[4])
-    vc = min(max(v, 0.0), sc[5])
+    uc = u if u > 0.0 else 0.0
+    vc = v if v > 0.0 else 0.0
+    if uc > sc[4]:
+        uc = sc[4]
+    if vc > sc[5]:
+        vc = sc[5]
     i = min(int(uc), it[3])
     j = min(int(vc), it[4])
-    fx = uc - i
-    fy = vc - j
     k = i + j * it[0]
     top = values.shape[0] - 1
-    d00 = values[k]
-    d01 = values[min(k + it[1], top)]
-    d10 = values[min(k + it[2], top)]
-    d11 = values[min(k + it[2] + it[1], top)]
+    return (u, v, uc, vc, uc - i, vc - j, values[k], values[min(k + it[1], top)], values[min(k + it[2], top)],
+            values[min(k + it[2] + it[1], top)])
+
+
+@_jit
+def _distance(x, y, values, sc, it):
+    """Bilinear signed distance of DistanceField.distance at one point."""
+    u, v, uc, vc, fx, fy, d00, d01, d10, d11 = bilinear_corners(x, y, values, sc, it)
     low = d00 + fx * (d01 - d00)
     high = d10 + fx * (d11 - d10)
     d = low + fy * (high - low)
@@ -362,7 +370,8 @@ def connect_edges(p_n, v_n, targets_xy, inv_v: float, inv_w: float, last_is_goal
 
 
 def warm_up() -> None:
-    """Compile (or load from the disk cache) every kernel now, not inside the first plan."""
+    """Compile (or load from the disk cache) every kernel now, not inside the first plan (the optimizer's
+    `cost_kernels` and the `lbfgs` two-loop too)."""
     from agile_nav.planning.footprint import Footprint
     from agile_nav.gridmap import DistanceField
     edf = DistanceField(np.ones((4, 4)), 0.1, (0.0, 0.0))
@@ -378,3 +387,6 @@ def warm_up() -> None:
     free = np.ones((3, 3), dtype=np.bool_)
     cost = grid_dijkstra(free, np.ones((3, 3)), 1, 1, 0.1, 0.5, 1.0)
     descend(cost, 0, 0, 4)
+    from agile_nav.planning import cost_kernels, lbfgs
+    cost_kernels.warm_up()
+    lbfgs.warm_up()

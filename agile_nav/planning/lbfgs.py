@@ -7,12 +7,45 @@ An optional `lower_bound(x, stop_above) <= f(x)` that is cheaper than `fun` lets
 trial step whose bound already fails the sufficient-decrease test without the full evaluation (the bound
 may stop refining once above `stop_above`); the accepted steps, and so the result, are the same as without
 it (rejected trials still count as evaluations).
+
+The two-loop recursion is compiled (numba, cached on disk like `kernels`; `warm_up()` loads it).
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
+
+
+@numba.njit(cache=True, nogil=True)
+def _direction(g, S, Y, rho, start, count):
+    """-H g by the two-loop recursion over the `count` correction pairs S[i], Y[i], rho[i] held in the
+    ring buffers from slot `start` (oldest) on; no pairs: -g scaled to unit length at most."""
+    memory, n = S.shape
+    d = -g
+    if count == 0:
+        norm = math.sqrt(g @ g)
+        return d / max(1.0, norm)
+    alphas = np.empty(count)
+    for t in range(count - 1, -1, -1):
+        i = (start + t) % memory
+        al = rho[i] * (S[i] @ d)
+        alphas[t] = al
+        d -= al * Y[i]
+    newest = (start + count - 1) % memory
+    d *= (S[newest] @ Y[newest]) / (Y[newest] @ Y[newest])
+    for t in range(count):
+        i = (start + t) % memory
+        be = rho[i] * (Y[i] @ d)
+        d += (alphas[t] - be) * S[i]
+    return d
+
+
+def warm_up() -> None:
+    """Load (or compile) the two-loop kernel now."""
+    _direction(np.ones(2), np.ones((2, 2)), np.ones((2, 2)), np.ones(2), 0, 1)
 
 
 @dataclass
@@ -36,29 +69,19 @@ def lbfgs(fun, x0: np.ndarray, max_iterations: int = 200, memory: int = 8, g_tol
     nev = 1
     if not np.isfinite(f):
         return LbfgsResult(x, f, 0, nev, "non-finite cost at the initial guess")
-    S, Y, RHO = [], [], []
+    n, memory = len(x), int(memory)
+    S, Y, RHO = np.empty((max(memory, 1), n)), np.empty((max(memory, 1), n)), np.empty(max(memory, 1))
+    start = count = 0  # correction pairs: ring buffer slots start (oldest) .. start + count - 1
     history = [f]
     for it in range(1, max_iterations + 1):
         if np.max(np.abs(g)) <= g_tol * max(1.0, np.max(np.abs(x))):
             return LbfgsResult(x, f, it - 1, nev, "gradient tolerance")
-        # two-loop recursion
-        d = -g
-        alphas = []
-        for s, y, rho in zip(reversed(S), reversed(Y), reversed(RHO)):
-            al = rho * (s @ d)
-            alphas.append(al)
-            d = d - al * y
-        if S:
-            d = d * ((S[-1] @ Y[-1]) / (Y[-1] @ Y[-1]))
-        else:
-            d = d / max(1.0, np.linalg.norm(g))  # first step: unit length at most
-        for (s, y, rho), al in zip(zip(S, Y, RHO), reversed(alphas)):
-            be = rho * (y @ d)
-            d = d + (al - be) * s
+        g = np.ascontiguousarray(g, dtype=float)
+        d = _direction(g, S, Y, RHO, start, count)
         gd = g @ d
         if gd >= 0:  # not a descent direction (curvature info went bad): restart from steepest descent
-            S, Y, RHO = [], [], []
-            d = -g / max(1.0, np.linalg.norm(g))
+            start = count = 0
+            d = _direction(g, S, Y, RHO, 0, 0)
             gd = g @ d
         # Lewis-Overton weak Wolfe line search
         lo, hi, t = 0.0, np.inf, 1.0
@@ -70,7 +93,7 @@ def lbfgs(fun, x0: np.ndarray, max_iterations: int = 200, memory: int = 8, g_tol
             # bound only where a rejection is likely (the uncurved first step, or bisecting after a too-long
             # step): a step that is accepted would pay for the bound on top of the evaluation. The bound's
             # own rounding is far below 1e-9 relative, so a screened step fails the test for sure.
-            screened = (lower_bound is not None and (not S or np.isfinite(hi))
+            screened = (lower_bound is not None and (not count or np.isfinite(hi))
                         and lower_bound(xn, threshold * 1.000001) * (1.0 - 1e-9) > threshold)
             if screened:
                 hi = t
@@ -91,10 +114,13 @@ def lbfgs(fun, x0: np.ndarray, max_iterations: int = 200, memory: int = 8, g_tol
             return LbfgsResult(x, f, it, nev, "evaluation limit" if nev >= max_evaluations else "line search failed")
         s, y = xn - x, gn - g
         sy = s @ y
-        if sy > 1e-12 * (y @ y):
-            S.append(s); Y.append(y); RHO.append(1.0 / sy)
-            if len(S) > memory:
-                S.pop(0); Y.pop(0); RHO.pop(0)
+        if memory > 0 and sy > 1e-12 * (y @ y):
+            slot = (start + count) % memory
+            S[slot], Y[slot], RHO[slot] = s, y, 1.0 / sy
+            if count < memory:
+                count += 1
+            else:  # the oldest pair made room
+                start = (start + 1) % memory
         x, f, g = xn, fn, gn
         history.append(f)
         if len(history) > past and (history[-1 - past] - f) <= f_rel_tol * max(1.0, abs(f)):

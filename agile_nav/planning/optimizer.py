@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from agile_nav.ellipse import PAPER_V_MX, PAPER_V_MY
+from agile_nav.planning.cost_kernels import minco_coeffs
 from agile_nav.planning.costs import TrajectoryCost
 from agile_nav.planning.feasibility import FeasibilityReport, check_trajectory
 from agile_nav.planning.lbfgs import lbfgs
@@ -98,13 +99,35 @@ class OptimizationResult:
 class NTOProblem:
     """x = [inner waypoints (N-1, 3) flattened, tau (N,)], T = exp(tau); start/end states fixed."""
 
-    def __init__(self, head: np.ndarray, tail: np.ndarray, n_seg: int, edf, footprint, cfg: OptimizerConfig):
-        self.head, self.tail = np.asarray(head, float), np.asarray(tail, float)
+    def __init__(self, head: np.ndarray, tail: np.ndarray, n_seg: int, edf, footprint, cfg: OptimizerConfig,
+                 compiled: bool = True):
+        self.head = np.ascontiguousarray(head, dtype=float)
+        self.tail = np.ascontiguousarray(tail, dtype=float)
         self.n_seg = n_seg
-        self.minco = Minco(n_seg, 3)
-        self.cost = TrajectoryCost(cfg, edf, footprint)
+        self._minco = None
+        # compiled: MINCO solve, cost and adjoint in one kernel call (cost_kernels.nto_objective); else the
+        # numpy reference (Minco + TrajectoryCost.reference)
+        self.compiled = bool(compiled)
+        self.cost = TrajectoryCost(cfg, edf, footprint, compiled=self.compiled)
         self.nq = 3 * (n_seg - 1)
         self.evaluations = 0
+
+    @property
+    def minco(self) -> Minco:
+        """The numpy MINCO system (built on first use: the compiled path does not need it)."""
+        if self._minco is None:
+            self._minco = Minco(self.n_seg, 3)
+        return self._minco
+
+    def coefficients(self, q: np.ndarray, T: np.ndarray) -> np.ndarray:
+        """MINCO coefficients (N, 8, 3) of inner waypoints q and durations T."""
+        if not self.compiled:
+            return Minco(self.n_seg, 3).solve(self.head, self.tail, q, T)
+        c, _, _, ok = minco_coeffs(self.head, self.tail, np.ascontiguousarray(q, dtype=float),
+                                   np.ascontiguousarray(T, dtype=float), self.cost.fall)
+        if not ok:
+            raise np.linalg.LinAlgError(f"MINCO system singular; durations {T}")
+        return c
 
     def pack(self, q: np.ndarray, T: np.ndarray) -> np.ndarray:
         return np.concatenate([np.asarray(q, float).ravel(), np.log(T)])
@@ -115,6 +138,11 @@ class NTOProblem:
     def __call__(self, x: np.ndarray):
         """(J, dJ/dx)."""
         self.evaluations += 1
+        if self.compiled:
+            status, J, g = self.cost.objective(x, self.head, self.tail)
+            if status == 2:
+                raise np.linalg.LinAlgError(f"MINCO system singular; durations {np.exp(x[self.nq:])}")
+            return J, g
         tau = x[self.nq:]
         if not (tau.min() > -9.2 and tau.max() < 9.2):  # 1e-4 s < T < 1e4 s (and not NaN)
             return np.inf, np.zeros_like(x)
@@ -126,6 +154,11 @@ class NTOProblem:
 
     def lower_bound(self, x: np.ndarray, stop_above: float = np.inf) -> float:
         """A cheap lower bound of J(x) (see TrajectoryCost.lower_bound), for the line search."""
+        if self.compiled:
+            status, J, _ = self.cost.objective(x, self.head, self.tail, True, stop_above)
+            if status == 2:
+                raise np.linalg.LinAlgError(f"MINCO system singular; durations {np.exp(x[self.nq:])}")
+            return J
         tau = x[self.nq:]
         if not (tau.min() > -9.2 and tau.max() < 9.2):
             return np.inf
@@ -136,12 +169,12 @@ class NTOProblem:
     def terms(self, x: np.ndarray) -> dict:
         q, T = self.unpack(x)
         out = {}
-        self.cost(self.minco.solve(self.head, self.tail, q, T), T, out)
+        self.cost(self.coefficients(q, T), T, out)
         return out
 
     def trajectory(self, x: np.ndarray) -> PiecewisePolynomial:
         q, T = self.unpack(x)
-        return PiecewisePolynomial(T, Minco(self.n_seg, 3).solve(self.head, self.tail, q, T))
+        return PiecewisePolynomial(T, self.coefficients(q, T))
 
 
 def run_solver(problem: NTOProblem, x0: np.ndarray, cfg: OptimizerConfig) -> tuple[np.ndarray, dict]:
