@@ -3,8 +3,8 @@
 # odometry, mapping, planner, recorder; each with `ros2 run agile_nav <node>`), recorded to a bag,
 # then `report` with the paper's Table I metrics and figures. Sets itself up first.
 #   scripts/demo.sh [--world corridor|doorway|forest|open|rooms|narrow_door|clutter|FILE.yaml] [--goal X Y YAW]
-#                   [--state-source ground_truth|odometry] [--planner full|search-only|no-yaw]
-#                   [--timeout SIM_S] [--out DIR]
+#                   [--start X Y YAW] [--state-source odometry|ground_truth] [--controller-state estimator|ground_truth]
+#                   [--planner full|search-only|no-yaw] [--known-map] [--realtime] [--timeout SIM_S] [--out DIR]
 set -euo pipefail
 ROOT=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 "$ROOT/scripts/setup.sh"

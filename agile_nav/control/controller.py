@@ -14,6 +14,7 @@ import numpy as np
 
 from agile_nav.control.blas import limit_blas_threads
 from agile_nav.control.estimator import ContactPhase, EstimatorSettings
+from agile_nav.control.frames import AlignmentSettings
 from agile_nav.control.gait import GaitScheduler, trot
 from agile_nav.control.reference import ReferenceManager, ReferenceSettings
 from agile_nav.control.robot_model import RobotModel
@@ -34,8 +35,8 @@ class ControllerConfig:
     """The controller's parameters. The MPC, WBC, reference and safety settings are nested (ROS
     parameters `mpc.horizon`, `wbc.w_force`, `reference.v_max_x`, `safety.threshold`, ...); values that
     several parts use (friction, torque limit) are stated once here and passed to each."""
-    state_source: str = param("ground_truth", "where the state comes from: ground_truth, or estimator "
-                              "(leg kinematics + IMU, `estimator.*`)")
+    state_source: str = param("estimator", "where the state comes from: estimator (leg kinematics + IMU, "
+                              "`estimator.*`: what a robot knows), or ground_truth (the sim's, for ablations)")
     control_dt: float = param(0.002, "control period [s] (the WBC runs every period)")
     mu: float = param(0.6, "friction coefficient used by MPC and WBC (the sim's feet have 0.8)")
     torque_limit: float = param(robot.TORQUE_LIMIT, "joint torque limit [N m] of the MPC, WBC and damping "
@@ -63,6 +64,8 @@ class ControllerConfig:
     safety: SafetySettings = param(SafetySettings(), "velocity safety constraint h_s (MPC and cmd_vel clamp)")
     estimator: EstimatorSettings = param(EstimatorSettings(), "leg-kinematics + IMU state estimator "
                                          "(state_source estimator)")
+    alignment: AlignmentSettings = param(AlignmentSettings(), "the planner's frame (its navigation pose) in the "
+                                         "controller's own (agile_nav/control/frames.py)")
 
 
 @dataclass

@@ -179,9 +179,8 @@ def mission_metrics(d: MissionData, goal=None, ellipse: VelocityEllipse | None =
     if clearance_fn is not None:
         out["min_clearance_m"] = float(np.min(clearance_fn(d.pose[sel])))
     out["success"] = bool(reached and not out["falls"] and out["collisions"] == 0)
-    out["controller"] = _timing_summary(d.diagnostics_of("controller"))
-    out["planner"] = _timing_summary(d.diagnostics_of("planner"))
-    out["odometry"] = _timing_summary(d.diagnostics_of("odometry"))
+    for node in TIMED_NODES:
+        out[node] = _timing_summary(d.diagnostics_of(node))
     if len(d.odom_t) > 1:
         # odometry against ground truth at the odometry stamps
         gx = np.interp(d.odom_t, d.t, d.pose[:, 0])
@@ -191,12 +190,17 @@ def mission_metrics(d: MissionData, goal=None, ellipse: VelocityEllipse | None =
     return out
 
 
+TIMED_NODES = ("sim", "controller", "mapping", "planner", "odometry")
+TIMING_SUFFIXES = ("_ms", "_missed", "_count", "_periods")  # timings and deadline counts
+
+
 def _timing_summary(statuses: list[Diagnostic]) -> dict:
-    """The last reported value of every *_ms key (nodes report running medians / p95s)."""
+    """The last reported value of every timing key (nodes report running medians / p95s, and how many
+    of their periods missed the deadline out of how many)."""
     out = {}
     for s in statuses:
         for k, v in s.values.items():
-            if k.endswith("_ms"):
+            if k.endswith(TIMING_SUFFIXES):
                 f = _float(v)
                 if np.isfinite(f):
                     out[k] = f

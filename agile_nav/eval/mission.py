@@ -3,7 +3,7 @@ reports on /diagnostics, send the goal, watch, stop cleanly, record, report.
 
     python -m agile_nav.eval.mission [--world corridor] [--goal X Y YAW]
         [--state-source ground_truth|odometry] [--planner full|search-only|no-yaw]
-        [--timeout SIM_SECONDS] [--wall-timeout SECONDS] [--out DIR] [--known-map]
+        [--timeout SIM_SECONDS] [--wall-timeout SECONDS] [--out DIR] [--known-map] [--realtime]
 
 Stops on: goal reached, fall, collision, planner failure, timeout. The recorder is stopped with
 SIGINT first so its bag closes; every node is stopped (SIGINT, then SIGKILL) also on Ctrl-C or an
@@ -59,18 +59,22 @@ def config_file(name: str) -> str | None:
 def node_commands(a, world, out: Path) -> dict[str, list[str]]:
     from agile_nav.robot.model import STANDING_HEIGHT
     optimize, plan_yaw = PLANNER_MODES[a.planner]
-    sx, sy, syaw = world.start
+    sx, sy, syaw = a.start if a.start else world.start
     xmin, ymin, xmax, ymax = world.bounds  # the map grid covers the world, with a margin
     bounds = f"[{xmin - 1.0}, {ymin - 1.0}, {xmax + 1.0}, {ymax + 1.0}]"
     odom_topic = "/ground_truth/odom" if a.state_source == "ground_truth" else "/odom"
     return {
+        # lockstep: sim time waits for the controller's command and the followers (reproducible);
+        # --realtime: the sim runs on the wall clock and every node must keep up, as on a robot
         "sim": ros2run_cmd("sim", param_file=config_file("sim"), params=[
-            f"world:={a.world}", "lockstep:=true", *a.sim_param]),
-        # The controller's state stays the sim's: it stands in for the robot's own leg + IMU estimator
-        # (lidar odometry at 10 Hz is no state for a 500 Hz balance loop); --state-source chooses what
-        # mapping and planning navigate on.
+            f"world:={a.world}", f"lockstep:={'false' if a.realtime else 'true'}",
+            *(["real_time_factor:=1.0"] if a.realtime else []),
+            *([f"use_world_start:=false", f"start:=[{sx}, {sy}, {syaw}]"] if a.start else []), *a.sim_param]),
+        # The controller balances on --controller-state: the leg + IMU estimate (what a robot knows) or
+        # the sim's ground truth (an ablation); --state-source chooses what mapping and planning navigate on.
         "controller": ros2run_cmd("controller", param_file=config_file("controller"), params=[
-            "state_source:=ground_truth"]),
+            f"state_source:={a.controller_state}", f"initial_pose:=[{sx}, {sy}, {syaw}]",
+            f"nav_odom_topic:={odom_topic}"]),
         "odometry": ros2run_cmd("odometry", param_file=config_file("odometry"), params=[
             f"initial_pose:=[{sx}, {sy}, {STANDING_HEIGHT}, 0.0, 0.0, {syaw}]"]),
         "mapping": ros2run_cmd("mapping", param_file=config_file("mapping"), params=[
@@ -249,8 +253,13 @@ def parse_args(argv):
     p.add_argument("--world", default="corridor", help="world name in config/worlds or a YAML path")
     p.add_argument("--goal", nargs=3, type=float, metavar=("X", "Y", "YAW"),
                    help="goal pose (default: the world's goal)")
+    p.add_argument("--start", nargs=3, type=float, metavar=("X", "Y", "YAW"),
+                   help="start pose of the robot, given to the sim, the odometry and the controller's estimator "
+                        "together (default: the world's start)")
     p.add_argument("--state-source", choices=["ground_truth", "odometry"], default="ground_truth",
                    help="pose that mapping and planning navigate on: the sim's ground truth or /odom")
+    p.add_argument("--controller-state", choices=["estimator", "ground_truth"], default="estimator",
+                   help="state the controller balances on: the leg + IMU estimator or the sim's ground truth")
     p.add_argument("--planner", choices=list(PLANNER_MODES), default="full",
                    help="full (NO-T), search-only (KD-T) or no-yaw (NOY-T)")
     p.add_argument("--timeout", type=float, default=120.0, help="sim seconds from the goal (default 120)")
@@ -263,11 +272,15 @@ def parse_args(argv):
                    help="extra planner parameters, e.g. search_v_ref:=1.5")
     p.add_argument("--known-map", action="store_true",
                    help="give the planner the world's own map (a known environment) instead of /map")
+    p.add_argument("--realtime", action="store_true",
+                   help="no lockstep: the sim runs at real time and no node is waited for (missed deadlines "
+                        "are counted on /diagnostics and in the report)")
     p.add_argument("--sim-param", nargs="*", default=[], metavar="NAME:=VALUE",
                    help="extra sim parameters, e.g. lidar_rays:=20000")
     a = p.parse_args(argv)
-    if a.goal and not all(math.isfinite(v) for v in a.goal):
-        p.error("--goal needs finite numbers")
+    for name in ("goal", "start"):
+        if getattr(a, name) and not all(math.isfinite(v) for v in getattr(a, name)):
+            p.error(f"--{name} needs finite numbers")
     return a
 
 

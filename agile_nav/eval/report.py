@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from agile_nav.ellipse import VelocityEllipse
-from agile_nav.eval.metrics import MissionData, mission_metrics
+from agile_nav.eval.metrics import TIMED_NODES, MissionData, mission_metrics
 
 TABLE_COLUMNS = [("time_s", "time [s]"), ("v_ave_mps", "v_ave [m/s]"), ("w_ave_radps", "w_ave [rad/s]"),
                  ("v_max_mps", "v_max [m/s]"), ("w_max_radps", "w_max [rad/s]")]
@@ -58,7 +58,7 @@ def markdown(m: dict, bag: str) -> str:
             ("final yaw error [rad]", m.get("final_yaw_error_rad")),
             ("planner final state", m.get("planner_final_state")),
             ("odometry error at the end [m]", m.get("odometry_final_error_m"))]
-    for group in ("controller", "planner", "odometry"):
+    for group in TIMED_NODES:
         for k, v in sorted((m.get(group) or {}).items()):
             rows.append((f"{group} {k}", v))
     lines += ["| figure | value |", "|---|---|"] + [f"| {k} | {format_value(v)} |" for k, v in rows if v is not None]

@@ -8,6 +8,8 @@ the same validation and are rejected with a reason.
 """
 from __future__ import annotations
 
+from collections import deque
+
 import os
 import sys
 import time
@@ -247,22 +249,32 @@ def diagnostic_values(status: DiagnosticStatus) -> dict[str, str]:
 
 
 class RateStats:
-    """Running timing figures (ms) for diagnostics: last, median and p95 of a recent window."""
+    """Running timing figures (ms) for diagnostics: last, median and p95 of a recent window; with a
+    `deadline` (s, the period the work must fit in), also how many of all samples missed it."""
 
-    def __init__(self, window: int = 200):
-        self._window, self._samples = window, []
+    def __init__(self, window: int = 200, deadline: float | None = None):
+        self._window, self._samples = window, deque()
+        self.deadline = deadline
+        self.count = self.missed = 0
 
     def add(self, seconds: float) -> None:
         self._samples.append(seconds * 1e3)
         if len(self._samples) > self._window:
-            del self._samples[0]
+            self._samples.popleft()
+        self.count += 1
+        if self.deadline is not None and seconds > self.deadline:
+            self.missed += 1
 
     def summary(self, prefix: str) -> dict[str, float]:
         if not self._samples:
             return {}
         s = sorted(self._samples)
-        return {f"{prefix}_last_ms": self._samples[-1], f"{prefix}_p50_ms": s[len(s) // 2],
-                f"{prefix}_p95_ms": s[min(len(s) - 1, int(0.95 * len(s)))]}
+        out = {f"{prefix}_last_ms": self._samples[-1], f"{prefix}_p50_ms": s[len(s) // 2],
+               f"{prefix}_p95_ms": s[min(len(s) - 1, int(0.95 * len(s)))]}
+        if self.deadline is not None:
+            out.update({f"{prefix}_deadline_ms": self.deadline * 1e3, f"{prefix}_missed": self.missed,
+                        f"{prefix}_count": self.count})
+        return out
 
 
 class Stopwatch:

@@ -15,6 +15,8 @@ the sim's lockstep waits for. Without lockstep it simply answers every state.
 """
 from __future__ import annotations
 
+import time
+
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -27,8 +29,9 @@ from trajectory_msgs.msg import MultiDOFJointTrajectory
 from agile_nav import cdr
 from agile_nav import conversions as conv
 from agile_nav.control.controller import Controller, ControllerConfig
+from agile_nav.control.frames import FrameAlignment
 from agile_nav.control.state import RobotState, make_state_source
-from agile_nav.geometry import rot_from_quat
+from agile_nav.geometry import rot_from_quat, yaw_from_quat
 from agile_nav.nodes.common import ERROR, OK, WARN, DiagnosticsPublisher, RateStats, Stopwatch, declare_config, run_node
 from agile_nav.robot import model as robot
 
@@ -40,9 +43,33 @@ class ControllerNodeConfig:
     odom_max_age: float = field(default=0.05, metadata={
         "help": "odometry older than this (sim s) than the joint state: no step, a warning"})
     diagnostics_every: int = field(default=250, metadata={"help": "control steps between diagnostics updates"})
+    initial_pose: list = field(default_factory=lambda: [0.0, 0.0, 0.0], metadata={
+        "help": "state_source estimator: the base's start [x, y, yaw] in the odom frame (the estimator's origin; "
+                "yaw comes from the IMU)"})
+    nav_odom_topic: str = field(default="", metadata={
+        "help": "nav_msgs/Odometry the planner navigates on (e.g. /odom): trajectories are mapped from its frame "
+                "into the controller's state frame, and its pose jumps reported; empty: trajectories are in the "
+                "controller's frame"})
+    legged_odom_rate: float = field(default=100.0, metadata={
+        "help": "state_source estimator: /odometry/legged messages per sim second (nav_msgs/Odometry, odom -> base_link)"})
     serialized_io: bool = field(default=True, metadata={
         "help": "read /joint_states, /imu, /ground_truth/odom as raw CDR bytes and publish /joint_commands as "
                 "bytes built with numpy (agile_nav/cdr.py), skipping rclpy's message classes; false = rclpy messages"})
+
+
+# /odometry/legged's orientation and rate covariances: the IMU's (an AHRS orientation, a de-biased gyro),
+# which the filter passes through; its position and velocity blocks are the filter's own
+ORIENTATION_STD = 0.01  # rad
+GYRO_STD = 0.01  # rad/s
+
+
+@dataclass
+class ImuReading:
+    """The latest /imu, as the estimator takes it: orientation (w, x, y, z), body rates, specific force."""
+    t: float
+    orientation: np.ndarray
+    angular_velocity: np.ndarray
+    linear_acceleration: np.ndarray
 
 
 class ControllerNode(Node):
@@ -51,24 +78,37 @@ class ControllerNode(Node):
         self.node_cfg = declare_config(self, ControllerNodeConfig)
         self.cfg = declare_config(self, ControllerConfig)
         self.diag = DiagnosticsPublisher(self)
-        try:
-            self.source = make_state_source(self.cfg.state_source)
-        except ValueError as e:
-            self.get_logger().error(f"{e}; using ground_truth")
-            self.source = make_state_source("ground_truth")
         self.controller = Controller(self.cfg)
+        start = self.node_cfg.initial_pose
+        if len(start) != 3 or not all(np.isfinite(start)):
+            raise ValueError(f"initial_pose must be [x, y, yaw], got {start!r}")
+        # ground truth (the sim's) or the leg + IMU estimate; an unknown name stops the node at start-up
+        self.source = make_state_source(self.cfg.state_source, **(
+            {"settings": self.cfg.estimator, "model": self.controller.model, "start": list(start)}
+            if self.cfg.state_source == "estimator" else {}))
+        self.estimating = self.source.name == "estimator"
+        self.alignment = FrameAlignment(self.cfg.alignment)
+        self._nav_trajectory = None  # the latest /trajectory as received (planner frame): t, p, v
+        self._last_nav = -np.inf
+        self.pub_legged = self.create_publisher(Odometry, "/odometry/legged", 10) if self.estimating else None
+        self._legged_every = max(1, int(round(1.0 / (max(self.node_cfg.legged_odom_rate, 1e-3)
+                                                      * self.cfg.control_dt))))
         self.pub_cmd = self.create_publisher(JointState, "/joint_commands", 10)
         if self.node_cfg.serialized_io:  # the 500 Hz topics as CDR bytes (agile_nav.cdr)
             self._joint_decoder = cdr.JointStateDecoder()
             self.create_subscription(JointState, "/joint_states", self._on_joints_bytes, 10, raw=True)
-            self.create_subscription(Odometry, "/ground_truth/odom", self._on_odom_bytes, 10, raw=True)
+            if not self.estimating:
+                self.create_subscription(Odometry, "/ground_truth/odom", self._on_odom_bytes, 10, raw=True)
             self.create_subscription(Imu, "/imu", self._on_imu_bytes, 10, raw=True)
         else:
             self.create_subscription(JointState, "/joint_states", self._on_joints, 10)
-            self.create_subscription(Odometry, "/ground_truth/odom", self._on_odom, 10)
+            if not self.estimating:
+                self.create_subscription(Odometry, "/ground_truth/odom", self._on_odom, 10)
             self.create_subscription(Imu, "/imu", self._on_imu, 10)
         self.create_subscription(Twist, "/cmd_vel", self._on_cmd_vel, 10)
         self.create_subscription(MultiDOFJointTrajectory, "/trajectory", self._on_trajectory, 10)
+        if self.node_cfg.nav_odom_topic:
+            self.create_subscription(Odometry, self.node_cfg.nav_odom_topic, self._on_nav_odom, 10, raw=True)
         self._joints = None   # (t, q, dq)
         self._odom = None     # OdomState
         self._answered = -np.inf
@@ -76,7 +116,10 @@ class ControllerNode(Node):
         self.steps = 0
         self.rejected = 0
         self.last_error = ""
-        self.timing = RateStats(500)
+        self.timing = RateStats(500, deadline=self.controller.cfg.control_dt)  # a step must fit in its period
+        self.mpc_timing = RateStats(500, deadline=self.controller.cfg.mpc.period)
+        self.publish_timing = RateStats(500)
+        self._mpc_seen = None  # time of the last MPC solve counted
         self._reported_fall = False
         self.diag.set(OK, "waiting for state", state_source=self.source.name)
 
@@ -131,13 +174,18 @@ class ControllerNode(Node):
         self._maybe_step()
 
     def _on_imu(self, msg: Imu) -> None:
-        self.imu = msg  # for the leg-kinematics + IMU estimator (a later issue)
+        q, w, a = msg.orientation, msg.angular_velocity, msg.linear_acceleration
+        self.imu = ImuReading(conv.stamp_to_sec(msg.header.stamp), np.array([q.w, q.x, q.y, q.z]),
+                              np.array([w.x, w.y, w.z]), np.array([a.x, a.y, a.z]))
 
     def _on_imu_bytes(self, data: bytes) -> None:
         try:
-            self.imu = cdr.decode_imu(data)  # a cdr.ImuData (quaternion x, y, z, w)
+            d = cdr.decode_imu(data)
         except ValueError as e:
             self._reject("/imu", e)
+            return
+        x, y, z, w = d.orientation_xyzw
+        self.imu = ImuReading(d.time, np.array([w, x, y, z]), d.angular_velocity, d.linear_acceleration)
 
     def _on_cmd_vel(self, msg: Twist) -> None:
         try:
@@ -154,16 +202,45 @@ class ControllerNode(Node):
         except ValueError as e:
             self._reject("/trajectory", e)
             return
-        err = self.controller.reference.set_trajectory(self.time, ref.t, ref.p, ref.v)
+        self._nav_trajectory = (ref.t, ref.p, ref.v)
+        self._set_trajectory(self.time)
+
+    def _set_trajectory(self, t_received: float) -> None:
+        """The latest /trajectory, mapped into the controller's frame with the current alignment."""
+        times, p, v = self._nav_trajectory
+        p, v = self.alignment.to_controller(p, v)
+        err = self.controller.reference.set_trajectory(t_received, times, p, v)
         if err:
             self._reject("/trajectory", ValueError(err))
 
+    def _on_nav_odom(self, data: bytes) -> None:
+        """The planner's navigation pose (raw bytes; a 500 Hz ground truth is read at 20 Hz)."""
+        try:
+            d = _odom_state(cdr.decode_odometry(data))
+        except ValueError as e:
+            self._reject(self.node_cfg.nav_odom_topic, e)
+            return
+        if d.t - self._last_nav < 0.05:
+            return
+        self._last_nav = d.t
+        before = None if self.alignment.T is None else self.alignment.T.copy()
+        note = self.alignment.update(d.t, (d.pos[0], d.pos[1], yaw_from_quat(*d.quat)))
+        if note and "jumped" in note:
+            self.get_logger().warn(note + "; the reference follows it (tracking error saturated, braking if far)")
+            self.diag.event(WARN, note, pose_jumps=self.alignment.jumps)
+        if self._nav_trajectory is not None and (before is None or not np.array_equal(before, self.alignment.T)):
+            # re-map the reference, keeping its receive time (its staleness is the planner's, not ours)
+            self._set_trajectory(self.controller.reference.trajectory_time)
+
     # ------------------------------------------------------------------ control step
     def _maybe_step(self) -> None:
-        if self._joints is None or self._odom is None:
+        if self._joints is None or (self._odom is None and not self.estimating):
             return
         t, q, dq = self._joints
         if t <= self._answered:
+            return
+        if self.estimating:
+            self._step_on_estimate(t, q, dq)
             return
         age = t - self._odom.t
         if self.node_cfg.wait_for_odom and age > 1e-6:
@@ -174,16 +251,56 @@ class ControllerNode(Node):
         R = rot_from_quat(*o.quat)
         state = RobotState(o.pos, o.quat, R @ o.lin_vel_body, o.ang_vel_body, q, dq)
         self.source.set(state)
+        self._step(t, state)
+
+    def _step_on_estimate(self, t: float, q, dq) -> None:
+        """A step on the leg + IMU estimate: the latest IMU sample (the sim sends it at half the joint
+        rate; the filter integrates it over each period), the joints and the gait's contact phase."""
+        imu = self.imu
+        if imu is None or t - imu.t > self.node_cfg.odom_max_age:
+            self.diag.set(WARN, "waiting for /imu" if imu is None else f"/imu {t - imu.t:.3f} s older than the joint state")
+            return
+        try:
+            state = self.source.update(t, imu, q, dq, self.controller.contact_phase())
+        except ValueError as e:
+            self._reject("state estimate input", e)
+            return
+        self._step(t, state)
+        if self.steps % self._legged_every == 0:
+            self._publish_legged(t, state)
+
+    def _publish_legged(self, t: float, state: RobotState) -> None:
+        """/odometry/legged: the estimate in REP-105 form (odom -> base_link, twist in base_link)."""
+        R = rot_from_quat(*state.quat)
+        P = self.source.estimator.P
+        pose_cov = np.zeros((6, 6))
+        pose_cov[:3, :3] = P[:3, :3]
+        pose_cov[3:, 3:] = np.eye(3) * ORIENTATION_STD ** 2
+        twist_cov = np.zeros((6, 6))
+        twist_cov[:3, :3] = R.T @ P[3:6, 3:6] @ R
+        twist_cov[3:, 3:] = np.eye(3) * GYRO_STD ** 2
+        self.pub_legged.publish(conv.odometry_to_msg(conv.OdomState(
+            t, state.pos, state.quat, R.T @ state.lin_vel, state.ang_vel, "odom", "base_link"), pose_cov, twist_cov))
+
+    def _step(self, t: float, state: RobotState) -> None:
+        if self.node_cfg.nav_odom_topic:
+            self.alignment.record(t, (state.pos[0], state.pos[1], yaw_from_quat(*state.quat)))
         with Stopwatch() as sw:
             cmd = self.controller.update(t, state)
         self.timing.add(sw.seconds)
+        c = self.controller
+        if c.plan is not None and c.plan_time != self._mpc_seen:  # an MPC solve ran in this step
+            self._mpc_seen = c.plan_time
+            self.mpc_timing.add(c.plan.solve_ms * 1e-3)
         self._answered = t
+        t_pub = time.perf_counter()
         if self.node_cfg.serialized_io:
             sec, nanosec = cdr.stamp_from_sec(t)
             self.pub_cmd.publish(cdr.encode_joint_state(sec, nanosec, "", robot.JOINT_NAMES,
                                                         cmd.q_des, cmd.dq_des, cmd.tau_ff))
         else:
             self.pub_cmd.publish(conv.joint_state_to_msg(robot.JOINT_NAMES, t, cmd.q_des, cmd.dq_des, cmd.tau_ff))
+        self.publish_timing.add(time.perf_counter() - t_pub)
         self.steps += 1
         self._report()
 
@@ -200,6 +317,8 @@ class ControllerNode(Node):
         level = ERROR if c.fallen else (WARN if ("stale" in st["reason"] or "non-finite" in st["reason"] or "braking" in st["reason"]) else OK)
         values = {k: v for k, v in st.items() if k != "reason"}
         values.update(self.timing.summary("step"))
+        values.update(self.mpc_timing.summary("mpc"))
+        values.update(self.publish_timing.summary("publish"))
         values.update(steps=self.steps, rejected=self.rejected, sim_time=self.time, state_source=self.source.name)
         self.diag.set(level, f"{st['mode']}: {st['reason']}", **values)
 

@@ -59,6 +59,8 @@ class MappingNodeConfig:
     map_frame: str = field(default="map", metadata={
         "help": "frame_id of /map and /edf (the odometry frame, aligned with the map by its initial pose)"})
     update_rate: float = field(default=2.0, metadata={"help": "map + EDF publication rate (Hz)"})
+    scan_period: float = field(default=0.1, metadata={
+        "help": "the lidar's scan period (s): a scan integrated slower than this counts as a missed deadline on /diagnostics"})
     max_pending_scans: int = field(default=10, metadata={"help": "scans kept while waiting for their odometry (1 s at 10 Hz)"})
     warn_period: float = field(default=2.0, metadata={"help": "at most one warning of each kind per this many seconds"})
 
@@ -92,7 +94,8 @@ class MappingNode(Node):
         self.timer = self.create_timer(1.0 / max(self.ncfg.update_rate, 1e-3), self._publish)
         self.diag = DiagnosticsPublisher(self)
         self.lockstep = LockstepReporter(self)
-        self.integrate_ms, self.edf_ms = RateStats(), RateStats()
+        self.integrate_ms = RateStats(deadline=self.ncfg.scan_period)
+        self.edf_ms = RateStats(deadline=1.0 / max(self.ncfg.update_rate, 1e-3))
         self.integrated = 0
         self.skipped = 0
         self.last_scan_time: float | None = None

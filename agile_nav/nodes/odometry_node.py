@@ -49,6 +49,8 @@ class OdometryNodeConfig:
     odom_frame: str = field(default="odom", metadata={"help": "header.frame_id of the odometry"})
     base_frame: str = field(default="base_link", metadata={"help": "child_frame_id of the odometry"})
     warn_period: float = field(default=2.0, metadata={"help": "at most one warning of each kind per this many seconds"})
+    scan_period: float = field(default=0.1, metadata={
+        "help": "the lidar's scan period (s): a scan processed slower than this counts as a missed deadline on /diagnostics"})
     time_jump_reset: float = field(default=1.0, metadata={
         "help": "a scan this much older than the last one means time restarted (sim reset): restart at initial_pose (s)"})
 
@@ -74,7 +76,7 @@ class OdometryNode(Node):
         self.srv = self.create_service(Trigger, "~/reset", self._on_reset)
         self.diag = DiagnosticsPublisher(self)
         self.lockstep = LockstepReporter(self)
-        self.timing = RateStats()
+        self.timing = RateStats(deadline=self.ncfg.scan_period)
         self.registered = 0
         self.skipped = 0
         self.last_reason = ""

@@ -95,7 +95,8 @@ class PlannerNode(Node):
         self.odom_t = -math.inf
         self.odom_frame: str | None = None
         self.cycles = 0
-        self.cycle_ms, self.replan_ms, self.window_ms = RateStats(), RateStats(), RateStats()
+        self.cycle_ms = RateStats(deadline=1.0 / max(self.ncfg.planner_rate, 1e-3))  # a cycle must fit in its period
+        self.replan_ms, self.window_ms = RateStats(), RateStats()
         self._pending_map: tuple[float, str, Grid] | None = None  # the newest /map still without its /edf
         self._pending_edf: tuple[float, Image] | None = None  # the newest /edf still without its /map
         self._last_markers = -math.inf

@@ -39,8 +39,8 @@ from std_srvs.srv import Trigger
 from agile_nav import cdr
 from agile_nav import conversions as conv
 from agile_nav.geometry import rot_from_quat
-from agile_nav.nodes.common import (ERROR, LOCKSTEP_DONE_TOPIC, OK, WARN, DiagnosticsPublisher, declare_config,
-                                    run_node)
+from agile_nav.nodes.common import (ERROR, LOCKSTEP_DONE_TOPIC, OK, WARN, DiagnosticsPublisher, RateStats,
+                                    declare_config, run_node)
 from agile_nav.robot import model as robot
 from agile_nav.sim.simulator import SimConfig, Simulator
 from agile_nav.sim.world import World
@@ -132,6 +132,15 @@ class SimNode(Node):
         self.misses = 0
         self.rejected = 0
         self.commands = 0
+        # the lockstep chain per control period (wall): physics + sensors, publishing the state, waiting
+        # for its command (two transports and the controller's step), and the whole period
+        dt = self.sim.cfg.control_dt
+        self.step_ms, self.publish_ms = RateStats(1000), RateStats(1000)
+        self.wait_ms, self.period_ms = RateStats(1000), RateStats(1000, deadline=dt)
+        self._last_advance: float | None = None
+        self._command_stamp = -np.inf  # stamp of the latest command taken
+        self.control_periods = 0  # periods stepped while a controller commands
+        self.control_missed = 0  # of those, periods whose state got no command before the step
         self._last_reject = ""
         self._waiting_since: float | None = None  # wall time the lockstep wait began
         self._controller_present = False
@@ -239,9 +248,21 @@ class SimNode(Node):
     def _advance(self, wait: bool = True) -> None:
         """One control period, then publish; in lockstep, start waiting for the next command."""
         self._command_ready = False
+        t0 = time.perf_counter()
+        if self.commands:
+            self.control_periods += 1
+            if self._command_stamp < self.sim.time - 1e-6:
+                self.control_missed += 1
         self.sim.step()
+        t1 = time.perf_counter()
         self.steps += 1
         self._publish_state()
+        t2 = time.perf_counter()
+        self.step_ms.add(t1 - t0)
+        self.publish_ms.add(t2 - t1)
+        if self._last_advance is not None:
+            self.period_ms.add(t0 - self._last_advance)
+        self._last_advance = t0
         self._waiting_since = time.monotonic() if (wait and self.cfg.lockstep) else None
         now = time.monotonic()
         self._rate_window.append((now, self.sim.time))
@@ -333,8 +354,10 @@ class SimNode(Node):
             self._reject_command(str(e))
             return
         self.commands += 1
+        self._command_stamp = max(self._command_stamp, stamp)
         if self.cfg.lockstep and self._waiting_since is not None:
             if stamp >= self.sim.time - 1e-6:
+                self.wait_ms.add(time.monotonic() - self._waiting_since)
                 self._controller_present = True
                 if self._held_by() is None:
                     self._advance()
@@ -397,6 +420,9 @@ class SimNode(Node):
                            for e in sim.collisions[-20:]],
             "collision_count": len(sim.collisions),
             "startup_errors": self.startup_errors,
+            "control_periods": self.control_periods, "control_missed": self.control_missed,
+            **self.step_ms.summary("step"), **self.publish_ms.summary("publish"), **self.wait_ms.summary("wait"),
+            **self.period_ms.summary("period"),
         }
 
     def _publish_status(self) -> None:

@@ -1,8 +1,10 @@
-"""The controller node driving the sim node in lockstep: it stands, then walks 2 m forward on /cmd_vel;
+"""The controller node driving the sim node in lockstep, balancing on its leg + IMU estimate (the default
+state source): it stands, then walks 2 m forward on /cmd_vel, publishing the estimate on /odometry/legged;
 bad input is rejected with a reason on /diagnostics and the robot keeps standing; /trajectory is taken."""
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import Twist
+from nav_msgs.msg import Odometry
 from rclpy.parameter import Parameter
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
@@ -18,7 +20,7 @@ def _start(ctx, executor):
     # instantaneous scans and h_th 1.9, as this test has always run (the deployment streams its scans and
     # runs h_th 3.0; at these speeds the safety constraint does not bind either way)
     sim_params = {"world": "open", "lockstep": True, "lockstep_timeout": 0.5, "lidar_rays": 200,
-                  "imu_rate": 50.0, "use_world_start": False, "start": [0.0, 0.0, 0.0], "lidar_stream": False}
+                  "imu_rate": 250.0, "use_world_start": False, "start": [0.0, 0.0, 0.0], "lidar_stream": False}
     sim = SimNode(context=ctx, parameter_overrides=[Parameter(k, value=v) for k, v in sim_params.items()])
     ctl = ControllerNode(context=ctx, parameter_overrides=[Parameter("diagnostics_every", value=100),
                                                            Parameter("safety.threshold", value=1.9)])
@@ -36,6 +38,7 @@ def test_lockstep_stand_then_walk_2m_forward(ros_context, executor):
     probe = make_node(ros_context, executor, "probe")
     pub = probe.create_publisher(Twist, "/cmd_vel", 10)
     diags = collect(probe, DiagnosticArray, "/diagnostics")
+    legged = collect(probe, Odometry, "/odometry/legged")
 
     assert spin_until(executor, lambda: sim.sim.time >= 1.5, 90.0), f"sim time {sim.sim.time}"
     pos = sim.sim.base_state()[0]
@@ -57,7 +60,15 @@ def test_lockstep_stand_then_walk_2m_forward(ros_context, executor):
     ds = _controller_diags(diags)
     assert ds and any(s.message.startswith("cmd_vel") for s in ds)
     values = diagnostic_values(ds[-1])
-    assert float(values["mpc_ms_p50"]) > 0 and values["state_source"] == "ground_truth"
+    assert float(values["mpc_ms_p50"]) > 0 and values["state_source"] == "estimator"
+    # the estimate, REP-105 style, at about 100 Hz of sim time, within a few cm of the truth after 2 m
+    assert spin_until(executor, lambda: len(legged) > 100, 10.0)
+    last = legged[-1]
+    assert last.header.frame_id == "odom" and last.child_frame_id == "base_link"
+    est = np.array([last.pose.pose.position.x, last.pose.pose.position.y])
+    truth = sim.sim.base_state()[0][:2]
+    assert np.hypot(*(est - truth)) < 0.1, (est, truth)
+    assert last.pose.covariance[0] > 0 and last.twist.covariance[0] > 0
 
 
 def test_bad_input_is_rejected_and_a_trajectory_is_followed(ros_context, executor):
