@@ -13,9 +13,10 @@ import numpy as np
 
 from agile_nav.bagio import bag_topics, read_bag
 from agile_nav.ellipse import VelocityEllipse
-from agile_nav.geometry import yaw_from_quat
+from agile_nav.geometry import rpy_from_quat, yaw_from_quat
 
 GT_TOPIC, ODOM_TOPIC, TRAJ_TOPIC, PLAN_TOPIC = "/ground_truth/odom", "/odom", "/trajectory", "/plan"
+LEGGED_TOPIC = "/odometry/legged"  # the controller's leg + IMU estimate
 GOAL_TOPIC, DIAG_TOPIC = "/goal_pose", "/diagnostics"
 
 
@@ -41,6 +42,11 @@ class MissionData:
     z: np.ndarray = field(default_factory=lambda: np.zeros(0))
     odom_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
     odom_pose: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    rp: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))  # ground-truth roll, pitch
+    vz: np.ndarray = field(default_factory=lambda: np.zeros(0))  # ground-truth body-frame vz
+    # the leg + IMU estimate: t, [x, y, z, roll, pitch, yaw, vx_B, vy_B, vz_B]
+    legged_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    legged: np.ndarray = field(default_factory=lambda: np.zeros((0, 9)))
     references: list = field(default_factory=list)  # (t_first, (N,3) p, (N,3) v) per /trajectory
     plans: list = field(default_factory=list)  # (t, (M,3)) per /plan
     goals: list = field(default_factory=list)  # (t, frame, x, y, yaw)
@@ -52,16 +58,20 @@ class MissionData:
         topics = bag_topics(path)
         d = cls()
         d.missing = [t for t in (GT_TOPIC, TRAJ_TOPIC, GOAL_TOPIC, DIAG_TOPIC) if t not in topics]
-        wanted = [t for t in (GT_TOPIC, ODOM_TOPIC, TRAJ_TOPIC, PLAN_TOPIC, GOAL_TOPIC, DIAG_TOPIC)
+        wanted = [t for t in (GT_TOPIC, ODOM_TOPIC, LEGGED_TOPIC, TRAJ_TOPIC, PLAN_TOPIC, GOAL_TOPIC, DIAG_TOPIC)
                   if t in topics]
-        gt, odom = [], []
+        gt, odom, legged = [], [], []
         for m in read_bag(path, wanted):
             msg = m.decode()
-            if m.topic in (GT_TOPIC, ODOM_TOPIC):
+            if m.topic in (GT_TOPIC, ODOM_TOPIC, LEGGED_TOPIC):
                 p, q = msg.pose.pose.position, msg.pose.pose.orientation
                 tw = msg.twist.twist
-                row = (_stamp(msg.header), p.x, p.y, yaw_from_quat(q.w, q.x, q.y, q.z), tw.linear.x,
-                       tw.linear.y, tw.angular.z, p.z)
+                rpy = rpy_from_quat(q.w, q.x, q.y, q.z)
+                if m.topic == LEGGED_TOPIC:
+                    legged.append((_stamp(msg.header), p.x, p.y, p.z, *rpy, tw.linear.x, tw.linear.y, tw.linear.z))
+                    continue
+                row = (_stamp(msg.header), p.x, p.y, rpy[2], tw.linear.x, tw.linear.y, tw.angular.z, p.z,
+                       rpy[0], rpy[1], tw.linear.z)
                 (gt if m.topic == GT_TOPIC else odom).append(row)
             elif m.topic == TRAJ_TOPIC and msg.points:
                 p = np.array([[pt.transforms[0].translation.x, pt.transforms[0].translation.y,
@@ -90,10 +100,14 @@ class MissionData:
         if gt:
             a = np.array(sorted(gt))
             d.t, d.pose, d.twist, d.z = a[:, 0], a[:, 1:4], a[:, 4:7], a[:, 7]
+            d.rp, d.vz = a[:, 8:10], a[:, 10]
             d.pose[:, 2] = np.unwrap(d.pose[:, 2])
         if odom:
             a = np.array(sorted(odom))
             d.odom_t, d.odom_pose = a[:, 0], a[:, 1:4]
+        if legged:
+            a = np.array(sorted(legged))
+            d.legged_t, d.legged = a[:, 0], a[:, 1:]
         return d
 
     def diagnostics_of(self, name_part: str) -> list[Diagnostic]:
@@ -181,6 +195,8 @@ def mission_metrics(d: MissionData, goal=None, ellipse: VelocityEllipse | None =
     out["success"] = bool(reached and not out["falls"] and out["collisions"] == 0)
     for node in TIMED_NODES:
         out[node] = _timing_summary(d.diagnostics_of(node))
+    if len(d.legged_t) > 1 and len(d.t) > 1:
+        out["estimator"] = estimator_accuracy(d)
     if len(d.odom_t) > 1:
         # odometry against ground truth at the odometry stamps
         gx = np.interp(d.odom_t, d.t, d.pose[:, 0])
@@ -188,6 +204,24 @@ def mission_metrics(d: MissionData, goal=None, ellipse: VelocityEllipse | None =
         out["odometry_final_error_m"] = float(np.hypot(gx[-1] - d.odom_pose[-1, 0],
                                                        gy[-1] - d.odom_pose[-1, 1]))
     return out
+
+
+def estimator_accuracy(d: MissionData) -> dict:
+    """The controller's leg + IMU estimate (/odometry/legged) against ground truth at its stamps: body
+    velocity RMSE, roll/pitch and height errors, position drift over the distance walked (its frame
+    starts at the world's start pose, so the drift is the final position error)."""
+    t = d.legged_t
+    gt = lambda col: np.interp(t, d.t, col)  # noqa: E731
+    dv = np.column_stack([d.legged[:, 6] - gt(d.twist[:, 0]), d.legged[:, 7] - gt(d.twist[:, 1]),
+                          d.legged[:, 8] - gt(d.vz)])
+    e_rp = np.degrees(np.abs(np.column_stack([d.legged[:, 3] - gt(d.rp[:, 0]), d.legged[:, 4] - gt(d.rp[:, 1])])))
+    e_z = np.abs(d.legged[:, 2] - gt(d.z))
+    e_xy = np.hypot(d.legged[:, 0] - gt(d.pose[:, 0]), d.legged[:, 1] - gt(d.pose[:, 1]))
+    walked = float(np.sum(np.hypot(np.diff(d.pose[:, 0]), np.diff(d.pose[:, 1]))))
+    return {"velocity_rmse_mps": float(np.sqrt(np.mean(np.sum(dv ** 2, axis=1)))),
+            "roll_pitch_max_deg": float(e_rp.max()), "roll_pitch_rms_deg": float(np.sqrt(np.mean(e_rp ** 2))),
+            "height_max_error_m": float(e_z.max()), "position_error_final_m": float(e_xy[-1]),
+            "drift_percent_of_distance": float(100.0 * e_xy[-1] / walked) if walked > 0 else float("nan")}
 
 
 TIMED_NODES = ("sim", "controller", "mapping", "planner", "odometry")

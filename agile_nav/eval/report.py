@@ -58,6 +58,8 @@ def markdown(m: dict, bag: str) -> str:
             ("final yaw error [rad]", m.get("final_yaw_error_rad")),
             ("planner final state", m.get("planner_final_state")),
             ("odometry error at the end [m]", m.get("odometry_final_error_m"))]
+    for k, v in sorted((m.get("estimator") or {}).items()):
+        rows.append((f"estimator {k}", v))
     for group in TIMED_NODES:
         for k, v in sorted((m.get(group) or {}).items()):
             rows.append((f"{group} {k}", v))

@@ -24,7 +24,7 @@ from agile_nav.nodes.common import (LIST_PARAMS, OK, DiagnosticsPublisher, decla
                                     make_executor, warn_unknown_overrides)
 
 DEFAULT_TOPICS = [
-    "/clock", "/points", "/imu", "/joint_states", "/joint_commands", "/ground_truth/odom", "/odom",
+    "/clock", "/points", "/imu", "/joint_states", "/joint_commands", "/ground_truth/odom", "/odom", "/odometry/legged",
     "/map", "/edf", "/goal_pose", "/plan", "/trajectory", "/trajectory_path", "/cmd_vel",
     "/diagnostics", "/*/markers", "/sim/status",
 ]

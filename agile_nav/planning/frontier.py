@@ -3,8 +3,11 @@
 The online loop plans a receding horizon, not the whole way: searching and optimizing 30 m of corridor
 takes ~0.6 s, a 6-8 m horizon a fraction of it. `GoalGuidance` ranks every coarse cell by a cost-to-go
 toward the goal and picks, among the cells the robot can reach within `horizon` metres on the planning
-map, the one with the least cost-to-go: the goal itself when it is that close, else the best point
-toward it (a frontier point when the planning map treats unknown space as obstacle).
+map, the one with the least cost-to-go: the goal itself when it is that close, else the best points
+toward it, ranked (a frontier point when the planning map treats unknown space as obstacle; the
+replanner takes the first with a free pose near it). Reachable means through passages that clear the
+footprint's inscribed circle by `passage_slack`: a door seen half, its far jamb still unknown and so
+occupied, leaves a strip of millimetres the search cannot thread; it stays a frontier until seen.
 
 Cost-to-go: Dijkstra on a coarse grid of the known obstacles only (a cell is open when some point in it
 admits the footprint's inscribed circle, so narrow doors stay open) (unknown space is optimistic here, so

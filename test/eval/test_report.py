@@ -45,7 +45,7 @@ def _diag(name, **values):
         values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])])
 
 
-def write_mission_bag(path, with_gt=True, fall=False, planner_ellipse=None):
+def write_mission_bag(path, with_gt=True, fall=False, planner_ellipse=None, legged=False):
     """Robot goes 1 m/s along +x from (1, 0) to (9, 0) in 8 s after a goal at t = 1 s, turning at
     0.5 rad/s between t = 3 and 4 s in place of nothing else (yaw comes back by t = 5 s)."""
     w = BagWriter(path)
@@ -53,6 +53,8 @@ def write_mission_bag(path, with_gt=True, fall=False, planner_ellipse=None):
     w.add_topic("/diagnostics", "diagnostic_msgs/msg/DiagnosticArray")
     if with_gt:
         w.add_topic("/ground_truth/odom", "nav_msgs/msg/Odometry")
+    if legged:
+        w.add_topic("/odometry/legged", "nav_msgs/msg/Odometry")
     ser = TYPESTORE.serialize_cdr
     goal = PoseStamped(header=_hdr(1.0, "map"),
                        pose=Pose(position=Point(x=9.0, y=0.0, z=0.0), orientation=Quat(x=0., y=0., z=0., w=1.)))
@@ -67,6 +69,14 @@ def write_mission_bag(path, with_gt=True, fall=False, planner_ellipse=None):
         if with_gt:
             w.write("/ground_truth/odom", int(round(t * 1e9)),
                     ser(_odom(t, x, 0.0, yaw, 1.0 if moving else 0.0, 0.0, wz), "nav_msgs/msg/Odometry"))
+        if legged and i % 2 == 0:  # the estimate: 2 % drift forward, +0.02 m/s, 0.5 cm high, 0.5 deg roll
+            est = _odom(t, 1.0 + 1.02 * (x - 1.0), 0.0, yaw, (1.0 if moving else 0.0) + 0.02, 0.0, wz)
+            est.pose.pose.position.z += 0.005
+            h = math.radians(0.5) / 2
+            q = est.pose.pose.orientation  # roll 0.5 deg on top of the yaw: q_yaw * q_roll
+            est.pose.pose.orientation = Quat(x=q.w * math.sin(h), y=q.z * math.sin(h), z=q.z * math.cos(h),
+                                             w=q.w * math.cos(h))
+            w.write("/odometry/legged", int(round(t * 1e9)), ser(est, "nav_msgs/msg/Odometry"))
         yaw += wz * dt
         if i % 100 == 0:
             w.write("/diagnostics", int(round(t * 1e9)),
@@ -134,3 +144,13 @@ def test_not_a_bag_is_exit_2(tmp_path, installed):
     r = subprocess.run([str(ROS2RUN), "agile_nav", "report", str(tmp_path / "nothing")],
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "not a rosbag2 bag" in r.stderr
+
+
+def test_estimator_accuracy_against_ground_truth(tmp_path):
+    write_mission_bag(tmp_path / "bag", legged=True)
+    e = make_report(tmp_path / "bag", tmp_path / "out", world=None)["estimator"]
+    assert e["velocity_rmse_mps"] == pytest.approx(0.02, abs=1e-3)
+    assert e["height_max_error_m"] == pytest.approx(0.005, abs=1e-4)
+    assert e["roll_pitch_max_deg"] == pytest.approx(0.5, abs=0.01)
+    assert e["drift_percent_of_distance"] == pytest.approx(2.0, abs=0.05)
+    assert "estimator velocity_rmse_mps" in (tmp_path / "out/report.md").read_text()

@@ -16,14 +16,14 @@ from agile_nav.nodes.sim_node import SimNode
 from conftest import collect, make_node, spin_until
 
 
-def _start(ctx, executor):
+def _start(ctx, executor, **controller_params):
     # instantaneous scans and h_th 1.9, as this test has always run (the deployment streams its scans and
     # runs h_th 3.0; at these speeds the safety constraint does not bind either way)
     sim_params = {"world": "open", "lockstep": True, "lockstep_timeout": 0.5, "lidar_rays": 200,
                   "imu_rate": 250.0, "use_world_start": False, "start": [0.0, 0.0, 0.0], "lidar_stream": False}
     sim = SimNode(context=ctx, parameter_overrides=[Parameter(k, value=v) for k, v in sim_params.items()])
-    ctl = ControllerNode(context=ctx, parameter_overrides=[Parameter("diagnostics_every", value=100),
-                                                           Parameter("safety.threshold", value=1.9)])
+    params = {"diagnostics_every": 100, "safety.threshold": 1.9, **controller_params}
+    ctl = ControllerNode(context=ctx, parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
     executor.add_node(sim)
     executor.add_node(ctl)
     return sim, ctl
@@ -96,3 +96,39 @@ def test_bad_input_is_rejected_and_a_trajectory_is_followed(ros_context, executo
     assert spin_until(executor, lambda: ctl.controller.reference.mode == "trajectory", 20.0)
     assert spin_until(executor, lambda: sim.sim.time >= t0 + 0.5, 60.0)
     assert not sim.sim.fallen and np.hypot(*sim.sim.base_state()[0][:2]) < 0.05
+
+
+def test_a_navigation_pose_jump_is_reported_and_not_chased(ros_context, executor):
+    """The planner's navigation pose jumps by 1 m and 0.3 rad (a relocalisation): the controller maps
+    the reference along with it, sees the reference far away, warns on /diagnostics and brakes to a
+    stand instead of chasing it; nothing falls."""
+    sim, ctl = _start(ros_context, executor, nav_odom_topic="/nav_odom")
+    probe = make_node(ros_context, executor, "probe")
+    nav_pub = probe.create_publisher(Odometry, "/nav_odom", 10)
+    traj_pub = probe.create_publisher(MultiDOFJointTrajectory, "/trajectory", 10)
+    diags = collect(probe, DiagnosticArray, "/diagnostics")
+    offset = [np.zeros(3)]
+
+    def publish_nav():  # the "localiser": the sim's pose, plus the offset once it jumped
+        pos, quat, _, _ = sim.sim.base_state()
+        yaw = 2.0 * np.arctan2(quat[3], quat[0]) + offset[0][2]
+        c, s = np.cos(offset[0][2]), np.sin(offset[0][2])
+        x, y = c * pos[0] - s * pos[1] + offset[0][0], s * pos[0] + c * pos[1] + offset[0][1]
+        nav_pub.publish(conv.odometry_to_msg(conv.OdomState(sim.sim.time, np.array([x, y, pos[2]]),
+                                                            np.array([np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)]),
+                                                            np.zeros(3), np.zeros(3), "odom", "base_link")))
+    probe.create_timer(0.05, publish_nav)
+    assert spin_until(executor, lambda: sim.sim.time >= 1.0 and ctl.alignment.T is not None, 90.0)
+    t0 = sim.sim.time
+    hold = conv.Reference(t=np.array([t0, t0 + 30.0]), p=np.zeros((2, 3)), v=np.zeros((2, 3)), a=np.zeros((2, 3)))
+    traj_pub.publish(conv.reference_to_msg(hold))  # hold the start pose, in the navigation frame
+    assert spin_until(executor, lambda: ctl.controller.reference.mode == "trajectory", 20.0)
+    offset[0] = np.array([1.0, 0.0, 0.3])
+    assert spin_until(executor, lambda: ctl.alignment.jumps >= 1, 20.0)
+    assert spin_until(executor, lambda: "braking" in ctl.controller.reference.reason, 10.0), \
+        ctl.controller.reference.reason
+    assert spin_until(executor, lambda: any("jumped" in s.message for s in _controller_diags(diags)), 10.0)
+    t1 = sim.sim.time
+    assert spin_until(executor, lambda: sim.sim.time >= t1 + 1.0, 60.0)
+    assert not sim.sim.fallen and not ctl.controller.fallen
+    assert np.hypot(*sim.sim.base_state()[0][:2]) < 0.1  # it did not walk off after the jumped reference
