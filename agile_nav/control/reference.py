@@ -127,8 +127,9 @@ class ReferenceManager:
         tr = self.trajectory
         if tr is None or self.trajectory_time < self.cmd_time:
             return False
-        fresh = t - self.trajectory_time <= self.s.trajectory_timeout
-        if not fresh and t < tr.times[-1]:
+        # a reference never outlives its source: not refreshed in time, it is stale for good (also once
+        # its own end time has passed), until a new trajectory comes
+        if t - self.trajectory_time > self.s.trajectory_timeout:
             self.reason = f"trajectory stale ({t - self.trajectory_time:.2f} s old): stopping"
             return False
         return True

@@ -173,6 +173,10 @@ class Replanner:
             return False, f"goal rejected: not finite ({x}, {y}, {yaw})"
         requested = goal.copy()  # what the user asked for; the goal in use may be moved off it
         msg = "goal accepted"
+        if self.edf is not None and not self._inside_map(goal):  # the map never grows: it cannot be reached
+            x0, y0, x1, y1 = self.gridmap.bounds
+            return False, (f"goal rejected: ({x:.6g}, {y:.6g}) lies outside the map [{x0:.2f}, {y0:.2f}, "
+                           f"{x1:.2f}, {y1:.2f}]")
         if self.edf is not None and self._inside_map(goal) and not self._unknown_at(goal):
             moved = nearest_free_pose(self.edf, self.footprint, goal, self.cfg.replanner_goal_snap_radius)
             if moved is None:
@@ -229,7 +233,7 @@ class Replanner:
         if not self._goal_pending:
             return False
         self._goal_pending = False
-        if self._goal_unchecked and self._inside_map(self.goal):
+        if self._goal_unchecked:
             ok, msg = self.set_goal(*self.goal)  # a goal that came before the map: check it now
             self._goal_pending = False
             if not ok:

@@ -328,6 +328,12 @@ def test_reference_trajectory_stale_and_malformed():
     assert ref.mode == "trajectory"
     ref.update(2.0, 0.0, 0.0, 0.0)
     assert "stale" in ref.reason and ref.mode != "trajectory"
+    # past the dead trajectory's end it stays stale (no "holding" walk to its end point 5 m away)
+    for t in (9.0, 10.5, 12.0):
+        ref.update(t, 0.0, 0.0, 0.0)
+        assert "stale" in ref.reason and ref.mode != "trajectory"
+    pos, _ = ref.sample(np.array([12.0, 12.5]), 0.0)
+    assert np.abs(pos[:, :2]).max() < 0.11  # the carrot stays on the robot (leash), not at x = 5
 
 
 def test_state_source_and_controller_fall_to_damping():

@@ -240,6 +240,14 @@ def test_goal_in_an_obstacle_is_moved_or_rejected_and_bad_goals_are_refused():
     assert np.hypot(rp.goal[0] - 3.95, rp.goal[1] - 3.0) <= rp.cfg.replanner_goal_snap_radius
     ok, msg = rp.set_goal(5.0, 3.0, 0.0)
     assert not ok and "collides" in msg
+    for x, y in ((50.0, 50.0), (1e300, 0.0), (-0.5, 3.0)):  # outside the map: never reachable, refused
+        ok, msg = rp.set_goal(x, y, 0.0)
+        assert not ok and "outside the map" in msg, msg
+    waiting = Replanner(fast_config())
+    assert waiting.set_goal(50.0, 50.0, 0.0)[0]  # before a map: kept, then judged when the map comes
+    waiting.set_map(gm)
+    out = waiting.step(0.0, RobotState(1.0, 3.0, 0.0))
+    assert out.state == FAILED and "outside the map" in out.reason and waiting.goal is None
     t, robot, out = drive(rp, RobotState(1.0, 3.0, 0.0), 0.2, 15.0, until=lambda o: o.state == REACHED)
     assert out.state == REACHED and np.hypot(robot.x - rp.goal[0], robot.y - rp.goal[1]) < 0.2
 
