@@ -16,6 +16,7 @@ EXECUTABLES = {
     "monitor": "agile_nav.nodes.monitor_node:main",
     "plan": "agile_nav.planning.cli:main",
     "report": "agile_nav.eval.report:main",
+    "identify": "agile_nav.eval.identify:main",
 }
 
 setup(
@@ -28,6 +29,8 @@ setup(
         ("share/" + package_name, ["package.xml"]),
         ("share/" + package_name + "/config", glob("config/*.yaml")),
         ("share/" + package_name + "/config/worlds", glob("config/worlds/*.yaml")),
+        ("share/" + package_name + "/config", glob("config/*.rviz") + glob("config/*.json")),
+        ("share/" + package_name + "/launch", glob("launch/*.launch.py")),
     ],
     install_requires=["setuptools"],
     zip_safe=True,

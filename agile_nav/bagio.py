@@ -72,10 +72,22 @@ class BagWriter:
         self._writer.write(self._connections[topic], int(t_ns), data)
         self.counts[topic] += 1
 
-    def close(self) -> None:
-        if self._writer is not None:
-            self._writer.close()
-            self._writer = None
+    def close(self, ros_distro: str = "jazzy") -> None:
+        """Close the bag. rosbags writes `ros_distro: rosbags` and has no setting for it; the bags say
+        `ros_distro` (default jazzy, what they are written for) in metadata.yaml and in the copy of the
+        metadata inside the MCAP file."""
+        if self._writer is None:
+            return
+        line = ("ros_distro: rosbags", f"ros_distro: {ros_distro}")
+        storage = getattr(self._writer, "storage", None)
+        storage_close = getattr(storage, "close", None)
+        if storage_close is not None:
+            storage.close = lambda version, metadata: storage_close(version, metadata.replace(*line))
+        self._writer.close()
+        self._writer = None
+        meta = self.path / "metadata.yaml"
+        if meta.exists():
+            meta.write_text(meta.read_text().replace(*line))
 
 
 @dataclass

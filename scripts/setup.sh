@@ -59,4 +59,13 @@ if [ "$FORCE" = 1 ] || [ "$(cat install/.agile_nav-build.sha 2>/dev/null)" != "$
   rm -f log_build.txt
   echo "$want" > install/.agile_nav-build.sha
 fi
+# tf2_msgs for /tf and /tf_static: a sourced Jazzy has it; for the PyPI wheels build it (best-effort:
+# without it set-up still succeeds and the nodes run without TF, saying so once in their log).
+if ! "$PY" -c 'import tf2_msgs.msg' >/dev/null 2>&1 || [ -d install/tf2_msgs ]; then
+  if [ "${ROS_DISTRO:-}" = "jazzy" ]; then
+    say "no TF: the sourced ROS 2 Jazzy has no tf2_msgs (apt install ros-jazzy-tf2-msgs)"
+  else
+    scripts/build_tf2_msgs.sh "$PY" || true
+  fi
+fi
 say "ready: source scripts/env.sh, then scripts/ros2run agile_nav <executable>"

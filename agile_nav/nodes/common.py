@@ -13,7 +13,9 @@ from collections import deque
 import os
 import sys
 import time
-from typing import Any, Callable, TypeVar
+from typing import Any, Callable, Iterable, TypeVar
+
+import numpy as np
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -21,6 +23,8 @@ from rcl_interfaces.msg import ParameterDescriptor, ParameterType, SetParameters
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from geometry_msgs.msg import TransformStamped
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Header
 
 from agile_nav.conversions import sec_to_stamp
@@ -360,3 +364,68 @@ def run_node(factory: Callable[..., Node], args: list[str] | None = None,
         if rclpy.ok():
             rclpy.shutdown()
     return code
+
+
+# ---------------------------------------------------------------- TF
+# /tf and /tf_static as tf2_msgs/TFMessage where tf2_msgs is importable: a real Jazzy install has it; with
+# the PyPI wheels scripts/setup.sh builds it from its message definition (the same type hash as Jazzy's).
+# Where neither worked, TfPublisher.available is false, the node says so once in its log and runs on.
+
+try:
+    from tf2_msgs.msg import TFMessage
+    TF_IMPORT_ERROR = ""
+except ImportError as e:  # PyPI wheels without the set-up's tf2_msgs build
+    TFMessage = None
+    TF_IMPORT_ERROR = str(e)
+
+# What tf2_ros uses: /tf reliable volatile depth 100; /tf_static reliable transient-local depth 1
+TF_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+TF_STATIC_QOS = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE,
+                           durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+def transform_msg(t: float, parent: str, child: str, xyz, quat_xyzw) -> TransformStamped:
+    m = TransformStamped()
+    m.header.stamp = sec_to_stamp(t)
+    m.header.frame_id = parent
+    m.child_frame_id = child
+    tr, rot = m.transform.translation, m.transform.rotation
+    tr.x, tr.y, tr.z = (float(v) for v in xyz)
+    rot.x, rot.y, rot.z, rot.w = (float(v) for v in quat_xyzw)
+    return m
+
+
+def quat_wxyz_to_xyzw(q) -> np.ndarray:
+    return np.array([q[1], q[2], q[3], q[0]], dtype=float)
+
+
+class TfPublisher:
+    """/tf (and, with `static`, a /tf_static latched publisher) for one node; no-ops without tf2_msgs."""
+
+    def __init__(self, node: Node, enabled: bool = True, dynamic: bool = True, static: bool = False):
+        self.available = enabled and TFMessage is not None
+        self._node = node
+        self._pub = self._static_pub = None
+        self._static: dict[str, TransformStamped] = {}
+        if not enabled:
+            return
+        if TFMessage is None:
+            node.get_logger().warn(f"no TF: tf2_msgs is not importable ({TF_IMPORT_ERROR}); scripts/setup.sh "
+                                   "builds it where the ROS 2 build wheels install (see docs/INTERFACES.md, TF)")
+            return
+        if dynamic:
+            self._pub = node.create_publisher(TFMessage, "/tf", TF_QOS)
+        if static:
+            self._static_pub = node.create_publisher(TFMessage, "/tf_static", TF_STATIC_QOS)
+
+    def send(self, transforms: Iterable[TransformStamped]) -> None:
+        if self._pub is not None:
+            self._pub.publish(TFMessage(transforms=list(transforms)))
+
+    def send_static(self, transforms: Iterable[TransformStamped]) -> None:
+        """Latched: every static transform this node has sent so far goes out again, as tf2_ros does."""
+        if self._static_pub is None:
+            return
+        for m in transforms:
+            self._static[m.child_frame_id] = m
+        self._static_pub.publish(TFMessage(transforms=list(self._static.values())))

@@ -23,7 +23,9 @@ import numpy as np
 from geometry_msgs.msg import Twist
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Imu, JointState
+from std_msgs.msg import String
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from agile_nav import cdr
@@ -33,6 +35,7 @@ from agile_nav.control.frames import FrameAlignment
 from agile_nav.control.state import RobotState, make_state_source
 from agile_nav.geometry import rot_from_quat, yaw_from_quat
 from agile_nav.nodes.common import ERROR, OK, WARN, DiagnosticsPublisher, RateStats, Stopwatch, declare_config, run_node
+from agile_nav.nodes.common import TfPublisher, quat_wxyz_to_xyzw, transform_msg
 from agile_nav.robot import model as robot
 
 
@@ -55,6 +58,17 @@ class ControllerNodeConfig:
     serialized_io: bool = field(default=True, metadata={
         "help": "read /joint_states, /imu, /ground_truth/odom as raw CDR bytes and publish /joint_commands as "
                 "bytes built with numpy (agile_nav/cdr.py), skipping rclpy's message classes; false = rclpy messages"})
+    publish_tf: bool = field(default=True, metadata={
+        "help": "publish /tf (odom_frame -> base_link from the state the controller balances on, and the leg links "
+                "from Pinocchio forward kinematics of the joints) and /tf_static (feet, lidar_link, imu_link); "
+                "needs tf2_msgs (without it: one log line, no TF)"})
+    tf_rate: float = field(default=50.0, metadata={
+        "help": "publish_tf: /tf messages per sim second (each: odom -> base_link and the 12 leg links)"})
+    tf_odom_frame: str = field(default="odom", metadata={
+        "help": "publish_tf: parent frame of base_link on /tf (the estimator's odom frame)"})
+    publish_robot_description: bool = field(default=True, metadata={
+        "help": "publish the robot's URDF (generated from a1.xml) on /robot_description (std_msgs/String, "
+                "transient local), for RViz's RobotModel and Foxglove"})
 
 
 # /odometry/legged's orientation and rate covariances: the IMU's (an AHRS orientation, a de-biased gyro),
@@ -121,7 +135,26 @@ class ControllerNode(Node):
         self.publish_timing = RateStats(500)
         self._mpc_seen = None  # time of the last MPC solve counted
         self._reported_fall = False
+        self._setup_tf()
         self.diag.set(OK, "waiting for state", state_source=self.source.name)
+
+    def _setup_tf(self) -> None:
+        """/tf, /tf_static and /robot_description (see ControllerNodeConfig.publish_tf)."""
+        cfg = self.node_cfg
+        self.tf = TfPublisher(self, enabled=cfg.publish_tf, static=True)
+        self._tf_every = max(1, int(round(1.0 / (max(cfg.tf_rate, 1e-3) * self.cfg.control_dt))))
+        self._tf_static_sent = False
+        self.links = None
+        if self.tf.available:
+            from agile_nav.robot.link_tf import LinkKinematics
+            self.links = LinkKinematics()
+        self.tf_timing = RateStats(200)
+        if cfg.publish_robot_description:
+            from agile_nav.robot.urdf import urdf_from_mjcf
+            latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                                 durability=DurabilityPolicy.TRANSIENT_LOCAL)
+            self.pub_description = self.create_publisher(String, "/robot_description", latched)
+            self.pub_description.publish(String(data=urdf_from_mjcf()))
 
     @property
     def time(self) -> float:
@@ -301,8 +334,22 @@ class ControllerNode(Node):
         else:
             self.pub_cmd.publish(conv.joint_state_to_msg(robot.JOINT_NAMES, t, cmd.q_des, cmd.dq_des, cmd.tau_ff))
         self.publish_timing.add(time.perf_counter() - t_pub)
+        if self.links is not None and self.steps % self._tf_every == 0:
+            self._publish_tf(t, state)
         self.steps += 1
         self._report()
+
+    def _publish_tf(self, t: float, state: RobotState) -> None:
+        """odom -> base_link (the state this step ran on) and the leg links, stamped with the state's time
+        (sim time: the /joint_states stamp); the static links once, at the first step."""
+        t0 = time.perf_counter()
+        if not self._tf_static_sent:
+            self._tf_static_sent = True
+            self.tf.send_static(transform_msg(t, *tr) for tr in self.links.static_transforms())
+        msgs = [transform_msg(t, self.node_cfg.tf_odom_frame, "base_link", state.pos, quat_wxyz_to_xyzw(state.quat))]
+        msgs += [transform_msg(t, *tr) for tr in self.links.link_transforms(state.q)]
+        self.tf.send(msgs)
+        self.tf_timing.add(time.perf_counter() - t0)
 
     def _report(self) -> None:
         c = self.controller
@@ -319,6 +366,7 @@ class ControllerNode(Node):
         values.update(self.timing.summary("step"))
         values.update(self.mpc_timing.summary("mpc"))
         values.update(self.publish_timing.summary("publish"))
+        values.update(self.tf_timing.summary("tf"))
         values.update(steps=self.steps, rejected=self.rejected, sim_time=self.time, state_source=self.source.name)
         self.diag.set(level, f"{st['mode']}: {st['reason']}", **values)
 

@@ -30,6 +30,7 @@ from agile_nav.conversions import (OdomState, cloud_in_frame, odometry_to_msg, q
 from agile_nav.geometry import rot_from_quat
 from agile_nav.nodes.common import (ERROR, OK, WARN, DiagnosticsPublisher, LockstepReporter, RateStats, declare_config,
                                     run_node)
+from agile_nav.nodes.common import TfPublisher, transform_msg
 from agile_nav.geometry import pose_matrix
 from agile_nav.perception.odometry import LidarOdometry, OdometryConfig, level_from_imu
 from agile_nav.perception.pose_buffer import PoseBuffer
@@ -53,6 +54,10 @@ class OdometryNodeConfig:
         "help": "the lidar's scan period (s): a scan processed slower than this counts as a missed deadline on /diagnostics"})
     time_jump_reset: float = field(default=1.0, metadata={
         "help": "a scan this much older than the last one means time restarted (sim reset): restart at initial_pose (s)"})
+    publish_tf: bool = field(default=True, metadata={
+        "help": "publish map_frame -> odom_frame on /tf with every scan's stamp: the identity, since initial_pose "
+                "puts odom on map at the start (no localiser corrects drift); needs tf2_msgs"})
+    map_frame: str = field(default="map", metadata={"help": "publish_tf: parent of odom_frame"})
 
 
 class OdometryNode(Node):
@@ -82,6 +87,7 @@ class OdometryNode(Node):
         self.last_reason = ""
         self.skipped_at = -100
         self.diag.set(OK, "waiting for scans", registered=0, skipped=0)
+        self.tf = TfPublisher(self, enabled=self.ncfg.publish_tf)
 
     def _on_param_change(self, new: OdometryConfig) -> None:
         """Only initial_pose may change at run time (it is used at the next reset)."""
@@ -125,6 +131,12 @@ class OdometryNode(Node):
         self.diag.set(WARN, f"scan skipped: {reason}", skipped=self.skipped, last_skip_reason=reason)
 
     def _on_points(self, msg: PointCloud2) -> None:
+        if self.tf.available:
+            try:
+                self.tf.send([transform_msg(stamp_to_sec(msg.header.stamp), self.ncfg.map_frame, self.ncfg.odom_frame,
+                                            (0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0))])
+            except ValueError:
+                pass  # a bad stamp: the scan is refused with its reason below
         try:
             self._register(msg)
         finally:  # processed or skipped: a lockstep sim may run on

@@ -26,7 +26,7 @@ from agile_nav.nodes.common import (LIST_PARAMS, OK, DiagnosticsPublisher, decla
 DEFAULT_TOPICS = [
     "/clock", "/points", "/imu", "/joint_states", "/joint_commands", "/ground_truth/odom", "/odom", "/odometry/legged",
     "/map", "/edf", "/goal_pose", "/plan", "/trajectory", "/trajectory_path", "/cmd_vel",
-    "/diagnostics", "/*/markers", "/sim/status",
+    "/diagnostics", "/*/markers", "/sim/status", "/tf", "/tf_static", "/robot_description",
 ]
 
 

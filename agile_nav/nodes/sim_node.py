@@ -41,6 +41,7 @@ from agile_nav import conversions as conv
 from agile_nav.geometry import rot_from_quat
 from agile_nav.nodes.common import (ERROR, LOCKSTEP_DONE_TOPIC, OK, WARN, DiagnosticsPublisher, RateStats,
                                     declare_config, run_node)
+from agile_nav.nodes.common import TfPublisher, quat_wxyz_to_xyzw, transform_msg
 from agile_nav.robot import model as robot
 from agile_nav.sim.simulator import SimConfig, Simulator
 from agile_nav.sim.world import World
@@ -74,6 +75,9 @@ class SimNodeConfig:
                 "node reported done on /lockstep/done (period + latency budget), once it has reported"})
     lockstep_follower_timeout: float = field(default=5.0, metadata={
         "help": "lockstep: a follower silent for this many wall seconds is no longer waited for (until it reports again)"})
+    ground_truth_tf_rate: float = field(default=20.0, metadata={
+        "help": "/tf messages per sim second with world_frame -> base_link_gt, the ground-truth pose as its own "
+                "tree (not joined to map/odom); <= 0 = none; needs tf2_msgs"})
     serialized_io: bool = field(default=True, metadata={
         "help": "publish /joint_states, /imu, /clock, /ground_truth/odom as CDR bytes built with numpy and read "
                 "/joint_commands raw (agile_nav/cdr.py), skipping rclpy's message classes; false = rclpy messages"})
@@ -102,7 +106,7 @@ class SimNode(Node):
         self._every = {name: max(1, int(round(1.0 / (rate * dt)))) if rate > 0 else 0
                        for name, rate in (("imu", self.cfg.imu_rate), ("odom", self.cfg.odom_rate),
                                           ("joints", self.cfg.joint_state_rate),
-                                          ("clock", self.cfg.clock_rate))}
+                                          ("clock", self.cfg.clock_rate), ("tf", self.cfg.ground_truth_tf_rate))}
         if self.cfg.lockstep:
             self._every["joints"] = 1  # the controller answers every state
         self._instant_lidar_every = int(round(1.0 / (sim_cfg.lidar_rate * dt)))
@@ -115,6 +119,7 @@ class SimNode(Node):
         latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self.pub_status = self.create_publisher(String, "~/status", latched)
+        self.tf = TfPublisher(self, enabled=self._every["tf"] > 0)
         if self.cfg.serialized_io:
             self._command_decoder = cdr.JointStateDecoder()
             self.create_subscription(JointState, "/joint_commands", self._on_command_bytes, 10, raw=True)
@@ -291,6 +296,9 @@ class SimNode(Node):
             else:
                 self.pub_odom.publish(conv.odometry_to_msg(conv.OdomState(
                     t, pos, quat, v_body, w_body, self.cfg.world_frame, "base_link")))
+        if self.tf.available and k % self._every["tf"] == 0:
+            pos, quat, _, _ = sim.base_state()
+            self.tf.send([transform_msg(t, self.cfg.world_frame, "base_link_gt", pos, quat_wxyz_to_xyzw(quat))])
         if self._every["imu"] and k % self._every["imu"] == 0:
             self.pub_imu.publish(self._imu_bytes(sec, nanosec) if raw else self._imu_msg(t))
         if sim.cfg.lidar_stream:
