@@ -42,9 +42,12 @@ PAPER = {
     ("doorway", "search-only"): dict(time_s=21.26),
     ("doorway", "no-yaw"): dict(note="falls (paper)"),
 }
-LABEL = {"full": "NO-T (proposed)", "search-only": "KD-T (search only)", "no-yaw": "NOY-T (no yaw)"}
-RUNS = [("corridor", "full"), ("clutter", "full"), ("doorway", "full"), ("doorway", "search-only"),
-        ("doorway", "no-yaw"), ("rooms", "full"), ("narrow_door", "full")]
+LABEL = {"full": "NO-T (proposed)", "search-only": "KD-T (search only)", "no-yaw": "NOY-T (no yaw)",
+         "full-gt": "NO-T, controller on ground truth"}
+# the controller balances on its leg + IMU estimate; "-gt" runs are the ablation on the sim's state
+RUNS = [("corridor", "full"), ("corridor", "full-gt"), ("clutter", "full"), ("clutter", "full-gt"),
+        ("doorway", "full"), ("doorway", "search-only"), ("doorway", "no-yaw"), ("rooms", "full"),
+        ("narrow_door", "full")]
 # on the mapping node's map like the corridor: clutter (Table I's parameters: a corridor as dense as the
 # paper's), rooms and narrow_door (the planner's defaults: office doors of 0.55-0.8 m)
 MAPPED = ("corridor", "clutter", "rooms", "narrow_door")
@@ -59,7 +62,9 @@ def run(world: str, planner: str, timeout: float, known_map: bool) -> dict:
     out = OUT / f"{world}_{planner}"
     if out.exists():
         shutil.rmtree(out)
-    cmd = [str(ROOT / "scripts/demo.sh"), "--world", world, "--planner", planner, "--timeout",
+    mode = planner.removesuffix("-gt")
+    state = "ground_truth" if planner.endswith("-gt") else "estimator"
+    cmd = [str(ROOT / "scripts/demo.sh"), "--world", world, "--planner", mode, "--controller-state", state, "--timeout",
            str(timeout), "--out", str(out)]
     if world in ("corridor", "clutter"):
         cmd += ["--planner-param", *CORRIDOR_PARAMS]

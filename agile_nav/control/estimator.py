@@ -55,6 +55,11 @@ class EstimatorSettings:
     initial_position_std: float = param(0.01, "initial base position uncertainty [m]")
     initial_velocity_std: float = param(0.1, "initial base velocity uncertainty [m/s]")
     max_dt: float = param(0.05, "a longer gap between samples is integrated as this long [s]")
+    velocity_gate: float = param(16.3, "chi-square gate (3 dof; 16.3 = 99.9 %) of a stance foot's base-velocity "
+                                 "measurement: beyond it the foot is taken as slipping or off the ground for that "
+                                 "update; 0: no gate")
+    gate_resync: int = param(25, "updates in a row in which every stance foot fails the gate before the filter "
+                             "takes them anyway (the prediction drifted, not the feet); until then it coasts on the IMU")
 
 
 @dataclass
@@ -123,6 +128,8 @@ class LegImuEstimator:
         self._pin_data = self.model.model.createData()  # own workspace: the controller's stays untouched
         self.start_xy = np.asarray(start_xy, dtype=float)[:2]
         self.rejected = 0
+        self.gated = 0  # stance-foot velocity measurements dropped by the gate
+        self._all_gated = 0  # updates in a row in which every stance foot failed the gate
         self.reset()
 
     def reset(self, start_xy=None) -> None:
@@ -253,9 +260,35 @@ class LegImuEstimator:
         q[6:] = np.repeat(foot_std ** 2 * dt, 3)
         P[np.diag_indices(N_STATE)] += q
 
+    def _gate_velocities(self, base_vel, stance, inflation) -> np.ndarray:
+        """The stance feet whose base-velocity measurement passes the chi-square gate (a slipping foot, or
+        one the gait thinks down while it is still in the air, is dropped for this update)."""
+        gate = self.s.velocity_gate
+        feet = np.flatnonzero(stance)
+        if gate <= 0 or len(feet) == 0:
+            return stance
+        P_vv = self.P[3:6, 3:6]
+        ok = stance.copy()
+        for i in feet:
+            nu = base_vel[i] - self.x[3:6]
+            S = P_vv + np.eye(3) * (self.s.foot_velocity_noise * inflation[i]) ** 2
+            ok[i] = float(nu @ np.linalg.solve(S, nu)) <= gate
+        if not ok.any():
+            # every stance foot disagrees: feet the gait thinks down while the legs still swing (a gait
+            # switch, a flight phase) agree with each other and are all wrong, so coast on the IMU for a
+            # while; only if it lasts is the prediction what drifted
+            self._all_gated += 1
+            if self._all_gated > self.s.gate_resync:
+                return stance
+        else:
+            self._all_gated = 0
+        self.gated += int(np.count_nonzero(stance & ~ok))
+        return ok
+
     def _correct(self, rel, base_vel, stance, trust) -> None:
         s = self.s
         inflation = 1.0 + (1.0 - trust) * s.trust_inflation
+        stance = self._gate_velocities(base_vel, stance, inflation)
         # rows: foot - base (12), base velocity per stance foot (12), stance foot heights (4)
         rows = np.concatenate([np.ones(12, dtype=bool), np.repeat(stance, 3), stance])
         z = np.concatenate([rel.reshape(-1), base_vel.reshape(-1), np.full(4, s.ground_height + s.foot_radius)])

@@ -160,3 +160,21 @@ def test_the_controller_balances_on_the_estimator(name, duration, command):
         assert m["rmse_lin_raw"] < 0.02 and abs(m["mean_height"] - cfg.body_height) < 0.02
     else:
         assert m["rmse_lin"] < 0.1 and abs(m["mean_v"][0] - command[0]) < 0.1
+
+
+def test_a_slipping_stance_foot_is_gated_out(model):
+    """Standing still, one foot's joints report it sweeping at 1 m/s (a slip, or a foot the gait thinks
+    down while it is still in the air): the chi-square gate drops that foot's velocity measurement, so the
+    base velocity stays near zero; without the gate the foot drags the estimate along."""
+    def run(gate):
+        est = LegImuEstimator(EstimatorSettings(velocity_gate=gate), model)
+        dq = np.zeros(12)
+        for k in range(500):
+            if k >= 250:
+                dq[0:3] = [0.0, 3.0, -3.0]  # the first leg's thigh and calf swinging: ~1 m/s at the foot
+            e = est.update(k * DT, LEVEL, np.zeros(3), AT_REST, robot.STANDING_Q, dq, ContactPhase.standing())
+        return e, est
+    gated, est = run(16.3)
+    free, _ = run(0.0)
+    assert np.linalg.norm(gated.lin_vel) < 0.05 and est.gated > 200
+    assert np.linalg.norm(free.lin_vel) > 0.1
