@@ -63,7 +63,7 @@ def run(world: str, planner: str, timeout: float, known_map: bool) -> dict:
     if out.exists():
         shutil.rmtree(out)
     mode = planner.removesuffix("-gt")
-    state = "ground_truth" if planner.endswith("-gt") else "estimator"
+    state = "ground_truth" if planner.endswith("-gt") else "estimator"  # the default of the demo is ground truth
     cmd = [str(ROOT / "scripts/demo.sh"), "--world", world, "--planner", mode, "--controller-state", state, "--timeout",
            str(timeout), "--out", str(out)]
     if world in ("corridor", "clutter"):

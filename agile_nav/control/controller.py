@@ -35,8 +35,9 @@ class ControllerConfig:
     """The controller's parameters. The MPC, WBC, reference and safety settings are nested (ROS
     parameters `mpc.horizon`, `wbc.w_force`, `reference.v_max_x`, `safety.threshold`, ...); values that
     several parts use (friction, torque limit) are stated once here and passed to each."""
-    state_source: str = param("estimator", "where the state comes from: estimator (leg kinematics + IMU, "
-                              "`estimator.*`: what a robot knows), or ground_truth (the sim's, for ablations)")
+    state_source: str = param("ground_truth", "where the state comes from: ground_truth (the sim's), or "
+                              "estimator (leg kinematics + IMU, `estimator.*`: what a robot knows; not yet the "
+                              "default: at 1.4-1.8 m/s it fell in 1 of 2 corridor and 2 of 5 clutter missions)")
     control_dt: float = param(0.002, "control period [s] (the WBC runs every period)")
     mu: float = param(0.6, "friction coefficient used by MPC and WBC (the sim's feet have 0.8)")
     torque_limit: float = param(robot.TORQUE_LIMIT, "joint torque limit [N m] of the MPC, WBC and damping "

@@ -258,7 +258,7 @@ def parse_args(argv):
                         "together (default: the world's start)")
     p.add_argument("--state-source", choices=["ground_truth", "odometry"], default="ground_truth",
                    help="pose that mapping and planning navigate on: the sim's ground truth or /odom")
-    p.add_argument("--controller-state", choices=["estimator", "ground_truth"], default="estimator",
+    p.add_argument("--controller-state", choices=["estimator", "ground_truth"], default="ground_truth",
                    help="state the controller balances on: the leg + IMU estimator or the sim's ground truth")
     p.add_argument("--planner", choices=list(PLANNER_MODES), default="full",
                    help="full (NO-T), search-only (KD-T) or no-yaw (NOY-T)")

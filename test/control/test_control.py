@@ -372,8 +372,8 @@ CLOSED_LOOP = {
 
 @pytest.mark.parametrize("name", list(CLOSED_LOOP))
 def test_closed_loop(name):
-    """On the leg + IMU estimate (the default state source), as on a robot; one ablation on ground truth."""
-    cfg = load_controller_config()
+    """On the leg + IMU estimate, as on a robot; one ablation on ground truth."""
+    cfg = replace(load_controller_config(), state_source="estimator")
     if name.endswith("_ground_truth"):
         name, cfg = name[: -len("_ground_truth")], replace(cfg, state_source="ground_truth")
     profile = make_profile(name, CLOSED_LOOP[name][0], seed=3, cfg=cfg)

@@ -1,5 +1,5 @@
-"""The controller node driving the sim node in lockstep, balancing on its leg + IMU estimate (the default
-state source): it stands, then walks 2 m forward on /cmd_vel, publishing the estimate on /odometry/legged;
+"""The controller node driving the sim node in lockstep, balancing on its leg + IMU estimate
+(state_source estimator): it stands, then walks 2 m forward on /cmd_vel, publishing the estimate on /odometry/legged;
 bad input is rejected with a reason on /diagnostics and the robot keeps standing; /trajectory is taken."""
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
@@ -22,7 +22,7 @@ def _start(ctx, executor, **controller_params):
     sim_params = {"world": "open", "lockstep": True, "lockstep_timeout": 0.5, "lidar_rays": 200,
                   "imu_rate": 250.0, "use_world_start": False, "start": [0.0, 0.0, 0.0], "lidar_stream": False}
     sim = SimNode(context=ctx, parameter_overrides=[Parameter(k, value=v) for k, v in sim_params.items()])
-    params = {"diagnostics_every": 100, "safety.threshold": 1.9, **controller_params}
+    params = {"diagnostics_every": 100, "safety.threshold": 1.9, "state_source": "estimator", **controller_params}
     ctl = ControllerNode(context=ctx, parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
     executor.add_node(sim)
     executor.add_node(ctl)
