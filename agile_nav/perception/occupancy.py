@@ -49,10 +49,12 @@ class MappingConfig:
         "help": "highest point height relative to the trunk that counts (m); above is overhang"})
     local_radius: float = field(default=6.0, metadata={
         "help": "half side of the square local window around the robot that scans update (m)"})
-    surface_offset: float = field(default=0.02, metadata={
+    surface_offset: float = field(default=0.01, metadata={
         "help": "the EDF puts obstacle surfaces this far inside the outer edge of their cells (m, below half a "
                 "cell so every obstacle cell keeps a negative value): a beam endpoint lies anywhere in its cell, "
-                "half a cell in on average, so edges narrowed every door by a cell (a 0.55 m door mapped 0.45 m)"})
+                "half a cell in on average, so edges narrowed every door by a cell (a 0.55 m door mapped 0.45 m; "
+                "0.47 m with 1 cm). Not more: the 0.5 x 0.3 m footprint does not hold the swinging legs, and at 2 cm "
+                "a thigh brushed the doorway's jamb in 1 of 2 missions"})
     clear_margin: float = field(default=0.05, metadata={
         "help": "beams stop clearing this far before their endpoint (m), so a hit does not erase its own wall"})
     lidar_extrinsic: list = field(default_factory=lambda: list(robot.LIDAR_EXTRINSIC), metadata={

@@ -335,7 +335,7 @@ def test_controller_answers_states_and_rejects_malformed_bytes(ros_context, exec
     assert (cmd.header.stamp.sec, cmd.header.stamp.nanosec) == (sec, nanosec)
     assert list(cmd.name) == list(rm.JOINT_NAMES) and len(cmd.effort) == 12 and np.isfinite(cmd.effort).all()
     if serialized:
-        assert isinstance(ctl.imu, cdr.ImuData) and ctl.imu.linear_acceleration[2] == 9.81
+        assert ctl.imu.linear_acceleration[2] == 9.81 and np.allclose(ctl.imu.orientation, [1, 0, 0, 0])  # w first
 
 
 @pytest.mark.parametrize("sim_serialized, controller_serialized", [(True, False), (False, True), (False, False)])

@@ -45,7 +45,7 @@ def graph_run(tmp_path_factory):
             sim = SimNode(context=ctx, parameter_overrides=_params({
                 "world": "corridor", "lockstep": True, "lockstep_timeout": 0.5, "lidar_rays": 2000,
                 "use_world_start": False, "start": [1.0, 0.0, 0.0], "lockstep_followers": ["odometry:0.15"]}))
-            ctl = ControllerNode(context=ctx, parameter_overrides=_params({"initial_pose": [1.0, 0.0, 0.0]}))
+            ctl = ControllerNode(context=ctx, parameter_overrides=_params({"initial_pose": [1.0, 0.0, 0.0], "state_source": "estimator"}))
             odo = OdometryNode(context=ctx, parameter_overrides=_params({"initial_pose": [1.0, 0.0, 0.0]}))
             rec = Recorder(context=ctx, parameter_overrides=_params({"output": str(bag)}))
             probe = rclpy.create_node("tf_probe", context=ctx)
