@@ -56,36 +56,47 @@ def config_file(name: str) -> str | None:
     return str(p) if p.exists() else None
 
 
-def node_commands(a, world, out: Path) -> dict[str, list[str]]:
+def graph_parameters(world, *, start=None, state_source="ground_truth", controller_state="ground_truth",
+                     planner="full", realtime=False, static_map: str | None = None,
+                     bag: str | None = None, world_arg: str | None = None) -> dict[str, dict]:
+    """Each node's parameters for a mission in `world` (a World; `world_arg` is what the sim is given,
+    its name or YAML path, default the name), on top of its config/<node>.yaml: what `scripts/demo.sh`
+    and `launch/navigation.launch.py` both start. Values are plain Python."""
     from agile_nav.robot.model import STANDING_HEIGHT
-    optimize, plan_yaw = PLANNER_MODES[a.planner]
-    sx, sy, syaw = a.start if a.start else world.start
+    optimize, plan_yaw = PLANNER_MODES[planner]
+    sx, sy, syaw = (float(v) for v in (start if start else world.start))
     xmin, ymin, xmax, ymax = world.bounds  # the map grid covers the world, with a margin
-    bounds = f"[{xmin - 1.0}, {ymin - 1.0}, {xmax + 1.0}, {ymax + 1.0}]"
-    odom_topic = "/ground_truth/odom" if a.state_source == "ground_truth" else "/odom"
+    odom_topic = "/ground_truth/odom" if state_source == "ground_truth" else "/odom"
     return {
         # lockstep: sim time waits for the controller's command and the followers (reproducible);
-        # --realtime: the sim runs on the wall clock and every node must keep up, as on a robot
-        "sim": ros2run_cmd("sim", param_file=config_file("sim"), params=[
-            f"world:={a.world}", f"lockstep:={'false' if a.realtime else 'true'}",
-            *(["real_time_factor:=1.0"] if a.realtime else []),
-            *([f"use_world_start:=false", f"start:=[{sx}, {sy}, {syaw}]"] if a.start else []), *a.sim_param]),
-        # The controller balances on --controller-state: the leg + IMU estimate (what a robot knows) or
-        # the sim's ground truth (an ablation); --state-source chooses what mapping and planning navigate on.
-        "controller": ros2run_cmd("controller", param_file=config_file("controller"), params=[
-            f"state_source:={a.controller_state}", f"initial_pose:=[{sx}, {sy}, {syaw}]",
-            f"nav_odom_topic:={odom_topic}"]),
-        "odometry": ros2run_cmd("odometry", param_file=config_file("odometry"), params=[
-            f"initial_pose:=[{sx}, {sy}, {STANDING_HEIGHT}, 0.0, 0.0, {syaw}]"]),
-        "mapping": ros2run_cmd("mapping", param_file=config_file("mapping"), params=[
-            f"odom_topic:={odom_topic}", f"bounds:={bounds}"]),
-        "planner": ros2run_cmd("planner", param_file=config_file("planner"), params=[
-            *([f"static_map:={world.write_nav2_map(out / 'known_map.yaml')}"] if a.known_map else []),
-            f"odom_topic:={odom_topic}", f"replanner_optimize:={str(optimize).lower()}",
-            f"replanner_plan_yaw:={str(plan_yaw).lower()}", *a.planner_param]),
-        "recorder": ros2run_cmd("recorder", param_file=config_file("recorder"), params=[
-            f"output:={out / 'bag'}", "use_sim_time:=true"]),
+        # realtime: the sim runs on the wall clock and every node must keep up, as on a robot
+        "sim": {"world": world_arg or world.name, "lockstep": not realtime, **({"real_time_factor": 1.0} if realtime else {}),
+                **({"use_world_start": False, "start": [sx, sy, syaw]} if start else {})},
+        # the controller balances on controller_state: the sim's ground truth or the leg + IMU estimate;
+        # state_source chooses what mapping and planning navigate on
+        "controller": {"state_source": controller_state, "initial_pose": [sx, sy, syaw], "nav_odom_topic": odom_topic},
+        "odometry": {"initial_pose": [sx, sy, STANDING_HEIGHT, 0.0, 0.0, syaw]},
+        "mapping": {"odom_topic": odom_topic, "bounds": [xmin - 1.0, ymin - 1.0, xmax + 1.0, ymax + 1.0]},
+        "planner": {**({"static_map": static_map} if static_map else {}), "odom_topic": odom_topic,
+                    "replanner_optimize": optimize, "replanner_plan_yaw": plan_yaw},
+        "recorder": {**({"output": bag} if bag else {}), "use_sim_time": True},
     }
+
+
+def _ros_value(v) -> str:
+    return str(v).lower() if isinstance(v, bool) else (f"[{', '.join(_ros_value(x) for x in v)}]"
+                                                      if isinstance(v, (list, tuple)) else str(v))
+
+
+def node_commands(a, world, out: Path) -> dict[str, list[str]]:
+    params = graph_parameters(
+        world, start=a.start, state_source=a.state_source, controller_state=a.controller_state,
+        planner=a.planner, realtime=a.realtime, bag=str(out / "bag"), world_arg=a.world,
+        static_map=str(world.write_nav2_map(out / "known_map.yaml")) if a.known_map else None)
+    extra = {"sim": a.sim_param, "planner": a.planner_param}  # the user's NAME:=VALUE, last, so they win
+    return {name: ros2run_cmd(name, param_file=config_file(name),
+                              params=[f"{k}:={_ros_value(v)}" for k, v in p.items()] + list(extra.get(name, [])))
+            for name, p in params.items()}
 
 
 class Mission:
