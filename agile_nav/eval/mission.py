@@ -74,7 +74,9 @@ def graph_parameters(world, *, start=None, state_source="ground_truth", controll
                 **({"use_world_start": False, "start": [sx, sy, syaw]} if start else {})},
         # the controller balances on controller_state: the sim's ground truth or the leg + IMU estimate;
         # state_source chooses what mapping and planning navigate on
-        "controller": {"state_source": controller_state, "initial_pose": [sx, sy, syaw], "nav_odom_topic": odom_topic},
+        # its own frame is the planner's when both are the sim's: no alignment (and no second 500 Hz reader)
+        "controller": {"state_source": controller_state, "initial_pose": [sx, sy, syaw],
+                       **({} if controller_state == state_source == "ground_truth" else {"nav_odom_topic": odom_topic})},
         "odometry": {"initial_pose": [sx, sy, STANDING_HEIGHT, 0.0, 0.0, syaw]},
         "mapping": {"odom_topic": odom_topic, "bounds": [xmin - 1.0, ymin - 1.0, xmax + 1.0, ymax + 1.0]},
         "planner": {**({"static_map": static_map} if static_map else {}), "odom_topic": odom_topic,

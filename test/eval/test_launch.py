@@ -20,6 +20,7 @@ def test_graph_parameters_are_the_demos():
     assert p["mapping"]["odom_topic"] == p["planner"]["odom_topic"] == "/odom"
     assert p["controller"]["initial_pose"] == list(world.start)
     q = graph_parameters(world, start=(1.0, 2.0, 0.5))
+    assert "nav_odom_topic" not in q["controller"]  # both on the sim's state: one frame, nothing to align
     assert q["sim"]["start"] == [1.0, 2.0, 0.5] and q["sim"]["use_world_start"] is False
     assert q["odometry"]["initial_pose"][:2] == [1.0, 2.0] and q["odometry"]["initial_pose"][5] == 0.5
 
