@@ -121,7 +121,9 @@ class ControllerNode(Node):
             self.create_subscription(Imu, "/imu", self._on_imu, 10)
         self.create_subscription(Twist, "/cmd_vel", self._on_cmd_vel, 10)
         self.create_subscription(MultiDOFJointTrajectory, "/trajectory", self._on_trajectory, 10)
-        if self.node_cfg.nav_odom_topic:
+        # the navigation pose; when it is the ground truth this node already reads, from that same reader
+        self._nav_from_odom = not self.estimating and self.node_cfg.nav_odom_topic == "/ground_truth/odom"
+        if self.node_cfg.nav_odom_topic and not self._nav_from_odom:
             self.create_subscription(Odometry, self.node_cfg.nav_odom_topic, self._on_nav_odom, 10, raw=True)
         self._joints = None   # (t, q, dq)
         self._odom = None     # OdomState
@@ -196,6 +198,8 @@ class ControllerNode(Node):
         except ValueError as e:
             self._reject("/ground_truth/odom", e)
             return
+        if self._nav_from_odom:
+            self._take_nav_pose(self._odom)
         self._maybe_step()
 
     def _on_odom_bytes(self, data: bytes) -> None:
@@ -204,6 +208,8 @@ class ControllerNode(Node):
         except ValueError as e:
             self._reject("/ground_truth/odom", e)
             return
+        if self._nav_from_odom:
+            self._take_nav_pose(self._odom)
         self._maybe_step()
 
     def _on_imu(self, msg: Imu) -> None:
@@ -253,6 +259,9 @@ class ControllerNode(Node):
         except ValueError as e:
             self._reject(self.node_cfg.nav_odom_topic, e)
             return
+        self._take_nav_pose(d)
+
+    def _take_nav_pose(self, d: conv.OdomState) -> None:
         if d.t - self._last_nav < 0.05:
             return
         self._last_nav = d.t
