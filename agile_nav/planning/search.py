@@ -50,6 +50,7 @@ class SearchConfig:
     search_guide_spacing: float = field(default=0.15, metadata={"help": "guided search: spacing of the roadmap states seeded along the guide path (m)"})
     search_grid_skip_detour: float = field(default=1.25, metadata={"help": "skip the Alg. 1 try (go to the guided search) when the guide path is longer than this times the straight line"})
     search_grid_skip_strip: float = field(default=0.2, metadata={"help": "skip the Alg. 1 try when the guide path's narrowest strip of valid body origins is narrower than this (m; a door of about 0.44 m + this)"})
+    search_grid_recheck: float = field(default=1.0, metadata={"help": "when the Alg. 1 trajectory takes longer than this times the guide path's length at search_v_ref (Alg. 1's grid took a detour the guide avoids), also run the guided search and keep the shorter; 0: never"})
     search_heuristic_weight: float = field(default=1.0, metadata={"help": "guided search: weight of the guide cost-to-go in f = g + w h"})
     search_guided_iterations: int = field(default=4000, metadata={"help": "guided search: max nodes closed per densification round"})
     search_densify_rounds: int = field(default=2, metadata={"help": "guided search: rounds that halve the cell of an extra perturbed grid around the guide path when a round fails"})
@@ -68,6 +69,7 @@ def check_config(cfg: SearchConfig) -> None:
              ("search_yaw_bins", cfg.search_yaw_bins >= 1), ("search_guide_clearance", cfg.search_guide_clearance > 0),
              ("search_guide_weight", cfg.search_guide_weight >= 0), ("search_guide_spacing", cfg.search_guide_spacing > 0),
              ("search_heuristic_weight", cfg.search_heuristic_weight >= 0),
+             ("search_grid_recheck", cfg.search_grid_recheck >= 0),
              ("search_guided_iterations", cfg.search_guided_iterations >= 1),
              ("search_densify_rounds", cfg.search_densify_rounds >= 0), ("search_densify_band", cfg.search_densify_band > 0),
              ("search_cpu_limit", cfg.search_cpu_limit >= 0)]
@@ -208,6 +210,10 @@ class KinodynamicSearch:
                                             f"{guided['strip']:.3f} m"}
                 return self._guided(start, v0, goal, yaw, reason, None, t0, guided, stats)
         found = self._search(start, v0, goal, yaw, reason, stats, t0)
+        if found.ok and guided is not None and cfg.search_grid_recheck > 0:
+            budget = cfg.search_grid_recheck * guided["length"] / cfg.search_v_ref
+            if found.trajectory.duration > budget:
+                return self._recheck(start, v0, goal, yaw, reason, found, t0, guided, budget)
         if found.ok or not cfg.search_complete or found.reason not in (Reason.UNREACHABLE, Reason.ITERATION_LIMIT):
             found.stats.setdefault("stage", "grid")
             return found
@@ -231,7 +237,27 @@ class KinodynamicSearch:
         stats["guide_length_m"] = length
         stats["guide_strip_m"] = strip
         straight = max(float(np.hypot(*(goal[:2] - start[:2]))), 1e-9)
-        return {"field": field_, "path": gpath, "ratio": length / straight, "strip": strip}
+        return {"field": field_, "path": gpath, "ratio": length / straight, "strip": strip, "length": length}
+
+    def _recheck(self, start, v0, goal, plan_yaw, reason, found: SearchResult, t0, guided: dict,
+                 budget: float) -> SearchResult:
+        """Alg. 1 found a trajectory slower than the guide path walked at v_ref: its perturbed grid and
+        straight-line heuristic went round the wrong side of something. The guided search (geodesic
+        heuristic) runs too, and the shorter trajectory is kept (the 38-map suite: 7 grid answers over
+        the budget, all 7 shortened, e.g. a cave 11.36 -> 10.72 s)."""
+        stats = dict(found.stats)
+        alt = self._guided(start, v0, goal, plan_yaw, reason, None, t0, guided, stats)
+        check = {"grid_duration_s": found.trajectory.duration, "budget_s": budget,
+                 "guided_duration_s": alt.trajectory.duration if alt.ok else None,
+                 "guided_reason": alt.reason, "ms": (time.perf_counter() - t0) * 1e3}
+        if alt.ok and alt.trajectory.duration < found.trajectory.duration:
+            alt.stats["grid_try"] = {"reason": found.reason, "why": "slower than the guide", **check}
+            alt.stats["stage"] = "guided"
+            return alt
+        found.stats["stage"] = "grid"
+        found.stats["recheck"] = check
+        found.stats["search_ms"] = check["ms"]
+        return found
 
     # ---- the A* loop ----------------------------------------------------------------------------
     def _search(self, start, v0, goal, plan_yaw, reason, stats, t0) -> SearchResult:

@@ -164,3 +164,33 @@ def test_old_worlds_keep_their_figures(name):
         res = ks.plan(w.start, w.goal, yaw=yaw)
         assert res.ok and res.stats["stage"] == "grid"
         assert res.stats["duration_s"] == pytest.approx(OLD_FIGURES[(name, yaw)], rel=1e-12, abs=1e-12)
+
+
+# ---- Alg. 1's answer rechecked against the guide ----------------------------------------------------
+def cave_world(seed: int) -> World:
+    """The cave-like field of scripts/bench_search.py (0.6 m passages), rebuilt here."""
+    rng = np.random.default_rng(4000 + seed)
+    start = [1.0, float(rng.uniform(1.5, 10.5)), float(rng.uniform(-math.pi, math.pi))]
+    goal = [11.0, float(rng.uniform(1.5, 10.5)), float(rng.uniform(-math.pi, math.pi))]
+    walls = [{"type": "wall", "from": a, "to": b, "thickness": 0.1} for a, b in (
+        ([0.05, 0.05], [11.95, 0.05]), ([0.05, 11.95], [11.95, 11.95]),
+        ([0.05, 0.05], [0.05, 11.95]), ([11.95, 0.05], [11.95, 11.95]))]
+    return World.from_dict({"name": f"cave{seed}", "bounds": [0, 0, 12, 12], "start": start, "goal": goal,
+                            "seed": seed, "obstacles": walls,
+                            "random": {"count": 90, "region": [1.0, 0.3, 11.0, 11.7], "shapes": ["box", "cylinder"],
+                                       "box_size": [0.4, 1.8], "cylinder_radius": [0.3, 0.8], "clear_radius": 0.6,
+                                       "min_gap": 0.6, "min_passage": 0.6, "resolution": 0.05,
+                                       "max_tries": 1500}})
+
+
+def test_a_grid_detour_slower_than_the_guide_is_replaced():
+    """cave7: Alg. 1 goes round the wrong side of a rock (13.7 s where the guide path at v_ref takes
+    11.2 s); the recheck runs the guided search too and keeps its shorter trajectory."""
+    w, gm = world_map(cave_world(7))
+    plain = KinodynamicSearch.from_gridmap(gm, FP, SearchConfig(search_grid_recheck=0.0)).plan(w.start, w.goal)
+    assert plain.ok and plain.stats["stage"] == "grid"
+    res = KinodynamicSearch.from_gridmap(gm, FP, SearchConfig()).plan(w.start, w.goal)
+    assert res.ok and res.stats["stage"] == "guided" and res.stats["grid_try"]["why"] == "slower than the guide"
+    assert res.trajectory.duration < 0.9 * plain.trajectory.duration
+    p, _, _ = res.trajectory.sample(res.trajectory.uniform_times(0.01))
+    assert FP.all_free(DistanceField.from_gridmap(gm), p[:, 0], p[:, 1], p[:, 2])
