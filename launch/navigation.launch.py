@@ -2,8 +2,10 @@
 
     ros2 launch agile_nav navigation.launch.py world:=doorway [controller_state:=estimator]
         [state_source:=odometry] [planner:=full|search-only|no-yaw] [realtime:=true] [record:=false]
+        [overlay:=auto|none|FILE]
 
-Each node gets its installed config/<node>.yaml and the mission's parameters from
+Each node gets its installed config/<node>.yaml, then the parameter overlay (auto: config/identified.yaml
+when it exists, what `identify --out` writes), then the mission's parameters from
 `agile_nav.eval.mission.graph_parameters` (the same function the demo uses). Send a goal with
 `ros2 run agile_nav send_goal X Y YAW`, or from RViz (`config/agile_nav.rviz`).
 """
@@ -20,11 +22,12 @@ ARGUMENTS = {"world": ("corridor", "world name in config/worlds or a YAML path")
              "state_source": ("ground_truth", "what mapping and planning navigate on: ground_truth or odometry"),
              "planner": ("full", "full (NO-T), search-only (KD-T) or no-yaw (NOY-T)"),
              "realtime": ("false", "true: no lockstep, the sim paced by the wall clock"),
-             "record": ("true", "record a bag (rosbag2_<time> in the working directory)")}
+             "record": ("true", "record a bag (rosbag2_<time> in the working directory)"),
+             "overlay": ("auto", "parameter overlay: auto (config/identified.yaml when it exists), none, or a file")}
 
 
 def _nodes(context):
-    from agile_nav.eval.mission import graph_parameters
+    from agile_nav.eval.mission import graph_parameters, overlay_nodes, resolve_overlay
     from agile_nav.sim.world import World
     arg = {k: LaunchConfiguration(k).perform(context) for k in ARGUMENTS}
     world = World.load(arg["world"])
@@ -32,11 +35,14 @@ def _nodes(context):
                               planner=arg["planner"], realtime=arg["realtime"].lower() == "true",
                               world_arg=arg["world"])
     config = Path(get_package_share_directory("agile_nav")) / "config"
+    overlay = resolve_overlay(arg["overlay"])
+    overlaid = overlay_nodes(overlay) if overlay else []
     nodes = []
     for name, p in params.items():
         if name == "recorder" and arg["record"].lower() != "true":
             continue
         files = [str(config / f"{name}.yaml")] if (config / f"{name}.yaml").exists() else []
+        files += [overlay] if name in overlaid else []
         nodes.append(Node(package="agile_nav", executable=name, name=name, output="screen",
                           parameters=[*files, p]))
     return nodes

@@ -8,7 +8,10 @@ tracking a planned trajectory through the door. Beside them, on the mapping node
 doors of 0.55-0.8 m, the planner's defaults). The table and figures go into `docs/experiments/`
 and, between the markers `<!-- experiments:begin -->` / `<!-- experiments:end -->`, into README.md.
 
-    scripts/experiments.py [--only WORLD] [--timeout SIM_S] [--no-readme]
+    scripts/experiments.py [--only WORLD | --rows WORLD/METHOD ...] [--timeout SIM_S] [--no-readme]
+
+Rows "-id" use the limits `identify` measured on our robot (docs/identify/identified.yaml, issue 18)
+beside the hand-set ones; "-gt" rows balance the controller on the sim's ground truth.
 """
 from __future__ import annotations
 
@@ -43,11 +46,14 @@ PAPER = {
     ("doorway", "no-yaw"): dict(note="falls (paper)"),
 }
 LABEL = {"full": "NO-T (proposed)", "search-only": "KD-T (search only)", "no-yaw": "NOY-T (no yaw)",
-         "full-gt": "NO-T, controller on ground truth"}
+         "full-gt": "NO-T, controller on ground truth",
+         "full-id": "NO-T, identified limits (docs/identify/identified.yaml)"}
 # the controller balances on its leg + IMU estimate; "-gt" runs are the ablation on the sim's state
-RUNS = [("corridor", "full"), ("corridor", "full-gt"), ("clutter", "full"), ("clutter", "full-gt"),
-        ("doorway", "full"), ("doorway", "search-only"), ("doorway", "no-yaw"), ("rooms", "full"),
-        ("narrow_door", "full")]
+# "-id" runs plan and control with the limits `identify` measured (issue 18) instead of the hand-set ones
+RUNS = [("corridor", "full"), ("corridor", "full-id"), ("corridor", "full-gt"), ("clutter", "full"),
+        ("clutter", "full-id"), ("clutter", "full-gt"), ("doorway", "full"), ("doorway", "full-id"),
+        ("doorway", "search-only"), ("doorway", "no-yaw"), ("rooms", "full"), ("narrow_door", "full")]
+IDENTIFIED = ROOT / "docs" / "identify" / "identified.yaml"
 # on the mapping node's map like the corridor: clutter (Table I's parameters: a corridor as dense as the
 # paper's), rooms and narrow_door (the planner's defaults: office doors of 0.55-0.8 m)
 MAPPED = ("corridor", "clutter", "rooms", "narrow_door")
@@ -62,10 +68,12 @@ def run(world: str, planner: str, timeout: float, known_map: bool) -> dict:
     out = OUT / f"{world}_{planner}"
     if out.exists():
         shutil.rmtree(out)
-    mode = planner.removesuffix("-gt")
+    mode = planner.removesuffix("-gt").removesuffix("-id")
     state = "ground_truth" if planner.endswith("-gt") else "estimator"  # the default of the demo is ground truth
+    # hand-set rows never pick up a config/identified.yaml a user may have written
+    overlay = str(IDENTIFIED) if planner.endswith("-id") else "none"
     cmd = [str(ROOT / "scripts/demo.sh"), "--world", world, "--planner", mode, "--controller-state", state, "--timeout",
-           str(timeout), "--out", str(out)]
+           str(timeout), "--out", str(out), "--overlay", overlay]
     if world in ("corridor", "clutter"):
         cmd += ["--planner-param", *CORRIDOR_PARAMS]
     elif world in MAPPED:
@@ -164,18 +172,19 @@ def main(argv=None) -> int:
                    help="doorway missions on the mapping node's map too (no --known-map)")
     p.add_argument("--timeout", type=float, default=150.0)
     p.add_argument("--no-readme", action="store_true")
+    p.add_argument("--rows", nargs="*", default=[], choices=[f"{w}/{m}" for w, m in RUNS], metavar="WORLD/METHOD",
+                   help="run only these rows (e.g. doorway/full-id), keeping the others from the last run")
     a = p.parse_args(argv)
     OUT.mkdir(parents=True, exist_ok=True)
+    wanted = [tuple(r.split("/")) for r in a.rows] or [(w, m) for w, m in RUNS if not a.only or w == a.only]
     results = {}
     saved = OUT / "results.json"
-    if a.only and saved.exists():  # keep the other world's rows from the last full run
+    if (a.only or a.rows) and saved.exists():  # keep the other rows from the last run
         for key, m in json.loads(saved.read_text()).items():
             world, planner = key.split("/")
-            if world != a.only:
+            if (world, planner) not in wanted:
                 results[(world, planner)] = m
-    for world, planner in RUNS:
-        if a.only and world != a.only:
-            continue
+    for world, planner in wanted:
         results[(world, planner)] = run(world, planner, a.timeout, not a.unknown_doorway)
     results = {k: results[k] for k in RUNS if k in results}
     md = table(results)

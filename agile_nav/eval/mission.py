@@ -40,11 +40,12 @@ class Status:
     seen: dict = field(default_factory=dict)  # node -> level of its latest diagnostic
 
 
-def ros2run_cmd(exe: str, *args: str, params: list[str] = (), param_file: str | None = None) -> list[str]:
+def ros2run_cmd(exe: str, *args: str, params: list[str] = (), param_file: str | None = None,
+                overlays: list[str] = ()) -> list[str]:
     cmd = [str(ROOT / "scripts/ros2run"), "agile_nav", exe, *args]
     ros = []
-    if param_file:
-        ros += ["--params-file", param_file]
+    for f in ([param_file] if param_file else []) + list(overlays):  # later files win
+        ros += ["--params-file", f]
     for p in params:
         ros += ["-p", p]
     return cmd + (["--ros-args", *ros] if ros else [])
@@ -54,6 +55,34 @@ def config_file(name: str) -> str | None:
     from agile_nav.params import config_path
     p = config_path(name)
     return str(p) if p.exists() else None
+
+
+def overlay_nodes(path: str | os.PathLike) -> list[str]:
+    """The nodes a parameter overlay (a ros__parameters YAML such as `identify --out`'s) sets; a clear
+    error when it is not one."""
+    import yaml
+    try:
+        doc = yaml.safe_load(Path(path).read_text())
+    except (OSError, yaml.YAMLError) as e:
+        raise ValueError(f"parameter overlay {path}: {e}") from None
+    if not isinstance(doc, dict) or not doc or not all(
+            isinstance(v, dict) and isinstance(v.get("ros__parameters"), dict) for v in doc.values()):
+        raise ValueError(f"parameter overlay {path}: expected '<node>: {{ros__parameters: {{...}}}}' entries")
+    return list(doc)
+
+
+def resolve_overlay(arg: str | None) -> str | None:
+    """--overlay: 'auto' (default) applies config/identified.yaml when it exists (what `identify --out
+    config/identified.yaml` writes), 'none' applies nothing, else the file given."""
+    from agile_nav.params import config_path
+    if arg in (None, "auto"):
+        p = config_path("identified")
+        return str(p) if p.exists() else None
+    if arg == "none":
+        return None
+    if not Path(arg).is_file():
+        raise FileNotFoundError(f"--overlay {arg}: no such file")
+    return str(Path(arg).resolve())
 
 
 def graph_parameters(world, *, start=None, state_source="ground_truth", controller_state="ground_truth",
@@ -96,7 +125,9 @@ def node_commands(a, world, out: Path) -> dict[str, list[str]]:
         planner=a.planner, realtime=a.realtime, bag=str(out / "bag"), world_arg=a.world,
         static_map=str(world.write_nav2_map(out / "known_map.yaml")) if a.known_map else None)
     extra = {"sim": a.sim_param, "planner": a.planner_param}  # the user's NAME:=VALUE, last, so they win
-    return {name: ros2run_cmd(name, param_file=config_file(name),
+    overlay = getattr(a, "overlay_file", None)
+    overlaid = overlay_nodes(overlay) if overlay else []
+    return {name: ros2run_cmd(name, param_file=config_file(name), overlays=[overlay] if name in overlaid else [],
                               params=[f"{k}:={_ros_value(v)}" for k, v in p.items()] + list(extra.get(name, [])))
             for name, p in params.items()}
 
@@ -290,7 +321,16 @@ def parse_args(argv):
                         "are counted on /diagnostics and in the report)")
     p.add_argument("--sim-param", nargs="*", default=[], metavar="NAME:=VALUE",
                    help="extra sim parameters, e.g. lidar_rays:=20000")
+    p.add_argument("--overlay", default="auto", metavar="FILE|auto|none",
+                   help="parameter overlay on top of config/<node>.yaml, e.g. what `identify --out` wrote; "
+                        "auto (default): config/identified.yaml when it exists")
     a = p.parse_args(argv)
+    try:
+        a.overlay_file = resolve_overlay(a.overlay)
+        if a.overlay_file:
+            overlay_nodes(a.overlay_file)
+    except (OSError, ValueError) as e:
+        p.error(str(e))
     for name in ("goal", "start"):
         if getattr(a, name) and not all(math.isfinite(v) for v in getattr(a, name)):
             p.error(f"--{name} needs finite numbers")
@@ -315,6 +355,8 @@ def main(argv=None) -> int:
         return 2
     print(f"[mission] world {m.world.name}, planner {a.planner}, state from {a.state_source}; "
           f"output in {m.out} (ROS_DOMAIN_ID={os.environ['ROS_DOMAIN_ID']})", flush=True)
+    if a.overlay_file:
+        print(f"[mission] parameter overlay {a.overlay_file} for {', '.join(overlay_nodes(a.overlay_file))}", flush=True)
     interrupted = {"sig": None}
 
     def on_signal(signum, frame):

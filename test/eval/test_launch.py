@@ -36,3 +36,48 @@ def test_the_launch_file_describes_the_graph():
         entity.visit(context)
     nodes = mod["_nodes"](context)
     assert sorted(n.node_executable for n in nodes) == sorted(NODES)
+
+
+# ---- the identified overlay (issue 18): the demo applies it -------------------------------------
+def _mission_args(*argv):
+    from agile_nav.eval.mission import parse_args
+    return parse_args(["--world", "doorway", *argv])
+
+
+def test_the_demo_applies_a_parameter_overlay_to_the_nodes_it_names(tmp_path, installed):
+    import subprocess
+    from agile_nav.eval.mission import node_commands
+    overlay = tmp_path / "identified.yaml"
+    overlay.write_text("planner:\n  ros__parameters:\n    nto_v_mx: 2.111\n"
+                       "controller:\n  ros__parameters:\n    reference:\n      v_max_y: 1.333\n")
+    cmds = node_commands(_mission_args("--overlay", str(overlay)), World.load("doorway"), tmp_path)
+    for name in ("planner", "controller"):
+        files = [cmds[name][i + 1] for i, x in enumerate(cmds[name]) if x == "--params-file"]
+        assert files[-1] == str(overlay) and files[0].endswith(f"config/{name}.yaml"), files
+    assert str(overlay) not in cmds["sim"] and str(overlay) not in cmds["mapping"]
+    # the nodes take its values over their config/<node>.yaml (their parameter tables say so)
+    for name, key, value in (("planner", "nto_v_mx", "2.111"), ("controller", "reference.v_max_y", "1.333")):
+        cmd = cmds[name]
+        i = cmd.index("--ros-args")
+        out = subprocess.run(cmd[:i] + ["--list-params"] + cmd[i:], capture_output=True, text=True, timeout=120)
+        assert out.returncode == 0, out.stderr
+        line = next(ln for ln in out.stdout.splitlines() if ln.split(" ", 1)[0] == key)
+        assert value in line, line
+
+
+def test_no_overlay_unless_asked_or_present(tmp_path, monkeypatch):
+    from agile_nav.eval import mission
+    monkeypatch.setattr("agile_nav.params.package_root", lambda: tmp_path)
+    (tmp_path / "config").mkdir()
+    assert _mission_args().overlay_file is None  # auto, and no config/identified.yaml
+    (tmp_path / "config/identified.yaml").write_text("planner:\n  ros__parameters:\n    nto_v_mx: 2.0\n")
+    assert _mission_args().overlay_file == str(tmp_path / "config/identified.yaml")
+    assert _mission_args("--overlay", "none").overlay_file is None
+    cmds = mission.node_commands(_mission_args(), World.load("doorway"), tmp_path)
+    assert str(tmp_path / "config/identified.yaml") in cmds["planner"]
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("nto_v_mx: 2.0\n")
+    with pytest.raises(SystemExit):
+        _mission_args("--overlay", str(bad))
+    with pytest.raises(SystemExit):
+        _mission_args("--overlay", str(tmp_path / "missing.yaml"))
