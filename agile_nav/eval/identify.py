@@ -20,12 +20,15 @@ row; the line's safe speed is the last speed before the first unsafe one ("censo
 speed was still safe). Trials are cached in a JSON file keyed by trial and robot setup: an interrupted
 run resumes where it stopped.
 
-Fits (`fit`): v_mx, v_my by least squares of the ellipse's radius to the per-direction safe speeds
-("inscribed": shrunk inside all of them); nto_ellipse_margin from the measured p99 in-stride ripple at
-those speeds, in ellipse units, less the optimizer's constraint margin; the yaw envelope is the safe speed
-per yaw rate along `yaw_directions`, nto_w_max the highest yaw rate safe on the spot; h_s with l1 = 1
-through the forward line's boundary points (inscribed by default: it allows no speed measured unsafe;
-least squares also reported).
+Fits (`fit`): v_mx, v_my by least squares of the ellipse's radius to the per-direction safe speeds,
+then shrunk inside all of them ("inscribed", the default: the least-squares ellipse of our A1-class
+model, 2.33 x 1.43 m/s, lay up to 0.35 m/s beyond a measured safe speed, and a clutter mission planned
+with it fell at 1.41 m/s sideways; "ls" keeps it); nto_ellipse_margin from the measured p99 in-stride
+ripple at those speeds, in ellipse units, less the optimizer's constraint margin; the yaw envelope is
+the safe speed per yaw rate along `yaw_directions`; h_s with l1 = 1 through the forward line's boundary
+points (inscribed by default: it allows no speed measured unsafe; least squares also reported);
+nto_w_max and reference.w_max the highest yaw rate safe on the spot, but no more than h_s allows at
+rest: a planner turning faster than the controller's safety constraint lets it is tracked by neither.
 """
 from __future__ import annotations
 
@@ -389,7 +392,7 @@ def ripple_margin(raw_v_by_direction: dict, v_mx: float, v_my: float, quantile: 
 
 
 def fit(result: dict, constraint_margin: float = 0.03, ripple_quantile: float = 99.0,
-        ellipse_fit: str = "ls", safety_fit: str = "inscribed") -> dict:
+        ellipse_fit: str = "inscribed", safety_fit: str = "inscribed") -> dict:
     """The planner's and controller's parameters from an `identify` result (see module doc)."""
     lines = result["lines"]
     trans = [ln for ln in lines if ln["yaw_rate"] == 0.0]
@@ -453,6 +456,9 @@ def fit(result: dict, constraint_margin: float = 0.03, ripple_quantile: float = 
             out["safety_ls"] = fit_safety_constraint(v_pts, w_pts, "ls")
     except ValueError as e:
         out["safety"] = {"error": str(e), "points": list(zip(v_pts, w_pts))}
+    out["w_max"] = out["w_max_spin"]
+    if "error" not in out["safety"] and math.isfinite(out["w_max"]):
+        out["w_max"] = min(out["w_max"], float(_hs_yaw_limit(0.0, out["safety"])))
     return out
 
 
@@ -462,9 +468,10 @@ def overlay(fitted: dict) -> dict:
     planner = {"nto_v_mx": round(el["v_mx"], 3), "nto_v_my": round(el["v_my"], 3),
                "nto_ellipse_margin": round(fitted["nto_ellipse_margin"], 3)}
     controller = {"reference": {"v_max_x": round(el["v_mx"], 3), "v_max_y": round(el["v_my"], 3)}}
-    if math.isfinite(fitted["w_max_spin"]):
-        planner["nto_w_max"] = round(fitted["w_max_spin"], 3)
-        controller["reference"]["w_max"] = round(fitted["w_max_spin"], 3)
+    w_max = fitted.get("w_max", fitted["w_max_spin"])
+    if math.isfinite(w_max):
+        planner["nto_w_max"] = round(w_max, 3)
+        controller["reference"]["w_max"] = round(w_max, 3)
     if "error" not in fitted["safety"]:
         s = fitted["safety"]
         controller["safety"] = {"l1": round(s["l1"], 4), "ltheta": round(s["ltheta"], 4),
@@ -479,13 +486,16 @@ def write_overlay(path: str, fitted: dict, setup: dict) -> None:
             f"# (setup {setup['hash']}: robot {json.dumps(setup['robot'])}).\n"
             f"# ellipse: least squares on per-direction safe speeds (rms residual "
             f"{fitted['ellipse']['rms_residual']:.3f} m/s, "
-            f"inscribed scale {fitted['ellipse']['inscribed_scale']:.3f});\n"
+            f"inscribed scale {fitted['ellipse']['inscribed_scale']:.3f}), "
+            + ("shrunk inside every measured safe speed" if fitted["ellipse"]["fit"] == "inscribed" else "as fitted")
+            + ";\n"
             f"# ellipse margin = measured p99 ripple {fitted['ripple']['ripple']:.3f} - constraint margin.\n"
             + (f"# h_s: {fitted['safety'].get('mode')} fit through {fitted['safety'].get('points')} "
                "(|v| m/s, w rad/s).\n"
                if "error" not in fitted["safety"] else f"# h_s not fitted: {fitted['safety']['error']}\n")
-            + ("# w_max: the highest yaw rate tried was still safe on the spot (a lower bound).\n"
-               if fitted.get("w_max_spin_censored") else ""))
+            + (f"# w_max: {fitted.get('w_max', fitted['w_max_spin']):.3f} rad/s = min(highest yaw rate safe on the spot "
+               f"{fitted['w_max_spin']:g}" + (" (the grid's top: a lower bound)" if fitted.get("w_max_spin_censored") else "")
+               + ", what h_s allows at rest).\n"))
     with open(path, "w") as f:
         f.write(head)
         yaml.safe_dump(overlay(fitted), f, sort_keys=False)
@@ -588,8 +598,8 @@ def main(argv=None) -> int:
     ap.add_argument("--set", nargs="*", help="controller overrides name=value (as the harness's --set)")
     for name, val in asdict(t).items():
         ap.add_argument("--" + name.replace("_", "-"), type=float, default=val, help="safety threshold")
-    ap.add_argument("--ellipse-fit", choices=["ls", "inscribed"], default="ls",
-                    help="ls: least squares; inscribed: the LS ellipse shrunk inside every measured speed")
+    ap.add_argument("--ellipse-fit", choices=["inscribed", "ls"], default="inscribed",
+                    help="inscribed: the least-squares ellipse shrunk inside every measured safe speed; ls: as fitted")
     ap.add_argument("--safety-fit", choices=["inscribed", "ls"], default="inscribed",
                     help="h_s: inscribed (allows nothing measured unsafe) or ls (least squares)")
     ap.add_argument("--fit-only", action="store_true", help="no new trials: fit what the cache holds")

@@ -106,9 +106,18 @@ def test_sweep_finds_the_fake_envelope_and_fit_recovers_it(tmp_path):
         # refined to 1/8 of the 0.5 m/s step, and never above the truth
         assert true - 0.07 <= ln["safe_speed"] <= true + 1e-9
         assert ln["first_unsafe"] > true
-    f = ident.fit(result)
+    f = ident.fit(result, ellipse_fit="ls")
     assert f["ellipse"]["v_mx"] == pytest.approx(TRUE_MX, abs=0.08)
     assert f["ellipse"]["v_my"] == pytest.approx(TRUE_MY, abs=0.05)
+    # the default: inside every measured safe speed, and no faster a turn than h_s allows at rest
+    fi = ident.fit(result)
+    assert fi["ellipse"]["fit"] == "inscribed" and fi["ellipse"]["v_mx"] < f["ellipse"]["v_mx"]
+    for ln in trans:
+        r = float(ident.ellipse_radius(math.radians(ln["direction_deg"]), fi["ellipse"]["v_mx"], fi["ellipse"]["v_my"]))
+        assert r <= ln["safe_speed"] + 1e-9
+    hs = fi["safety"]
+    assert fi["w_max"] == pytest.approx(min(fi["w_max_spin"], math.sqrt(hs["threshold"] / hs["ltheta"])))
+    assert ident.overlay(fi)["planner"]["ros__parameters"]["nto_w_max"] == round(fi["w_max"], 3)
     # the in-stride 5 % overshoot, measured: ~0.05 of the axes, minus the optimizer's 0.03
     assert f["ripple"]["ripple"] == pytest.approx(0.05, abs=0.01)
     assert f["nto_ellipse_margin"] == pytest.approx(0.02, abs=0.01)
@@ -162,7 +171,7 @@ def test_cli_fit_only_from_cache(tmp_path, capsys):
             "--refine", "3"]
     assert ident.main(args) == 0
     summary = json.loads((tmp_path / "s.json").read_text())
-    assert summary["overlay"]["planner"]["ros__parameters"]["nto_v_mx"] == pytest.approx(TRUE_MX, abs=0.08)
+    assert TRUE_MX - 0.3 <= summary["overlay"]["planner"]["ros__parameters"]["nto_v_mx"] <= TRUE_MX
     # a grid the cache does not hold: --fit-only refuses instead of running trials
     assert ident.main(args[:-2] + ["--refine", "4"]) == 2
 
