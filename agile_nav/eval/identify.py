@@ -509,7 +509,36 @@ def _hs_yaw_limit(v, s):
     return np.where(rest >= 0, np.sqrt(np.maximum(rest, 0.0) / s["ltheta"]), np.nan)
 
 
-def plot(result: dict, fitted: dict, path: str, current_safety: dict | None = None) -> None:
+def measured_safe_speed(lines: list[dict], direction_rad) -> np.ndarray:
+    """The measured safe speed (yaw rate 0) in each body-frame direction, linear between the measured
+    directions (circular); NaN when no direction has one."""
+    pts = sorted((ln["direction_deg"] % 360.0, ln["safe_speed"]) for ln in lines
+                 if ln["yaw_rate"] == 0.0 and ln["safe_speed"] is not None)
+    d = np.degrees(np.asarray(direction_rad, float)) % 360.0
+    if not pts:
+        return np.full(d.shape, np.nan)
+    a, r = np.array(pts).T
+    return np.interp(d, np.r_[a - 360.0, a, a + 360.0], np.r_[r, r, r])
+
+
+def driven_against_envelope(lines: list[dict], twist: np.ndarray) -> dict:
+    """How a mission's driven body twists (N, 3: v_Bx, v_By, w_Bz) sit in the measured envelope:
+    planar speed over the measured safe speed in its direction (translation only, so turning samples
+    are judged generously)."""
+    twist = np.asarray(twist, float).reshape(-1, 3)
+    speed = np.hypot(twist[:, 0], twist[:, 1])
+    moving = speed > 0.05
+    if not moving.any():
+        return {"samples": 0, "beyond_fraction": 0.0, "max_ratio": 0.0}
+    ratio = speed[moving] / measured_safe_speed(lines, np.arctan2(twist[moving, 1], twist[moving, 0]))
+    return {"samples": int(moving.sum()), "beyond_fraction": float(np.mean(ratio > 1.0)),
+            "max_ratio": float(np.nanmax(ratio)), "p99_ratio": float(np.nanpercentile(ratio, 99))}
+
+
+def plot(result: dict, fitted: dict, path: str, current_safety: dict | None = None,
+         driven: np.ndarray | None = None) -> None:
+    """The polar envelope and the yaw envelope; with `driven` (N, 3 body twists of a mission), those
+    too, as the report draws them."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -536,6 +565,10 @@ def plot(result: dict, fitted: dict, path: str, current_safety: dict | None = No
             label=f"planned bound ({s:.2f} of the axes)")
     ax.plot(th, ellipse_radius(th, PAPER_V_MX, PAPER_V_MY), color="tab:gray", ls=":",
             label=f"paper {PAPER_V_MX} / {PAPER_V_MY} m/s")
+    if driven is not None and len(driven):
+        dv = np.asarray(driven, float)
+        ax.plot(np.arctan2(dv[:, 1], dv[:, 0]), np.hypot(dv[:, 0], dv[:, 1]), ".", ms=1.5, alpha=0.3,
+                color="tab:green", label="driven (mission)")
     ax.set_title("safe body-frame speed per direction (0 deg = forward)")
     ax.legend(loc="lower left", bbox_to_anchor=(-0.15, -0.22), fontsize=8)
 
@@ -560,6 +593,9 @@ def plot(result: dict, fitted: dict, path: str, current_safety: dict | None = No
         c = current_safety
         w = _hs_yaw_limit(v, c)
         ax2.plot(v, w, color="tab:gray", ls=":", label=f"configured h_s ({c['l1']}, {c['ltheta']}, {c['threshold']})")
+    if driven is not None and len(driven):
+        ax2.plot(np.hypot(dv[:, 0], dv[:, 1]), np.abs(dv[:, 2]), ".", ms=1.5, alpha=0.3, color="tab:green",
+                 label="driven (mission)")
     ax2.set_xlabel("planar speed [m/s]")
     ax2.set_ylabel("yaw rate [rad/s]")
     ax2.set_title("yaw-rate envelope: highest safe speed at each yaw rate")
@@ -573,6 +609,7 @@ def plot(result: dict, fitted: dict, path: str, current_safety: dict | None = No
 # ---- CLI ----------------------------------------------------------------------------------------
 
 def _summary(result: dict, fitted: dict) -> dict:
+    """What --summary writes: also what `report --envelope` reads (setup, lines, fit)."""
     return {"setup": result["setup"], "lines": result["lines"], "fit": fitted, "overlay": overlay(fitted),
             "trials": result["trials"]}
 

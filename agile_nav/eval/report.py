@@ -60,6 +60,10 @@ def markdown(m: dict, bag: str) -> str:
             ("odometry error at the end [m]", m.get("odometry_final_error_m"))]
     for k, v in sorted((m.get("estimator") or {}).items()):
         rows.append((f"estimator {k}", v))
+    env = m.get("identified_envelope") or {}
+    for k in ("beyond_fraction", "p99_ratio", "max_ratio"):
+        if k in env:
+            rows.append((f"driven speed / measured safe speed: {k}", env[k]))
     for group in TIMED_NODES:
         for k, v in sorted((m.get(group) or {}).items()):
             rows.append((f"{group} {k}", v))
@@ -148,7 +152,21 @@ def figures(d: MissionData, m: dict, out: Path, ellipse: VelocityEllipse, world=
     return written
 
 
-def make_report(bag: Path, out: Path, world: str | None = None, goal=None) -> dict:
+def envelope_figure(d: MissionData, m: dict, out: Path, summary_path: Path) -> Path | None:
+    """The mission's driven body twists on the envelope `identify` measured (its --summary JSON), and
+    how far beyond the measured safe speeds they went (m["identified_envelope"])."""
+    from agile_nav.eval import identify
+    summary = json.loads(Path(summary_path).read_text())
+    if not isinstance(summary, dict) or not {"lines", "fit"} <= set(summary):
+        raise ValueError(f"{summary_path}: not an `identify --summary` JSON (needs 'lines' and 'fit')")
+    m["identified_envelope"] = {"summary": str(summary_path), **identify.driven_against_envelope(summary["lines"], d.twist)}
+    if len(d.t) < 2:
+        return None
+    identify.plot({"lines": summary["lines"]}, summary["fit"], str(out / "envelope.png"), driven=d.twist)
+    return out / "envelope.png"
+
+
+def make_report(bag: Path, out: Path, world: str | None = None, goal=None, envelope: Path | None = None) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     d = MissionData.from_bag(bag)
     w = edf = clearance = None
@@ -161,6 +179,9 @@ def make_report(bag: Path, out: Path, world: str | None = None, goal=None) -> di
     m["world"] = world
     ellipse = VelocityEllipse(m["ellipse"]["v_mx"], m["ellipse"]["v_my"])
     m["figures"] = [str(p) for p in figures(d, m, out, ellipse, w, edf)]
+    if envelope is not None:
+        fig = envelope_figure(d, m, out, envelope)
+        m["figures"] += [str(fig)] if fig else []
     (out / "report.json").write_text(json.dumps(m, indent=2, default=str))
     (out / "report.md").write_text(markdown(m, str(bag)))
     return m
@@ -172,12 +193,22 @@ def main(argv=None) -> int:
     p.add_argument("--world", help="world name or YAML, for clearance to its obstacles and the map")
     p.add_argument("--goal", nargs=3, type=float, metavar=("X", "Y", "YAW"))
     p.add_argument("--out", type=Path, help="output directory (default: <bag>_report)")
+    p.add_argument("--envelope", type=Path, metavar="SUMMARY.json",
+                   help="the envelope `identify --summary` measured (e.g. docs/identify/summary.json): draw the "
+                        "driven body twists on it (envelope.png) and report how far beyond it they went")
     a = p.parse_args(argv)
+    if a.envelope is not None and not a.envelope.is_file():
+        print(f"report: --envelope {a.envelope}: no such file", file=sys.stderr)
+        return 2
     if not (a.bag / "metadata.yaml").exists():
         print(f"report: {a.bag} is not a rosbag2 bag (no metadata.yaml)", file=sys.stderr)
         return 2
     out = a.out or a.bag.with_name(a.bag.name + "_report")
-    m = make_report(a.bag, out, a.world, a.goal)
+    try:
+        m = make_report(a.bag, out, a.world, a.goal, a.envelope)
+    except ValueError as e:
+        print(f"report: {e}", file=sys.stderr)
+        return 2
     for t in m.get("missing_topics", []):
         print(f"report: the bag has no {t}; metrics that need it are not computed", file=sys.stderr)
     print((out / "report.md").read_text())

@@ -154,3 +154,32 @@ def test_estimator_accuracy_against_ground_truth(tmp_path):
     assert e["roll_pitch_max_deg"] == pytest.approx(0.5, abs=0.01)
     assert e["drift_percent_of_distance"] == pytest.approx(2.0, abs=0.05)
     assert "estimator velocity_rmse_mps" in (tmp_path / "out/report.md").read_text()
+
+
+def test_driven_twists_on_the_identified_envelope(tmp_path, installed):
+    """`report --envelope`: the mission's body twists (1 m/s forward) against an `identify` summary
+    whose forward safe speed is 0.8 m/s (beyond it) and sideways 1.5 m/s."""
+    fit = {"ellipse": {"v_mx": 0.8, "v_my": 1.5, "fit": "inscribed"}, "nto_ellipse_margin": 0.1,
+           "yaw_envelope": {"0.0": [{"yaw_rate": 0.0, "safe_speed": 0.8, "censored": False}]},
+           "safety": {"error": "not fitted"}}
+    lines = [{"direction_deg": d, "yaw_rate": 0.0, "safe_speed": s, "first_unsafe": s + 0.25, "censored": False}
+             for d, s in ((0.0, 0.8), (90.0, 1.5), (180.0, 0.8), (270.0, 1.5))]
+    summary = tmp_path / "summary.json"
+    summary.write_text(json.dumps({"lines": lines, "fit": fit}))
+    write_mission_bag(tmp_path / "bag")
+    m = make_report(tmp_path / "bag", tmp_path / "out", envelope=summary)
+    env = m["identified_envelope"]
+    assert env["beyond_fraction"] == pytest.approx(1.0) and env["max_ratio"] == pytest.approx(1.0 / 0.8, rel=1e-3)
+    assert (tmp_path / "out/envelope.png").stat().st_size > 1000
+    assert "measured safe speed: beyond_fraction" in (tmp_path / "out/report.md").read_text()
+    # a wider envelope: nothing beyond
+    for ln in lines:
+        ln["safe_speed"] = 2.0
+    summary.write_text(json.dumps({"lines": lines, "fit": fit}))
+    assert make_report(tmp_path / "bag", tmp_path / "out2", envelope=summary)["identified_envelope"]["beyond_fraction"] == 0.0
+    # the CLI refuses what is not a summary
+    bad = tmp_path / "bad.json"
+    bad.write_text("[1, 2]")
+    r = subprocess.run([str(ROS2RUN), "agile_nav", "report", str(tmp_path / "bag"), "--envelope",
+                        str(bad), "--out", str(tmp_path / "out3")], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "not an `identify --summary` JSON" in r.stderr, r.stderr
