@@ -17,6 +17,7 @@ EXECUTABLES = {
     "plan": "agile_nav.planning.cli:main",
     "report": "agile_nav.eval.report:main",
     "identify": "agile_nav.eval.identify:main",
+    "reindex": "agile_nav.bag_reindex:main",
 }
 
 setup(

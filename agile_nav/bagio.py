@@ -1,7 +1,9 @@
 """rosbag2 bags with the `rosbags` library, ROS-free: writing serialized messages, reading them back.
 
 Bags are metadata version 9 (what Jazzy's rosbag2 writes), MCAP by default, so `ros2 bag info`,
-`ros2 bag play`, Foxglove and RViz open them as they open any Jazzy bag.
+`ros2 bag play`, Foxglove and RViz open them as they open any Jazzy bag. `BagWriter.flush` pushes what
+is written to the file (a closed MCAP chunk, a committed sqlite3 transaction), so a writer killed
+without closing leaves every flushed message on disk; `agile_nav.bag_reindex` makes such a bag whole.
 """
 from __future__ import annotations
 
@@ -14,10 +16,13 @@ from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness, Q
                                 QosTime)
 from rosbags.rosbag2 import Reader, Writer
 from rosbags.rosbag2.enums import StoragePlugin
-from rosbags.typesys import Stores, get_typestore
+from rosbags.rosbag2.storage_mcap import McapWriter
+from rosbags.rosbag2.storage_sqlite3 import Sqlite3Writer
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 STORAGES = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}
+MAX_CHUNK_SIZE = 2 ** 20  # rosbags closes an MCAP chunk at this size whatever we ask
 
 
 @dataclass(frozen=True)
@@ -39,11 +44,18 @@ class QosSpec:
 
 
 class BagWriter:
-    """Serialized CDR messages into a new bag; refuses an existing path unless `overwrite`."""
+    """Serialized CDR messages into a new bag; refuses an existing path unless `overwrite`.
 
-    def __init__(self, path: str | Path, storage: str = "mcap", overwrite: bool = False):
+    chunk_size (MCAP only, bytes, at most MAX_CHUNK_SIZE): an open chunk that reaches it is closed
+    and flushed to the file at once. `flush()` does the same for whatever is open.
+    """
+
+    def __init__(self, path: str | Path, storage: str = "mcap", overwrite: bool = False,
+                 chunk_size: int = MAX_CHUNK_SIZE):
         if storage not in STORAGES:
             raise ValueError(f"storage {storage!r} is not one of {sorted(STORAGES)}")
+        if not 1 <= chunk_size <= MAX_CHUNK_SIZE:
+            raise ValueError(f"chunk_size {chunk_size} is not between 1 and {MAX_CHUNK_SIZE} bytes")
         self.path = Path(path)
         if self.path.exists():
             if not overwrite:
@@ -55,22 +67,59 @@ class BagWriter:
         self._writer.open()
         self._connections: dict[str, object] = {}
         self.counts: dict[str, int] = {}
+        self.chunk_size = chunk_size
+        self.on_disk = 0  # messages a kill of this process can no longer lose
+        self.flush()  # the MCAP header, so that even a bag killed at once is recognisably MCAP
 
     def has_topic(self, topic: str) -> bool:
         return topic in self._connections
 
-    def add_topic(self, topic: str, msgtype: str, offered_qos: Iterable[QosSpec] = ()) -> None:
-        """msgtype as ROS spells it: `sensor_msgs/msg/PointCloud2`. Raises KeyError for a type the
-        Jazzy type store does not know."""
-        TYPESTORE.get_msgdef(msgtype)  # fail early, before the bag gets a half-made connection
+    def add_topic(self, topic: str, msgtype: str, offered_qos: Iterable[QosSpec | Qos] = (),
+                  msgdef: str | None = None) -> None:
+        """msgtype as ROS spells it: `sensor_msgs/msg/PointCloud2`. Without `msgdef` (the ros2msg or
+        ros2idl text a bag stores) the Jazzy type store gives it; raises KeyError for a type it does
+        not know. A topic is added once (a bag of this writer holds one type per topic)."""
+        if topic in self._connections:
+            raise ValueError(f"topic {topic} is in the bag already")
+        if msgdef is None:
+            TYPESTORE.get_msgdef(msgtype)  # fail early, before the bag gets a half-made connection
+            kwargs = {"typestore": TYPESTORE}
+        else:
+            kwargs = {"msgdef": msgdef, "rihs01": _rihs01(msgtype, msgdef)}
         self._connections[topic] = self._writer.add_connection(
-            topic, msgtype, typestore=TYPESTORE,
-            offered_qos_profiles=[q.to_rosbags() for q in offered_qos])
+            topic, msgtype, offered_qos_profiles=[q.to_rosbags() if isinstance(q, QosSpec) else q
+                                                  for q in offered_qos], **kwargs)
         self.counts[topic] = 0
 
     def write(self, topic: str, t_ns: int, data: bytes) -> None:
         self._writer.write(self._connections[topic], int(t_ns), data)
         self.counts[topic] += 1
+        storage = self._writer.storage
+        if isinstance(storage, McapWriter) and storage.chunk.bio.tell() >= self.chunk_size:
+            self.flush()
+
+    @property
+    def messages(self) -> int:
+        return sum(self.counts.values())
+
+    def flush(self) -> None:
+        """Put every message written so far into the file (the OS has it; a SIGKILL of this process
+        loses none of it): the open MCAP chunk is closed (with its message index) and the file buffer
+        written, or the sqlite3 transaction committed."""
+        storage = self._writer.storage if self._writer is not None else None
+        if isinstance(storage, McapWriter):
+            if storage.chunk.msgs:  # a chunk of schema and channel records only can wait for messages
+                storage.close_chunk()
+            storage.bio.flush()
+        elif isinstance(storage, Sqlite3Writer):
+            storage.conn.commit()
+        self.on_disk = self.messages
+
+    def abort(self) -> None:
+        """Close the file without index or metadata (the bag is given up)."""
+        if self._writer is not None:
+            self._writer.abort()
+            self._writer = None
 
     def close(self, ros_distro: str = "jazzy") -> None:
         """Close the bag. rosbags writes `ros_distro: rosbags` and has no setting for it; the bags say
@@ -85,9 +134,20 @@ class BagWriter:
             storage.close = lambda version, metadata: storage_close(version, metadata.replace(*line))
         self._writer.close()
         self._writer = None
+        self.on_disk = self.messages
         meta = self.path / "metadata.yaml"
         if meta.exists():
             meta.write_text(meta.read_text().replace(*line))
+
+
+def _rihs01(msgtype: str, msgdef: str) -> str:
+    """The type hash rosbag2 stores for `msgtype`: from the Jazzy type store, else from `msgdef`."""
+    try:
+        return TYPESTORE.hash_rihs01(msgtype)
+    except KeyError:
+        store = get_typestore(Stores.EMPTY)
+        store.register(get_types_from_msg(msgdef, msgtype))
+        return store.hash_rihs01(msgtype)
 
 
 @dataclass

@@ -24,7 +24,7 @@ _SAVE_OCCUPIED_THRESH, _SAVE_FREE_THRESH = 0.65, 0.196  # 205 (unknown) -> 0.196
 class MapConfig:
     map_unknown_is_occupied: bool = field(default=True, metadata={"help": "treat unknown map cells as obstacles"})
     map_edf_resolution: float = field(default=0.05, metadata={
-        "help": "cell size (m) of the EDF; a map of another resolution is resampled (coarser: any occupied)"})
+        "help": "cell size (m) of the EDF; a map of another resolution is resampled (coarser: any occupied)", "gt": 0})
 
 
 @dataclass

@@ -37,29 +37,29 @@ N_STATE = 18
 @dataclass
 class EstimatorSettings:
     acceleration_process_noise: float = param(0.5, "base velocity process noise: IMU acceleration error "
-                                              "[m/s^2 per sqrt(Hz)]")
-    base_position_noise: float = param(0.005, "base position process noise [m per sqrt(s)]")
-    stance_foot_noise: float = param(0.002, "stance foot process noise: slip [m per sqrt(s)]")
-    swing_foot_noise: float = param(100.0, "swing foot process noise: free to follow the kinematics [m per sqrt(s)]")
-    foot_position_noise: float = param(0.002, "kinematic foot-minus-base measurement noise [m]")
-    foot_velocity_noise: float = param(0.1, "base velocity from a stance foot: measurement noise [m/s]")
-    foot_height_noise: float = param(0.005, "stance foot height on the ground: measurement noise [m]")
-    trust_window: float = param(0.05, "stance trust ramps up over this time after touchdown, down before lift-off [s]")
-    trust_inflation: float = param(100.0, "noise std multiplier of an untrusted stance foot (1 + this at zero trust)")
+                                              "[m/s^2 per sqrt(Hz)]", ge=0)
+    base_position_noise: float = param(0.005, "base position process noise [m per sqrt(s)]", ge=0)
+    stance_foot_noise: float = param(0.002, "stance foot process noise: slip [m per sqrt(s)]", ge=0)
+    swing_foot_noise: float = param(100.0, "swing foot process noise: free to follow the kinematics [m per sqrt(s)]", ge=0)
+    foot_position_noise: float = param(0.002, "kinematic foot-minus-base measurement noise [m]", gt=0)
+    foot_velocity_noise: float = param(0.1, "base velocity from a stance foot: measurement noise [m/s]", gt=0)
+    foot_height_noise: float = param(0.005, "stance foot height on the ground: measurement noise [m]", gt=0)
+    trust_window: float = param(0.05, "stance trust ramps up over this time after touchdown, down before lift-off [s]", ge=0)
+    trust_inflation: float = param(100.0, "noise std multiplier of an untrusted stance foot (1 + this at zero trust)", ge=0)
     ground_height: float = param(0.0, "ground height under stance feet, world z [m]")
-    foot_radius: float = param(robot.FOOT_RADIUS, "foot sphere radius [m]: foot centre height on the ground, rolling")
+    foot_radius: float = param(robot.FOOT_RADIUS, "foot sphere radius [m]: foot centre height on the ground, rolling", ge=0)
     gyro_bias_time_constant: float = param(2.0, "time constant of the gyro bias average while standing [s]; "
                                            "<= 0: no bias estimate")
-    gyro_bias_max: float = param(0.05, "the gyro bias estimate is clamped to this per axis [rad/s]")
-    gyro_lowpass_hz: float = param(0.0, "first-order low-pass cutoff of the de-biased gyro [Hz]; 0: off")
-    initial_position_std: float = param(0.01, "initial base position uncertainty [m]")
-    initial_velocity_std: float = param(0.1, "initial base velocity uncertainty [m/s]")
-    max_dt: float = param(0.05, "a longer gap between samples is integrated as this long [s]")
+    gyro_bias_max: float = param(0.05, "the gyro bias estimate is clamped to this per axis [rad/s]", ge=0)
+    gyro_lowpass_hz: float = param(0.0, "first-order low-pass cutoff of the de-biased gyro [Hz]; 0: off", ge=0)
+    initial_position_std: float = param(0.01, "initial base position uncertainty [m]", gt=0)
+    initial_velocity_std: float = param(0.1, "initial base velocity uncertainty [m/s]", gt=0)
+    max_dt: float = param(0.05, "a longer gap between samples is integrated as this long [s]", gt=0)
     velocity_gate: float = param(16.3, "chi-square gate (3 dof; 16.3 = 99.9 %) of a stance foot's base-velocity "
                                  "measurement: beyond it the foot is taken as slipping or off the ground for that "
-                                 "update; 0: no gate")
+                                 "update; 0: no gate", ge=0)
     gate_resync: int = param(25, "updates in a row in which every stance foot fails the gate before the filter "
-                             "takes them anyway (the prediction drifted, not the feet); until then it coasts on the IMU")
+                             "takes them anyway (the prediction drifted, not the feet); until then it coasts on the IMU", ge=0)
 
 
 @dataclass

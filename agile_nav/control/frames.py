@@ -22,11 +22,11 @@ from agile_nav.params import param
 
 @dataclass
 class AlignmentSettings:
-    blend: float = param(0.2, "share of a small change of the navigation-to-controller transform taken per navigation pose")
-    jump_distance: float = param(0.3, "a change of the transform beyond this is a pose jump: taken at once, reported [m]")
-    jump_yaw: float = param(0.2, "a change of the transform's yaw beyond this is a pose jump [rad]")
-    history: float = param(2.0, "controller poses kept to match navigation poses by stamp [s]")
-    max_match_gap: float = param(0.02, "a navigation pose whose stamp lies this far from every kept controller pose is ignored [s]")
+    blend: float = param(0.2, "share of a small change of the navigation-to-controller transform taken per navigation pose", gt=0, le=1)
+    jump_distance: float = param(0.3, "a change of the transform beyond this is a pose jump: taken at once, reported [m]", ge=0)
+    jump_yaw: float = param(0.2, "a change of the transform's yaw beyond this is a pose jump [rad]", ge=0)
+    history: float = param(2.0, "controller poses kept to match navigation poses by stamp [s]", gt=0)
+    max_match_gap: float = param(0.02, "a navigation pose whose stamp lies this far from every kept controller pose is ignored [s]", gt=0)
 
 
 def compose(a, b) -> np.ndarray:

@@ -27,19 +27,19 @@ from agile_nav.params import param
 
 @dataclass
 class ReferenceSettings:
-    v_max_x: float = param(1.5, "cmd_vel velocity ellipse semi-axis, body x [m/s]")
-    v_max_y: float = param(0.6, "cmd_vel velocity ellipse semi-axis, body y [m/s]")
-    w_max: float = param(2.0, "max yaw rate command [rad/s]")
-    accel_lin: float = param(2.0, "reference linear acceleration limit [m/s^2]")
-    accel_ang: float = param(4.0, "reference angular acceleration limit [rad/s^2]")
-    cmd_timeout: float = param(0.5, "cmd_vel older than this stops the robot [s]")
-    trajectory_timeout: float = param(1.0, "a trajectory not refreshed for this long stops the robot [s]")
-    leash_xy: float = param(0.1, "cmd_vel: the reference pose stays within this distance of the robot [m]")
-    leash_yaw: float = param(0.2, "cmd_vel: the reference yaw stays within this of the robot's [rad]")
-    track_error_max: float = param(0.25, "trajectory: position error saturated at this distance [m]")
-    track_yaw_error_max: float = param(0.5, "trajectory: yaw error saturated at this [rad]")
-    brake_distance: float = param(0.5, "trajectory farther than this from the robot: brake to a stand until a new one comes [m]")
-    brake_yaw: float = param(1.0, "trajectory yaw farther than this from the robot's: brake until a new one comes [rad]")
+    v_max_x: float = param(1.5, "cmd_vel velocity ellipse semi-axis, body x [m/s]", gt=0)
+    v_max_y: float = param(0.6, "cmd_vel velocity ellipse semi-axis, body y [m/s]", gt=0)
+    w_max: float = param(2.0, "max yaw rate command [rad/s]", gt=0)
+    accel_lin: float = param(2.0, "reference linear acceleration limit [m/s^2]", gt=0)
+    accel_ang: float = param(4.0, "reference angular acceleration limit [rad/s^2]", gt=0)
+    cmd_timeout: float = param(0.5, "cmd_vel older than this stops the robot [s]", gt=0)
+    trajectory_timeout: float = param(1.0, "a trajectory not refreshed for this long stops the robot [s]", gt=0)
+    leash_xy: float = param(0.1, "cmd_vel: the reference pose stays within this distance of the robot [m]", ge=0)
+    leash_yaw: float = param(0.2, "cmd_vel: the reference yaw stays within this of the robot's [rad]", ge=0)
+    track_error_max: float = param(0.25, "trajectory: position error saturated at this distance [m]", gt=0)
+    track_yaw_error_max: float = param(0.5, "trajectory: yaw error saturated at this [rad]", gt=0)
+    brake_distance: float = param(0.5, "trajectory farther than this from the robot: brake to a stand until a new one comes [m]", gt=0)
+    brake_yaw: float = param(1.0, "trajectory yaw farther than this from the robot's: brake until a new one comes [rad]", gt=0)
 
     @property
     def ellipse(self) -> VelocityEllipse:

@@ -17,9 +17,9 @@ from agile_nav.params import param
 @dataclass
 class SafetySettings:
     enabled: bool = param(True, "velocity safety constraint h_s in the MPC (and the cmd_vel clamp onto its safe set)")
-    l1: float = param(1.0, "h_s weight lambda_1 on planar speed squared")
-    ltheta: float = param(0.3, "h_s weight lambda_theta on yaw rate squared")
-    threshold: float = param(3.0, "h_s threshold h_th: planar speed alone up to 1.73 m/s; 1.5 m/s leaves 1.58 rad/s")
+    l1: float = param(1.0, "h_s weight lambda_1 on planar speed squared", ge=0)
+    ltheta: float = param(0.3, "h_s weight lambda_theta on yaw rate squared", ge=0)
+    threshold: float = param(3.0, "h_s threshold h_th: planar speed alone up to 1.73 m/s; 1.5 m/s leaves 1.58 rad/s", gt=0)
 
     def value(self, v_xy, wz) -> float:
         """h_s of a planar velocity and yaw rate: negative inside the safe set."""

@@ -35,21 +35,21 @@ GRAVITY = np.array([0.0, 0.0, -9.81])
 
 @dataclass
 class MpcSettings:
-    period: float = param(0.01, "MPC re-solve period [s] (0.01 = 100 Hz)")
-    period_stand: float = param(0.02, "MPC re-solve period while standing [s] (4 feet = twice the QP size; 0.04 oscillated)")
-    horizon: int = param(10, "MPC steps")
-    horizon_stand: int = param(5, "MPC steps while standing (all feet down: a short horizon suffices)")
-    dt: float = param(0.04, "MPC step length [s]")
+    period: float = param(0.01, "MPC re-solve period [s] (0.01 = 100 Hz)", gt=0)
+    period_stand: float = param(0.02, "MPC re-solve period while standing [s] (4 feet = twice the QP size; 0.04 oscillated)", gt=0)
+    horizon: int = param(10, "MPC steps", ge=1)
+    horizon_stand: int = param(5, "MPC steps while standing (all feet down: a short horizon suffices)", ge=1)
+    dt: float = param(0.04, "MPC step length [s]", gt=0)
     weights: list = param([20.0, 20.0, 10.0, 2.0, 2.0, 50.0, 0.5, 0.5, 0.5, 1.0, 1.0, 1.0],
-                          "MPC state weights: roll pitch yaw, x y z, wx wy wz, vx vy vz")
-    force_weight: float = param(1e-5, "MPC weight on squared foot forces")
-    fz_max: float = param(150.0, "max normal force per foot in the MPC [N]")
+                          "MPC state weights: roll pitch yaw, x y z, wx wy wz, vx vy vz", len=12, ge=0)
+    force_weight: float = param(1e-5, "MPC weight on squared foot forces", ge=0)
+    fz_max: float = param(150.0, "max normal force per foot in the MPC [N]", gt=0)
     torque_limits: bool = param(True, "fold joint torque limits into the MPC force bounds (current leg Jacobians)")
-    torque_margin: float = param(2.0, "the MPC's force bounds keep joint torques this far below the limit [N m]")
-    force_scale: float = param(60.0, "QP variables are forces / this [N] (conditioning)")
-    eps_abs: float = param(1e-3, "proxsuite absolute tolerance of the MPC QP (in scaled forces)")
-    max_iter: int = param(200, "proxsuite iterations per MPC solve at most")
-    safety_slack_weight: float = param(1e4, "weight of the slack that softens the safety constraint h_s")
+    torque_margin: float = param(2.0, "the MPC's force bounds keep joint torques this far below the limit [N m]", ge=0)
+    force_scale: float = param(60.0, "QP variables are forces / this [N] (conditioning)", gt=0)
+    eps_abs: float = param(1e-3, "proxsuite absolute tolerance of the MPC QP (in scaled forces)", gt=0)
+    max_iter: int = param(200, "proxsuite iterations per MPC solve at most", ge=1)
+    safety_slack_weight: float = param(1e4, "weight of the slack that softens the safety constraint h_s", ge=0)
 
 
 @dataclass

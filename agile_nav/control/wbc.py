@@ -20,14 +20,14 @@ from agile_nav.params import param
 
 @dataclass
 class WbcSettings:
-    fz_max: float = param(200.0, "max normal force per foot in the WBC [N]")
-    w_force: float = param(1.0, "WBC weight: contact forces vs MPC")
-    w_base: float = param(0.0, "WBC weight: base acceleration vs MPC plan (0: no base task)")
-    w_swing: float = param(5.0, "WBC weight: swing-foot acceleration")
-    w_reg: float = param(1e-4, "WBC regularisation weight on every variable")
-    swing_kp: float = param(1700.0, "swing-foot task stiffness [1/s^2]")
-    swing_kd: float = param(50.0, "swing-foot task damping [1/s]")
-    eps_abs: float = param(1e-5, "proxsuite absolute tolerance of the WBC QP")
+    fz_max: float = param(200.0, "max normal force per foot in the WBC [N]", gt=0)
+    w_force: float = param(1.0, "WBC weight: contact forces vs MPC", ge=0)
+    w_base: float = param(0.0, "WBC weight: base acceleration vs MPC plan (0: no base task)", ge=0)
+    w_swing: float = param(5.0, "WBC weight: swing-foot acceleration", ge=0)
+    w_reg: float = param(1e-4, "WBC regularisation weight on every variable", ge=0)
+    swing_kp: float = param(1700.0, "swing-foot task stiffness [1/s^2]", ge=0)
+    swing_kd: float = param(50.0, "swing-foot task damping [1/s]", ge=0)
+    eps_abs: float = param(1e-5, "proxsuite absolute tolerance of the WBC QP", gt=0)
 
 
 @dataclass

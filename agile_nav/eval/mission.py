@@ -337,6 +337,19 @@ def parse_args(argv):
     return a
 
 
+def recover_killed_bag(bag: Path) -> str | None:
+    """A bag directory without metadata.yaml is one whose recorder was killed: rebuild it so that the
+    report can read it. Returns what to tell the user (None: nothing to recover)."""
+    if not bag.is_dir() or (bag / "metadata.yaml").exists():
+        return None
+    from agile_nav.bag_reindex import reindex
+    try:
+        r = reindex(bag)
+    except Exception as e:
+        return f"the recorder was killed and its bag {bag} could not be reindexed: {e}"
+    return f"bag reindexed after the recorder was killed: {r.messages} messages"
+
+
 def main(argv=None) -> int:
     a = parse_args(sys.argv[1:] if argv is None else argv)
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
@@ -377,6 +390,9 @@ def main(argv=None) -> int:
         if domain_cm is not None:
             domain_cm.__exit__(None, None, None)
     bag = m.out / "bag"
+    note = recover_killed_bag(bag)
+    if note:
+        print(f"[mission] {note}", file=sys.stderr)
     if (bag / "metadata.yaml").exists():
         gx, gy, gyaw = m.goal
         r = subprocess.run([str(ROOT / "scripts/ros2run"), "agile_nav", "report", str(bag), "--world",

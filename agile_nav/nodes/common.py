@@ -2,16 +2,20 @@
 
 A node declares one parameter per field of its config dataclasses, with the field's default and its
 `metadata["help"]` as description (a nested config dataclass gives dotted names, `mpc.horizon`).
-`ros2 run agile_nav <node> --list-params [--ros-args ...]` prints them all, with the values in effect. A malformed value (from a YAML file or `-p`) is logged with the
-reason and the default is kept, so a node never dies on a bad parameter; later changes go through
-the same validation and are rejected with a reason.
+`ros2 run agile_nav <node> --list-params [--ros-args ...]` prints them all, with the values in effect.
+Every value is checked against its field's type and declared range (`agile_nav.params.check`): at
+start-up a bad value, or a parameter given (YAML file, `-p`) that the node does not have, stops the node
+with one line per problem (the closest known name for a misspelt one) and exit code 2; a bad change at
+run time is refused with the reason, the node keeps its value.
 """
 from __future__ import annotations
 
 from collections import deque
 
 import os
+import signal
 import sys
+import threading
 import time
 from typing import Any, Callable, Iterable, TypeVar
 
@@ -25,10 +29,12 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from geometry_msgs.msg import TransformStamped
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
 from std_msgs.msg import Header
 
 from agile_nav.conversions import sec_to_stamp
-from agile_nav.params import coerce_value, leaves, replace_leaves
+from agile_nav.params import (ParameterError, check, closest_hint, coerce_value, describe_range, leaf_fields,
+                              replace_leaves)
 
 T = TypeVar("T")
 
@@ -62,31 +68,36 @@ def declare_config(node: Node, cls: type[T], prefix: str = "",
     dataclass gives dotted names such as `mpc.horizon`); return the config built from their values.
 
     Values are type-checked by `agile_nav.params` rules (an int is accepted for a float), not by
-    rclpy's strict typing, so `speed: 1` in a YAML file does not kill the node.
+    rclpy's strict typing, so `speed: 1` in a YAML file is taken, then checked against the field's
+    range: ParameterError (every bad value, one line each) when any is wrong. A later change is refused
+    with the reason when its value is bad, or when `on_change` is None (read at start-up only) or raises.
     """
-    defaults = {name: (value, help_text) for name, value, help_text in leaves(cls)}
+    fields = {name: (value, meta) for name, value, meta in leaf_fields(cls)}
     values: dict[str, Any] = {}
-    for key, (default, help_text) in defaults.items():
+    problems: list[str] = []
+    for key, (default, meta) in fields.items():
+        help_text, allowed = meta.get("help", ""), describe_range(meta, isinstance(default, (list, tuple)))
         if isinstance(default, (list, tuple)) and not default:
             # an empty list has no type rclpy can infer: declare it typed (rclpy forbids a type
             # together with dynamic typing)
             desc = ParameterDescriptor(description=help_text, type=_param_type(default))
         else:
             desc = ParameterDescriptor(description=help_text, dynamic_typing=True)
+        desc.additional_constraints = allowed  # `ros2 param describe` shows it
         name = prefix + key
-        try:
-            param = node.declare_parameter(name, _ros_value(default), desc)
-            raw = param.value
-        except Exception as e:  # e.g. an override whose type rclpy cannot read
-            node.get_logger().error(f"parameter {name}: {e}; using default {default!r}")
-            raw = default
-        try:
-            values[key] = coerce_value(name, raw if raw is not None else default, default)
-        except ValueError as e:
-            node.get_logger().error(f"{e}; using default {default!r}")
-            values[key] = default
         _declared(node)[name] = (default, help_text)
-    cfg = replace_leaves(cls(), values)
+        _ranges(node)[name] = allowed
+        try:
+            raw = node.declare_parameter(name, _ros_value(default), desc).value
+            values[key] = coerce_value(name, raw if raw is not None else default, default)
+        except ValueError as e:  # coerce_value's "expected a number, got 'x'"
+            problems.append(str(e))
+        except Exception as e:  # an override whose type rclpy cannot read
+            problems.append(f"parameter {name}: {e}")
+    cfg = None if problems else replace_leaves(cls(), values)
+    problems = problems or check(cfg, prefix)
+    if problems:
+        raise ParameterError(problems, node=node.get_name())
     node._agile_configs = getattr(node, "_agile_configs", [])  # noqa: SLF001 - keep callbacks alive
     node._agile_config_types = getattr(node, "_agile_config_types", []) + [(prefix, cls)]  # noqa: SLF001
 
@@ -97,14 +108,17 @@ def declare_config(node: Node, cls: type[T], prefix: str = "",
             if not p.name.startswith(prefix):
                 continue
             key = p.name[len(prefix):]
-            if key not in defaults:
+            if key not in fields:
                 continue
             try:
-                changes[key] = coerce_value(p.name, p.value, defaults[key][0])
+                changes[key] = coerce_value(p.name, p.value, fields[key][0])
             except ValueError as e:
                 return SetParametersResult(successful=False, reason=str(e))
         if changes:
             new = replace_leaves(cfg, changes)
+            bad = check(new, prefix)
+            if bad:
+                return SetParametersResult(successful=False, reason="; ".join(bad))
             if on_change is None:
                 return SetParametersResult(successful=False,
                                            reason="this parameter is read at start-up only")
@@ -127,6 +141,13 @@ def _declared(node: Node) -> dict[str, tuple[Any, str]]:
     return node._agile_params
 
 
+def _ranges(node: Node) -> dict[str, str]:
+    """name -> what its declared range allows ("> 0"; empty: any value of its type)."""
+    if not hasattr(node, "_agile_ranges"):
+        node._agile_ranges = {}  # noqa: SLF001
+    return node._agile_ranges
+
+
 def declared_parameters(node: Node) -> dict[str, tuple[Any, str]]:
     """name -> (default, description) of the node's config parameters, in declaration order."""
     return dict(_declared(node))
@@ -143,16 +164,35 @@ def unknown_overrides(node: Node) -> list[str]:
     return sorted(name for name in node._parameter_overrides if not node.has_parameter(name))  # noqa: SLF001
 
 
+def unknown_override_problems(node: Node) -> list[str]:
+    """One line per parameter given to the node that it does not have, with the closest known name."""
+    known = list(node._parameters)  # noqa: SLF001 - every declared name, rclpy's own too
+    return [f"parameter {name} was given but is not a parameter of the {node.get_name()} node"
+            f"{closest_hint(name, known)} (`ros2 run agile_nav {node.get_name()} {LIST_PARAMS}` lists them)"
+            for name in unknown_overrides(node)]
+
+
+def check_overrides(node: Node) -> None:
+    """ParameterError when the node was given parameters it does not have (a misspelt key in a params
+    file would otherwise be ignored without a word)."""
+    problems = unknown_override_problems(node)
+    if problems:
+        raise ParameterError(problems, node=node.get_name())
+
+
 def parameter_table(node: Node) -> str:
     """Every parameter the node declares: name, default, value in effect (when the arguments changed
     it), description. What `--list-params` prints."""
     lines = []
+    ranges = _ranges(node)
     for name, (default, help_text) in declared_parameters(node).items():
         value = node.get_parameter(name).value
         value = list(value) if isinstance(value, (list, tuple)) else value
         shown = f"{name} = {_show(default)}"
         if _show(value) != _show(default):
             shown += f"  (here: {_show(value)})"
+        if ranges.get(name):
+            shown += f"  [{ranges[name]}]"
         lines.append(f"{shown}\n    {help_text}" if help_text else shown)
     for name in sorted(set(node._parameters) - set(declared_parameters(node))):  # noqa: SLF001 - rclpy's own
         lines.append(f"{name} = {_show(node.get_parameter(name).value)}\n    (rclpy)")
@@ -172,18 +212,24 @@ def _show(v: Any) -> str:
 LIST_PARAMS = "--list-params"
 
 
+EXIT_BAD_PARAMETERS = 2  # a bad or unknown parameter stopped the node at start-up (usage error, as argparse's)
+
+
 def list_parameters(factory: Callable[..., Node], args: list[str]) -> int:
     """`<node> --list-params [--ros-args ...]`: construct the node (with the given --params-file / -p),
-    print its parameter table and exit without spinning."""
+    print its parameter table and exit without spinning; exit 2 and the problems on stderr when a value
+    is bad or a given parameter unknown."""
     rclpy.init(args=[a for a in args if a != LIST_PARAMS])
     node = None
     try:
         node = factory()
-        print(f"# parameters of the {node.get_name()} node: name = default  (here: value in effect)")
+        print(f"# parameters of the {node.get_name()} node: name = default  (here: value in effect)  [range]")
         print(parameter_table(node))
-        for name in unknown_overrides(node):
-            print(f"# {name}: given but not a parameter of this node (ignored)")
+        check_overrides(node)
         return 0
+    except ParameterError as e:
+        print(f"[{e.node or _node_name(node, factory)}] {e}", file=sys.stderr)
+        return EXIT_BAD_PARAMETERS
     finally:
         if node is not None:
             close = getattr(node, "close", None)
@@ -194,10 +240,8 @@ def list_parameters(factory: Callable[..., Node], args: list[str]) -> int:
             rclpy.shutdown()
 
 
-def warn_unknown_overrides(node: Node) -> None:
-    for name in unknown_overrides(node):
-        node.get_logger().warn(f"parameter {name} was given but is not a parameter of this node; ignored "
-                               f"(`ros2 run agile_nav <node> {LIST_PARAMS}` lists them)")
+def _node_name(node: Node | None, factory: Callable[..., Node]) -> str:
+    return node.get_name() if node is not None else getattr(factory, "__name__", "node")
 
 
 def _ros_value(v: Any) -> Any:
@@ -324,35 +368,66 @@ def make_executor(kind: str | None = None, context=None):
     return SingleThreadedExecutor(context=context)
 
 
+class StopSignals:
+    """SIGINT and SIGTERM only set `requested`; the spin loop checks it between callbacks and shuts down
+    in order (executor, node, context). rclpy's own handlers instead shut the context down from another
+    thread at once and raise KeyboardInterrupt wherever the main thread is, inside a callback too: a
+    callback then running fails on the dead context and the executor logs its traceback ("Exception in
+    'timers' callback: ... publisher's context is invalid"; 10 of 24 stops of a running sim, controller
+    and planner). A second signal while stopping takes the signal's default action (a node stuck in
+    shutdown still dies). `restore()` puts the previous handlers back. Use with
+    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)."""
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self):
+        self.requested = threading.Event()
+        self._previous = {s: signal.signal(s, self._on_signal) for s in self.SIGNALS}
+
+    def _on_signal(self, signum, frame) -> None:
+        if self.requested.is_set():
+            signal.signal(signum, signal.SIG_DFL)
+            os.kill(os.getpid(), signum)
+        self.requested.set()
+
+    def restore(self) -> None:
+        for s, handler in self._previous.items():
+            signal.signal(s, handler)
+
+
 def run_node(factory: Callable[..., Node], args: list[str] | None = None,
              executor: str | None = None) -> int:
-    """main() body: init, spin, clean shutdown on SIGINT/SIGTERM; returns the exit code.
+    """main() body: init, spin, clean shutdown on SIGINT/SIGTERM (exit 0, see StopSignals); returns the
+    exit code: 2 when a parameter is bad or unknown (ParameterError), 1 for another start-up error.
     With `--list-params` (before --ros-args): print the node's parameters and exit."""
     args = list(args if args is not None else sys.argv)
     if LIST_PARAMS in args:
         return list_parameters(factory, args)
-    rclpy.init(args=args)
-    node = None
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    stop = StopSignals()
+    node = ex = None
     code = 0
     try:
         node = factory()
-        warn_unknown_overrides(node)
-        executor = make_executor(executor)
-        executor.add_node(node)
+        check_overrides(node)
+        ex = make_executor(executor)
+        ex.add_node(node)
         # spin_once in a loop, not spin(): this rclpy's EventsExecutor.spin() never fires timers and
         # keeps a core busy, while spin_once serves timers (sim time too), messages and services
-        while rclpy.ok():
-            executor.spin_once(timeout_sec=0.1)
+        while not stop.requested.is_set() and rclpy.ok():
+            ex.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except ParameterError as e:
+        print(f"[{e.node or _node_name(node, factory)}] {e}", file=sys.stderr)
+        code = EXIT_BAD_PARAMETERS
     except Exception as e:
-        if not rclpy.ok():  # a callback racing the SIGINT shutdown (RCLError: context not valid)
-            return 0
         # a start-up error: say it in one line, not a traceback wall
-        name = node.get_name() if node is not None else getattr(factory, "__name__", "node")
-        print(f"[{name}] fatal: {type(e).__name__}: {e}", file=sys.stderr)
+        print(f"[{_node_name(node, factory)}] fatal: {type(e).__name__}: {e}", file=sys.stderr)
         code = 1
     finally:
+        if ex is not None:
+            ex.shutdown()  # no callback runs past this point, so none meets a closed node
         if node is not None:
             close = getattr(node, "close", None)
             if callable(close):
@@ -363,6 +438,7 @@ def run_node(factory: Callable[..., Node], args: list[str] | None = None,
             node.destroy_node()
         if rclpy.ok():
             rclpy.shutdown()
+        stop.restore()
     return code
 
 

@@ -44,17 +44,17 @@ class ControllerNodeConfig:
     wait_for_odom: bool = field(default=True, metadata={
         "help": "run a step only when odometry of the joint state's stamp is in (else use the latest odometry)"})
     odom_max_age: float = field(default=0.05, metadata={
-        "help": "odometry older than this (sim s) than the joint state: no step, a warning"})
-    diagnostics_every: int = field(default=250, metadata={"help": "control steps between diagnostics updates"})
+        "help": "odometry older than this (sim s) than the joint state: no step, a warning", "gt": 0})
+    diagnostics_every: int = field(default=250, metadata={"help": "control steps between diagnostics updates", "ge": 1})
     initial_pose: list = field(default_factory=lambda: [0.0, 0.0, 0.0], metadata={
         "help": "state_source estimator: the base's start [x, y, yaw] in the odom frame (the estimator's origin; "
-                "yaw comes from the IMU)"})
+                "yaw comes from the IMU)", "len": 3})
     nav_odom_topic: str = field(default="", metadata={
         "help": "nav_msgs/Odometry the planner navigates on (e.g. /odom): trajectories are mapped from its frame "
                 "into the controller's state frame, and its pose jumps reported; empty: trajectories are in the "
                 "controller's frame"})
     legged_odom_rate: float = field(default=100.0, metadata={
-        "help": "state_source estimator: /odometry/legged messages per sim second (nav_msgs/Odometry, odom -> base_link)"})
+        "help": "state_source estimator: /odometry/legged messages per sim second (nav_msgs/Odometry, odom -> base_link)", "gt": 0})
     serialized_io: bool = field(default=True, metadata={
         "help": "read /joint_states, /imu, /ground_truth/odom as raw CDR bytes and publish /joint_commands as "
                 "bytes built with numpy (agile_nav/cdr.py), skipping rclpy's message classes; false = rclpy messages"})
@@ -63,9 +63,9 @@ class ControllerNodeConfig:
                 "from Pinocchio forward kinematics of the joints) and /tf_static (feet, lidar_link, imu_link); "
                 "needs tf2_msgs (without it: one log line, no TF)"})
     tf_rate: float = field(default=50.0, metadata={
-        "help": "publish_tf: /tf messages per sim second (each: odom -> base_link and the 12 leg links)"})
+        "help": "publish_tf: /tf messages per sim second (each: odom -> base_link and the 12 leg links)", "gt": 0})
     tf_odom_frame: str = field(default="odom", metadata={
-        "help": "publish_tf: parent frame of base_link on /tf (the estimator's odom frame)"})
+        "help": "publish_tf: parent frame of base_link on /tf (the estimator's odom frame)", "min_len": 1})
     publish_robot_description: bool = field(default=True, metadata={
         "help": "publish the robot's URDF (generated from a1.xml) on /robot_description (std_msgs/String, "
                 "transient local), for RViz's RobotModel and Foxglove"})

@@ -19,11 +19,14 @@ Publishes   at `update_rate` (2 Hz, node clock: sim time under `use_sim_time`), 
                   the same stamp. `agile_nav.conversions.edf_to_msg` / `edf_from_msg`.
   `markers_topic` visualization_msgs/MarkerArray: the local window (LINE_STRIP) and its occupied cells
                   (CUBE_LIST: observed obstacles under the policy; unknown cells are not drawn).
-  `/diagnostics`  integration and EDF ms, scans integrated / skipped, points outside the grid.
+  `/diagnostics`  integration and EDF ms, scans integrated / skipped, points outside the grid; WARN when
+                  no scan was integrated for `stale_timeout` (no scans, or no odometry for them): the
+                  map is stale.
 Points outside the grid are ignored and counted (throttled warning); the grid never grows.
 """
 from __future__ import annotations
 
+import math
 import time
 from collections import deque
 from dataclasses import dataclass, field
@@ -50,19 +53,22 @@ LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability
 
 @dataclass
 class MappingNodeConfig:
-    points_topic: str = field(default="/points", metadata={"help": "input point cloud topic"})
-    odom_topic: str = field(default="/odom", metadata={"help": "odometry giving the base pose: /odom or /ground_truth/odom"})
-    map_topic: str = field(default="/map", metadata={"help": "occupancy grid output"})
-    edf_topic: str = field(default="/edf", metadata={"help": "signed distance field output (32FC1 Image on the /map grid)"})
-    markers_topic: str = field(default="/mapping/markers", metadata={"help": "local window markers"})
-    lidar_frame: str = field(default="lidar_link", metadata={"help": "frame the clouds must be in"})
+    points_topic: str = field(default="/points", metadata={"help": "input point cloud topic", "min_len": 1})
+    odom_topic: str = field(default="/odom", metadata={"help": "odometry giving the base pose: /odom or /ground_truth/odom", "min_len": 1})
+    map_topic: str = field(default="/map", metadata={"help": "occupancy grid output", "min_len": 1})
+    edf_topic: str = field(default="/edf", metadata={"help": "signed distance field output (32FC1 Image on the /map grid)", "min_len": 1})
+    markers_topic: str = field(default="/mapping/markers", metadata={"help": "local window markers", "min_len": 1})
+    lidar_frame: str = field(default="lidar_link", metadata={"help": "frame the clouds must be in", "min_len": 1})
     map_frame: str = field(default="map", metadata={
-        "help": "frame_id of /map and /edf (the odometry frame, aligned with the map by its initial pose)"})
-    update_rate: float = field(default=2.0, metadata={"help": "map + EDF publication rate (Hz)"})
+        "help": "frame_id of /map and /edf (the odometry frame, aligned with the map by its initial pose)", "min_len": 1})
+    update_rate: float = field(default=2.0, metadata={"help": "map + EDF publication rate (Hz)", "gt": 0})
     scan_period: float = field(default=0.1, metadata={
-        "help": "the lidar's scan period (s): a scan integrated slower than this counts as a missed deadline on /diagnostics"})
-    max_pending_scans: int = field(default=10, metadata={"help": "scans kept while waiting for their odometry (1 s at 10 Hz)"})
-    warn_period: float = field(default=2.0, metadata={"help": "at most one warning of each kind per this many seconds"})
+        "help": "the lidar's scan period (s): a scan integrated slower than this counts as a missed deadline on /diagnostics", "gt": 0})
+    max_pending_scans: int = field(default=10, metadata={"help": "scans kept while waiting for their odometry (1 s at 10 Hz)", "ge": 1})
+    warn_period: float = field(default=2.0, metadata={"help": "at most one warning of each kind per this many seconds", "ge": 0})
+    stale_timeout: float = field(default=1.0, metadata={
+        "help": "no scan integrated for this long (s, node clock): /diagnostics warns that the map is stale, "
+                "naming the input that is missing (/points, or the odometry for them)", "gt": 0})
 
 
 def pose_from_odometry(msg: Odometry) -> tuple[float, np.ndarray]:
@@ -98,15 +104,19 @@ class MappingNode(Node):
         self.edf_ms = RateStats(deadline=1.0 / max(self.ncfg.update_rate, 1e-3))
         self.integrated = 0
         self.skipped = 0
+        self.last_skip = ""
         self.last_scan_time: float | None = None
         self.last_base: np.ndarray | None = None
         self.dirty = False
         self.published = 0
+        # node-clock times of the last scan in, odometry in and scan integrated: what a stale map lacks
+        self.points_at = self.odom_at = self.integrated_at = None
         self.diag.set(OK, "waiting for scans and odometry", integrated=0, skipped=0)
 
     # ---- inputs ---------------------------------------------------------------------------------
     def _warn(self, reason: str) -> None:
         self.skipped += 1
+        self.last_skip = reason
         self.get_logger().warning(reason, throttle_duration_sec=self.ncfg.warn_period)
         self.diag.set(WARN, reason, skipped=self.skipped)
 
@@ -117,11 +127,13 @@ class MappingNode(Node):
             self.get_logger().warning(f"odometry ignored: {e}", throttle_duration_sec=self.ncfg.warn_period)
             return
         self.poses.add(t, T)
+        self.odom_at = self._now()
         if self.pending:
             self._drain()
             self._report_done()
 
     def _on_points(self, msg: PointCloud2) -> None:
+        self.points_at = self._now()
         try:
             self._take_points(msg)
         finally:
@@ -170,6 +182,7 @@ class MappingNode(Node):
             st = self.mapper.integrate(xyz, T_end)
         self.integrate_ms.add(time.perf_counter() - t0)
         self.integrated += 1
+        self.integrated_at = self._now()
         self.last_scan_time = t + (float(times.max()) if times is not None else 0.0)  # the map holds data up to here
         self.last_base, self.dirty = T_end, True
         self.diag.values.update(integrated=self.integrated, pending=len(self.pending),
@@ -181,7 +194,29 @@ class MappingNode(Node):
                 f"({self.mapper.outside_grid_total} so far)", throttle_duration_sec=self.ncfg.warn_period)
 
     # ---- outputs --------------------------------------------------------------------------------
+    def _now(self) -> float:
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    def _check_inputs(self) -> None:
+        """No scan integrated for stale_timeout: say the map is stale, and which input is missing."""
+        if self.integrated_at is None:
+            return
+        now, limit = self._now(), self.ncfg.stale_timeout
+        age = now - self.integrated_at
+        if age <= limit:
+            return
+        scan_age, odom_age = (now - t if t is not None else math.inf for t in (self.points_at, self.odom_at))
+        if scan_age > limit:
+            why = f"no scans on {self.ncfg.points_topic} for {scan_age:.1f} s"
+        elif odom_age > limit:
+            why = f"no odometry on {self.ncfg.odom_topic} for {odom_age:.1f} s: the scans wait or are skipped"
+        else:
+            why = f"the scans were skipped (last: {self.last_skip})"
+        msg = f"map stale: nothing integrated for {age:.1f} s, {why}"
+        (self.diag.set if self.diag.message.startswith("map stale") else self.diag.event)(WARN, msg)
+
     def _publish(self) -> None:
+        self._check_inputs()
         if not self.dirty:
             return
         self.dirty = False

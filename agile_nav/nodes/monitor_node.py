@@ -21,10 +21,11 @@ from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import Odometry
 from rclpy.executors import ExternalShutdownException
 from rclpy.serialization import deserialize_message
+from rclpy.signals import SignalHandlerOptions
 from rosgraph_msgs.msg import Clock
 
 from agile_nav.conversions import odometry_from_msg, stamp_to_sec
-from agile_nav.nodes.common import make_executor
+from agile_nav.nodes.common import StopSignals, make_executor
 
 
 def _num(v, default):
@@ -85,16 +86,17 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="monitor", description=__doc__.splitlines()[0])
     ap.add_argument("--period", type=float, default=0.1, help="wall seconds between status lines")
     a = ap.parse_args(args)
-    if not a.period > 0:
-        ap.error("--period must be > 0")
-    rclpy.init(args=argv)
+    if not 0 < a.period < float("inf"):
+        ap.error(f"--period must be a finite number > 0, got {a.period}")
+    rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
+    stop = StopSignals()  # SIGINT/SIGTERM end the loop between callbacks: exit 0, no traceback
     node = rclpy.create_node("mission_monitor")
     monitor = MonitorNode(node)
     executor = make_executor("events")
     executor.add_node(node)
     try:
         next_line = time.monotonic()
-        while rclpy.ok():
+        while not stop.requested.is_set() and rclpy.ok():
             executor.spin_once(timeout_sec=0.02)
             if time.monotonic() >= next_line:
                 next_line += a.period
@@ -102,9 +104,11 @@ def main(argv=None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException, BrokenPipeError):
         pass
     finally:
+        executor.shutdown()
         node.destroy_node()
         if rclpy.ok():
             rclpy.shutdown()
+        stop.restore()
     return 0
 
 

@@ -4,8 +4,17 @@ Subscribes  `points_topic` (sensor_msgs/PointCloud2 in `lidar_frame`, sensor-dat
             `imu_topic` (sensor_msgs/Imu, optional: "" disables): its roll and pitch at each scan level
             the registered pose against gravity (see LidarOdometry.register).
 Publishes   `odom_topic` (nav_msgs/Odometry): `odom_frame` -> `base_frame`, pose with a drift-model
-            covariance, twist in `base_frame`, stamped with the scan time; `/diagnostics` (processing
-            ms per scan, scans registered/skipped and the last reason).
+            covariance that also grows with the time without a good registration (`lost_*_sigma_rate`),
+            twist in `base_frame`, stamped with the scan time; `/diagnostics` (processing ms per scan,
+            scans registered/skipped and the last reason; track, overlap, position_sigma_m, sigma_lost_m,
+            interruptions).
+Tracking    no scan registered for `gap_timeout` (node clock): WARN "no scans registered for X s"; for
+            `lost_timeout`: ERROR "lost track". A scan that overlaps the previous one too little
+            (`min_overlap`): ERROR "lost track", and the covariance grows with the time since the last
+            good registration; once lost, that uncertainty stays in the covariance and the diagnostics
+            stay WARN until `~/reset` at a known pose (there is no map to re-register against here). The
+            first scan that fits after a gap or after losing track says "interrupted" (WARN for the
+            next 10 scans).
 Service     `~/reset` (std_srvs/Trigger): restart the pipeline with base_link at `initial_pose`
             (set that parameter first to reset elsewhere: `ros2 param set /odometry initial_pose
             "[x, y, yaw]"`).
@@ -39,25 +48,25 @@ from agile_nav.robot import model as robot
 
 @dataclass
 class OdometryNodeConfig:
-    points_topic: str = field(default="/points", metadata={"help": "input point cloud topic"})
-    odom_topic: str = field(default="/odom", metadata={"help": "output odometry topic"})
+    points_topic: str = field(default="/points", metadata={"help": "input point cloud topic", "min_len": 1})
+    odom_topic: str = field(default="/odom", metadata={"help": "output odometry topic", "min_len": 1})
     imu_topic: str = field(default="/imu", metadata={"help": "IMU whose roll/pitch level the pose; empty: lidar only"})
     imu_rotation: list = field(default_factory=lambda: list(robot.IMU_ROTATION), metadata={
         "help": "rotation of imu_link in base_link [roll, pitch, yaw] (rad); default: the a1.xml site "
-                "(agile_nav/robot/model.py)"})
-    imu_max_age: float = field(default=0.05, metadata={"help": "an IMU sample farther than this from the scan time is not used (s)"})
-    lidar_frame: str = field(default="lidar_link", metadata={"help": "frame the clouds must be in (the extrinsic's child)"})
-    odom_frame: str = field(default="odom", metadata={"help": "header.frame_id of the odometry"})
-    base_frame: str = field(default="base_link", metadata={"help": "child_frame_id of the odometry"})
-    warn_period: float = field(default=2.0, metadata={"help": "at most one warning of each kind per this many seconds"})
+                "(agile_nav/robot/model.py)", "len": 3})
+    imu_max_age: float = field(default=0.05, metadata={"help": "an IMU sample farther than this from the scan time is not used (s)", "gt": 0})
+    lidar_frame: str = field(default="lidar_link", metadata={"help": "frame the clouds must be in (the extrinsic's child)", "min_len": 1})
+    odom_frame: str = field(default="odom", metadata={"help": "header.frame_id of the odometry", "min_len": 1})
+    base_frame: str = field(default="base_link", metadata={"help": "child_frame_id of the odometry", "min_len": 1})
+    warn_period: float = field(default=2.0, metadata={"help": "at most one warning of each kind per this many seconds", "ge": 0})
     scan_period: float = field(default=0.1, metadata={
-        "help": "the lidar's scan period (s): a scan processed slower than this counts as a missed deadline on /diagnostics"})
+        "help": "the lidar's scan period (s): a scan processed slower than this counts as a missed deadline on /diagnostics", "gt": 0})
     time_jump_reset: float = field(default=1.0, metadata={
-        "help": "a scan this much older than the last one means time restarted (sim reset): restart at initial_pose (s)"})
+        "help": "a scan this much older than the last one means time restarted (sim reset): restart at initial_pose (s)", "gt": 0})
     publish_tf: bool = field(default=True, metadata={
         "help": "publish map_frame -> odom_frame on /tf with every scan's stamp: the identity, since initial_pose "
                 "puts odom on map at the start (no localiser corrects drift); needs tf2_msgs"})
-    map_frame: str = field(default="map", metadata={"help": "publish_tf: parent of odom_frame"})
+    map_frame: str = field(default="map", metadata={"help": "publish_tf: parent of odom_frame", "min_len": 1})
 
 
 class OdometryNode(Node):
@@ -86,7 +95,12 @@ class OdometryNode(Node):
         self.skipped = 0
         self.last_reason = ""
         self.skipped_at = -100
+        self.registered_at: float | None = None  # node-clock time of the last registered scan
+        self.interrupted_at, self.last_interruption = -100, ""  # scan count and reason of the last interruption
+        self.last_tracking = None  # Tracking of the last registered scan
         self.diag.set(OK, "waiting for scans", registered=0, skipped=0)
+        # watchdog on the node clock (sim time under use_sim_time: a paused sim is no gap)
+        self.watchdog = self.create_timer(0.5 * min(self.cfg.gap_timeout, self.cfg.lost_timeout), self._on_watchdog)
         self.tf = TfPublisher(self, enabled=self.ncfg.publish_tf)
 
     def _on_param_change(self, new: OdometryConfig) -> None:
@@ -98,8 +112,26 @@ class OdometryNode(Node):
         self._declared = new
         self.cfg = dataclasses.replace(self.cfg, initial_pose=list(new.initial_pose))
 
+    def _now(self) -> float:
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    def _on_watchdog(self) -> None:
+        """No scan registered for a while: say so (the last /odom is growing old for its consumers)."""
+        if self.registered_at is None:
+            return
+        age = self._now() - self.registered_at
+        if age <= self.cfg.gap_timeout:
+            return
+        lost = age > self.cfg.lost_timeout
+        why = f"; last skip: {self.last_reason}" if self.skipped_at == self.registered and self.last_reason else ""
+        msg = f"{'lost track: ' if lost else ''}no scans registered for {age:.1f} s{why}"
+        level = ERROR if lost else WARN
+        (self.diag.event if level != self.diag.level else self.diag.set)(level, msg, track="lost" if lost else "no scans",
+                                                                        unseen_s=age)
+
     def _on_reset(self, request, response):
         self.odometry.reset(self.cfg.initial_pose)
+        self.registered_at = self.last_tracking = None
         response.success = True
         response.message = f"odometry restarted at {list(self.cfg.initial_pose)}"
         self.get_logger().info(response.message)
@@ -154,6 +186,7 @@ class OdometryNode(Node):
             self.get_logger().warning(f"time jumped back from {last:.3f} s to {stamp:.3f} s (sim reset?): "
                                       f"odometry restarted at initial_pose {list(self.cfg.initial_pose)}")
             self.odometry.reset(self.cfg.initial_pose)
+            self.registered_at = self.last_tracking = None
             self.diag.event(WARN, "time jumped back: restarted", registered=self.registered)
         try:
             end = 0.0
@@ -172,12 +205,37 @@ class OdometryNode(Node):
                           self.ncfg.odom_frame, self.ncfg.base_frame)
         self.pub.publish(odometry_to_msg(state, est.pose_covariance, est.twist_covariance))
         self.registered += 1
+        self.registered_at = self._now()
         self.timing.add(est.process_ms * 1e-3)
-        level = OK if self.registered - self.skipped_at > 10 else WARN  # a skip in the last 10 scans
-        self.diag.set(level, "tracking" if level == OK else f"tracking; last skip: {self.last_reason}",
-                      registered=self.registered, skipped=self.skipped, points=est.num_points,
-                      scans_without_imu=self.unlevelled,
-                      distance_m=self.odometry.distance, **self.timing.summary("process"))
+        if est.tracking.state == "interrupted":
+            self.interrupted_at, self.last_interruption = self.registered, est.tracking.reason
+        level, msg = self._tracking_status(est.tracking)
+        was = self.last_tracking
+        self.last_tracking = est.tracking
+        publish = self.diag.event if (was is None or was.state != est.tracking.state) and level != OK else self.diag.set
+        tr = est.tracking
+        publish(level, msg, registered=self.registered, skipped=self.skipped, points=est.num_points,
+                scans_without_imu=self.unlevelled, distance_m=self.odometry.distance, track=tr.state,
+                overlap=-1.0 if tr.overlap is None else tr.overlap, unseen_s=tr.unseen,
+                position_sigma_m=float(np.sqrt(est.pose_covariance[0, 0])), sigma_lost_m=tr.sigma_lost,
+                interruptions=tr.interruptions, **self.timing.summary("process"))
+
+    def _tracking_status(self, tr) -> tuple[int, str]:
+        """Level and message of a registered scan: lost, interrupted, uncertain since an interruption,
+        a recent skip, or tracking."""
+        if tr.state == "lost":
+            return ERROR, tr.reason
+        if tr.state == "interrupted":
+            return WARN, f"interrupted: {tr.reason}" + (
+                f"; the pose is uncertain by {tr.sigma_lost:.2f} m more until a reset" if tr.sigma_lost > 0 else "")
+        if tr.sigma_lost > 0:
+            return WARN, (f"tracking, but uncertain by {tr.sigma_lost:.2f} m more since losing track "
+                          "(~/reset at a known pose clears it)")
+        if self.registered - self.interrupted_at <= 10:
+            return WARN, f"tracking; interrupted {self.registered - self.interrupted_at} scans ago: {self.last_interruption}"
+        if self.registered - self.skipped_at <= 10:  # a skip in the last 10 scans
+            return WARN, f"tracking; last skip: {self.last_reason}"
+        return OK, "tracking"
 
 
 def main(args=None) -> int:

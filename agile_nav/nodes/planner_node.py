@@ -23,13 +23,18 @@ Publishes   `/trajectory` (trajectory_msgs/MultiDOFJointTrajectory, every cycle 
               (nav_msgs/Path of the search waypoints, on every new plan), `/planner/markers`
               (footprint at the reference pose and velocity ellipses along the path), `/diagnostics`
               (values: state idle|planning|following|reached|failed, reason, ready, map, goal, cycle times,
-              event counts, and the velocity ellipse's semi-axes ellipse_v_mx, ellipse_v_my in m/s).
+              event counts, pose_age_s, pose_sigma_m and map_age_s, and the velocity ellipse's semi-axes
+              ellipse_v_mx, ellipse_v_my in m/s). A navigation pose older than `replanner_pose_timeout` or
+              less certain than `replanner_pose_sigma_max` (its covariance), or a /map older than
+              `replanner_map_timeout` (by their stamps, on the node clock) brakes the reference to a stop
+              and says so, naming the input and its age (see `Replanner.step`).
 Service     `~/cancel` (std_srvs/Trigger): drop the goal, brake to a stand along the reference.
 Timer       `rate` Hz on the node clock (sim time with use_sim_time).
 """
 from __future__ import annotations
 
 import math
+import re
 import traceback
 from dataclasses import dataclass, field
 
@@ -54,7 +59,7 @@ from agile_nav.planning.footprint import Footprint, FootprintConfig
 from agile_nav.planning.optimizer import OptimizerConfig
 from agile_nav.planning.pipeline import published_field
 from agile_nav.planning.reference import sample_path, sample_velocities
-from agile_nav.planning.replanner import IDLE, Replanner, ReplannerConfig, RobotState
+from agile_nav.planning.replanner import IDLE, REACHED, Replanner, ReplannerConfig, RobotState
 from agile_nav.planning.search import SearchConfig
 
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -63,16 +68,15 @@ LEVELS = {"ok": OK, "warn": WARN, "error": ERROR}
 
 @dataclass
 class PlannerNodeConfig:
-    goal_topic: str = field(default="/goal_pose", metadata={"help": "goal input (geometry_msgs/PoseStamped)"})
-    map_topic: str = field(default="/map", metadata={"help": "occupancy grid input of the mapping node (ignored with static_map)"})
+    goal_topic: str = field(default="/goal_pose", metadata={"help": "goal input (geometry_msgs/PoseStamped)", "min_len": 1})
+    map_topic: str = field(default="/map", metadata={"help": "occupancy grid input of the mapping node (ignored with static_map)", "min_len": 1})
     edf_topic: str = field(default="/edf", metadata={
-        "help": "EDF input of the mapping node, used with the /map of the same stamp (ignored with static_map)"})
-    odom_topic: str = field(default="/odom", metadata={"help": "odometry: /odom or /ground_truth/odom"})
+        "help": "EDF input of the mapping node, used with the /map of the same stamp (ignored with static_map)", "min_len": 1})
+    odom_topic: str = field(default="/odom", metadata={"help": "odometry: /odom or /ground_truth/odom", "min_len": 1})
     static_map: str = field(default="", metadata={"help": "nav2 map YAML of a known environment (empty: use /map)"})
-    planner_frame: str = field(default="map", metadata={"help": "planning frame: frame of /trajectory, /plan and accepted goals"})
-    planner_rate: float = field(default=10.0, metadata={"help": "planning cycle rate (Hz, node clock)"})
-    planner_odom_timeout: float = field(default=1.0, metadata={"help": "odometry older than this (s) does not count"})
-    planner_markers_period: float = field(default=1.0, metadata={"help": "markers at most this often (s), and on every new plan"})
+    planner_frame: str = field(default="map", metadata={"help": "planning frame: frame of /trajectory, /plan and accepted goals", "min_len": 1})
+    planner_rate: float = field(default=10.0, metadata={"help": "planning cycle rate (Hz, node clock)", "gt": 0})
+    planner_markers_period: float = field(default=1.0, metadata={"help": "markers at most this often (s), and on every new plan", "ge": 0})
 
 
 class PlannerNode(Node):
@@ -181,7 +185,7 @@ class PlannerNode(Node):
             self.diag.event(WARN, why)
             self.get_logger().warning(why, throttle_duration_sec=2.0)
             return
-        self.replanner.set_map(gm, edf)  # resampled (and its EDF computed) off map_edf_resolution
+        self.replanner.set_map(gm, edf, stamp=t)  # resampled (and its EDF computed) off map_edf_resolution
         self.map_note = f"/map + /edf at {t:.2f} s"
 
     def _on_odom(self, msg: Odometry) -> None:
@@ -194,8 +198,10 @@ class PlannerNode(Node):
         c, si = math.cos(yaw), math.sin(yaw)
         vb = s.lin_vel_body
         # planar twist to the map frame (the odometry frame coincides with it, see the module doc)
+        var = max(msg.pose.covariance[0], msg.pose.covariance[7])  # all zeros: not given (ground truth)
         self.robot = RobotState(float(s.pos[0]), float(s.pos[1]), yaw, c * vb[0] - si * vb[1],
-                                si * vb[0] + c * vb[1], float(s.ang_vel_body[2]))
+                                si * vb[0] + c * vb[1], float(s.ang_vel_body[2]), t=s.t,  # age and trust judged
+                                sigma=math.sqrt(var) if math.isfinite(var) and var > 0 else None)  # by the replanner
         self.odom_t = s.t
         self.odom_frame = s.frame_id or self.odom_frame
 
@@ -237,7 +243,7 @@ class PlannerNode(Node):
 
     def _cycle(self, t: float) -> None:
         self.cycles += 1
-        robot = self.robot if t - self.odom_t <= self.ncfg.planner_odom_timeout else None
+        robot = self.robot
         try:
             out = self.replanner.step(t, robot)
         except Exception as e:  # never die in the loop: say what broke, keep serving
@@ -268,9 +274,13 @@ class PlannerNode(Node):
             self.replan_ms.add(st["replan_ms"] * 1e-3)
         if "window_ms" in st:
             self.window_ms.add(st["window_ms"] * 1e-3)
-        ready = self.replanner.edf is not None and robot is not None
+        waiting = st.get("waiting_for", "")  # missing or stale inputs, named with their ages
+        ready = not waiting
         state, reason, level = out.state, out.reason, LEVELS[out.level]
-        if not ready and out.goal is None:
+        if waiting and (out.goal is None or state == REACHED) and self.replanner.edf is not None and robot is not None:
+            # no goal in motion, so the replanner did not say it: an input went stale all the same
+            reason, level = f"{reason}; waiting for {waiting}", max(level, WARN)
+        elif not ready and out.goal is None:
             missing = " and ".join(n for n, ok in (("a map", self.replanner.edf is not None), ("odometry", robot is not None)) if not ok)
             note = self.map_note if "unusable" in self.map_note else ""
             if self.replanner.edf is None and self._pending_map is not None:
@@ -279,14 +289,16 @@ class PlannerNode(Node):
         elif state == IDLE and ready and out.reason == "no goal yet":
             reason = "ready: waiting for a goal"
         ocfg = self.replanner.nto_cfg
-        values = dict(state=state, reason=reason, ready=ready, map=self.map_note,
+        ages = {k: st[k] for k in ("pose_age_s", "pose_sigma_m", "map_age_s") if k in st}
+        values = dict(state=state, reason=reason, ready=ready, map=self.map_note, **ages,
                       ellipse_v_mx=float(ocfg.nto_v_mx), ellipse_v_my=float(ocfg.nto_v_my),
                       goal="-" if out.goal is None else " ".join(f"{g:.3f}" for g in out.goal),
                       **{k: v for k, v in st.items() if isinstance(v, int) and not isinstance(v, bool)},
                       **self.cycle_ms.summary("cycle"), **self.replan_ms.summary("replan"),
                       **self.window_ms.summary("window"))
-        key = (state, reason, ready)
-        if key != self._last_key:  # state or reason changed: say it now
+        # state or reason changed: say it now (while waiting, not every new age of the stale input)
+        key = (state, level, ready, re.sub(r"\d+(\.\d+)?", "#", reason) if waiting else reason)
+        if key != self._last_key:
             self._last_key = key
             self.diag.event(level, reason, **values)
         else:

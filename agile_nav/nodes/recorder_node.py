@@ -4,7 +4,9 @@ Subscribes raw, so each message is stored exactly as it was serialized on the wi
 names or fnmatch patterns (`/*/markers`); topics that appear after start-up are picked up by a
 periodic graph scan. The QoS the publishers offer is stored in the bag so that transient-local
 topics such as `/map` replay right. SIGINT or SIGTERM: what is already in the middleware queue is
-taken and written, then the bag is closed.
+taken and written, then the bag is closed. Every `flush_period` (and whenever an MCAP chunk reaches
+`chunk_size`) what is recorded goes to the file, so SIGKILL loses at most that much: such a bag has no
+metadata.yaml and no MCAP summary until `ros2 run agile_nav reindex BAG` rebuilds it.
 """
 from __future__ import annotations
 
@@ -19,9 +21,10 @@ import rclpy
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from agile_nav.bagio import BagWriter, QosSpec
-from agile_nav.nodes.common import (LIST_PARAMS, OK, DiagnosticsPublisher, declare_config, list_parameters,
-                                    make_executor, warn_unknown_overrides)
+from agile_nav.bagio import MAX_CHUNK_SIZE, BagWriter, QosSpec
+from agile_nav.nodes.common import (ERROR, EXIT_BAD_PARAMETERS, LIST_PARAMS, OK, DiagnosticsPublisher,
+                                    ParameterError, check_overrides, declare_config, list_parameters,
+                                    make_executor)
 
 DEFAULT_TOPICS = [
     "/clock", "/points", "/imu", "/joint_states", "/joint_commands", "/ground_truth/odom", "/odom", "/odometry/legged",
@@ -33,15 +36,21 @@ DEFAULT_TOPICS = [
 @dataclass
 class RecorderConfig:
     topics: list = field(default_factory=lambda: list(DEFAULT_TOPICS),
-                         metadata={"help": "topic names or fnmatch patterns to record"})
+                         metadata={"help": "topic names or fnmatch patterns to record", "min_len": 1})
     output: str = field(default="", metadata={
         "help": "bag directory; empty: rosbag2_YYYY_MM_DD-HH_MM_SS in the working directory"})
-    storage: str = field(default="mcap", metadata={"help": "storage plugin: mcap or sqlite3"})
+    storage: str = field(default="mcap", metadata={"help": "storage plugin: mcap or sqlite3", "choices": ("mcap", "sqlite3")})
     overwrite: bool = field(default=False, metadata={"help": "replace an existing bag at output"})
     discovery_period: float = field(default=0.5, metadata={
-        "help": "seconds between scans of the ROS graph for new topics"})
+        "help": "seconds between scans of the ROS graph for new topics", "gt": 0})
     drain_seconds: float = field(default=0.5, metadata={
-        "help": "on shutdown, keep taking queued messages this long (wall time) before closing"})
+        "help": "on shutdown, keep taking queued messages this long (wall time) before closing", "ge": 0})
+    flush_period: float = field(default=1.0, metadata={
+        "help": "seconds (wall time) between writes of what is recorded to the file (the open MCAP "
+                "chunk closed, the sqlite3 transaction committed): what a SIGKILL can lose", "gt": 0})
+    chunk_size: int = field(default=MAX_CHUNK_SIZE, metadata={
+        "help": "MCAP chunk size in bytes: a chunk this big is closed and written at once",
+        "ge": 1, "le": MAX_CHUNK_SIZE})
 
 
 def _import_msg(type_name: str):
@@ -64,14 +73,18 @@ class Recorder(Node):
         self.writer = None
         if not open_bag:
             return
+        check_overrides(self)  # a misspelt key stops start-up before a bag is created
         out = self.cfg.output or time.strftime("rosbag2_%Y_%m_%d-%H_%M_%S")
-        self.writer = BagWriter(out, self.cfg.storage, self.cfg.overwrite)  # raises on an existing bag
+        # raises on an existing bag, an unknown storage or a chunk_size out of range
+        self.writer = BagWriter(out, self.cfg.storage, self.cfg.overwrite, self.cfg.chunk_size)
         self._subs = {}
         self._bad_topics: set[str] = set()
+        self._write_error = ""
         self.diag = DiagnosticsPublisher(self)
-        self.diag.set(OK, "recording", bag=str(self.writer.path), topics=0, messages=0)
-        self.create_timer(self.cfg.discovery_period, self._discover,
-                          clock=rclpy.clock.Clock(clock_type=rclpy.clock.ClockType.STEADY_TIME))
+        self.diag.set(OK, "recording", bag=str(self.writer.path), topics=0, messages=0, on_disk=0)
+        steady = rclpy.clock.Clock(clock_type=rclpy.clock.ClockType.STEADY_TIME)
+        self.create_timer(self.cfg.discovery_period, self._discover, clock=steady)
+        self.create_timer(self.cfg.flush_period, self._flush, clock=steady)
         self.get_logger().info(f"recording to {self.writer.path} ({self.cfg.storage})")
         self._discover()
 
@@ -107,11 +120,31 @@ class Recorder(Node):
             self._subs[topic] = self.create_subscription(
                 msg_cls, topic, lambda data, t=topic: self._on_message(t, data), qos, raw=True)
             self.get_logger().info(f"recording {topic} [{types[0]}]")
-        self.diag.set(OK, "recording", topics=len(self._subs),
-                      messages=sum(self.writer.counts.values()))
+        self._report()
+
+    def _report(self) -> None:
+        level, message = (ERROR, f"cannot write the bag: {self._write_error}") if self._write_error \
+            else (OK, "recording")
+        self.diag.set(level, message, topics=len(self._subs), messages=self.writer.messages,
+                      on_disk=self.writer.on_disk)
+
+    def _write(self, action, *args) -> None:
+        """A write to the bag; a failure (a full disk, say) is reported, and recording goes on."""
+        try:
+            action(*args)
+        except OSError as e:
+            if not self._write_error:
+                self.get_logger().error(f"cannot write the bag: {e}")
+            self._write_error = str(e)
+            return
+        self._write_error = ""
+
+    def _flush(self) -> None:
+        self._write(self.writer.flush)
+        self._report()
 
     def _on_message(self, topic: str, data: bytes) -> None:
-        self.writer.write(topic, self.get_clock().now().nanoseconds, data)
+        self._write(self.writer.write, topic, self.get_clock().now().nanoseconds, data)
 
     def close(self) -> None:
         if self.writer is None:
@@ -137,11 +170,14 @@ def main(args=None) -> int:
     signal.signal(signal.SIGTERM, _on_signal)
     try:
         node = Recorder()
+    except ParameterError as e:
+        print(f"[recorder] {e}", file=sys.stderr)
+        rclpy.shutdown()
+        return EXIT_BAD_PARAMETERS
     except Exception as e:
         print(f"[recorder] fatal: {e}", file=sys.stderr)
         rclpy.shutdown()
         return 1
-    warn_unknown_overrides(node)
     executor = make_executor("events")  # recording is per-message work: the cheaper executor
     executor.add_node(node)
     try:

@@ -35,6 +35,8 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
         p.error(f"{', '.join(bad)} must be finite numbers")
     if not args.frame:
         p.error("--frame must not be empty")
+    if not 0 <= args.timeout < math.inf:  # NaN would wait forever, a negative one not at all
+        p.error(f"--timeout must be a finite number >= 0, got {args.timeout}")
     return args
 
 

@@ -50,31 +50,40 @@ from agile_nav.sim.world import World
 RATE_WINDOW = 2.0  # wall seconds over which the achieved real-time factor is measured
 
 
+def follower_entry_ok(entry: str) -> bool:
+    """A lockstep_followers entry: 'node:lag' with a lag > 0 s."""
+    name, _, lag = str(entry).partition(":")
+    try:
+        return bool(name) and 0 < float(lag) < float("inf")
+    except ValueError:
+        return False
+
+
 @dataclass
 class SimNodeConfig:
-    world: str = field(default="corridor", metadata={"help": "world name (config/worlds) or YAML / nav2 map path"})
-    world_seed: int = field(default=-1, metadata={"help": "seed of the world's random obstacles; -1 = the file's"})
+    world: str = field(default="corridor", metadata={"help": "world name (config/worlds) or YAML / nav2 map path", "min_len": 1})
+    world_seed: int = field(default=-1, metadata={"help": "seed of the world's random obstacles; -1 = the file's", "ge": -1})
     use_world_start: bool = field(default=True, metadata={"help": "start at the world's start pose (else `start`)"})
-    start: list = field(default_factory=lambda: [0.0, 0.0, 0.0], metadata={"help": "[x, y, yaw] start pose"})
+    start: list = field(default_factory=lambda: [0.0, 0.0, 0.0], metadata={"help": "[x, y, yaw] start pose", "len": 3})
     lockstep: bool = field(default=False, metadata={"help": "step only once the controller's command for the period arrived"})
-    lockstep_timeout: float = field(default=0.1, metadata={"help": "wall seconds to wait for a command in lockstep"})
+    lockstep_timeout: float = field(default=0.1, metadata={"help": "wall seconds to wait for a command in lockstep", "gt": 0})
     lockstep_start_timeout: float = field(default=60.0, metadata={
         "help": "lockstep: wall seconds to hold sim time at its start until a controller publishes "
-                "/joint_commands (then it runs free); the robot must not collapse before control starts"})
+                "/joint_commands (then it runs free); the robot must not collapse before control starts", "ge": 0})
     real_time_factor: float = field(default=1.0, metadata={"help": "target sim/wall speed when not in lockstep; <= 0 = flat out"})
-    imu_rate: float = field(default=250.0, metadata={"help": "IMU messages per sim second"})
-    odom_rate: float = field(default=500.0, metadata={"help": "ground-truth odometry messages per sim second"})
+    imu_rate: float = field(default=250.0, metadata={"help": "IMU messages per sim second", "ge": 0})
+    odom_rate: float = field(default=500.0, metadata={"help": "ground-truth odometry messages per sim second", "ge": 0})
     clock_rate: float = field(default=500.0, metadata={
         "help": "/clock messages per sim second (500 = every control period); every node with "
-                "use_sim_time decodes each one, so a lower rate saves CPU in a large graph"})
-    joint_state_rate: float = field(default=500.0, metadata={"help": "joint states per sim second (lockstep: every period)"})
-    world_frame: str = field(default="world", metadata={"help": "frame of the ground-truth pose"})
-    max_steps_per_tick: int = field(default=50, metadata={"help": "control periods per timer tick, at most"})
+                "use_sim_time decodes each one, so a lower rate saves CPU in a large graph", "ge": 0})
+    joint_state_rate: float = field(default=500.0, metadata={"help": "joint states per sim second (lockstep: every period)", "ge": 0})
+    world_frame: str = field(default="world", metadata={"help": "frame of the ground-truth pose", "min_len": 1})
+    max_steps_per_tick: int = field(default=50, metadata={"help": "control periods per timer tick, at most", "ge": 1})
     lockstep_followers: list = field(default_factory=lambda: ["planner:0.15", "mapping:0.15", "odometry:0.15"], metadata={
         "help": "lockstep: 'node:lag' entries; sim time never runs more than lag s past the last time that "
-                "node reported done on /lockstep/done (period + latency budget), once it has reported"})
+                "node reported done on /lockstep/done (period + latency budget), once it has reported", "check": (follower_entry_ok, "'node:lag' with lag > 0 s")})
     lockstep_follower_timeout: float = field(default=5.0, metadata={
-        "help": "lockstep: a follower silent for this many wall seconds is no longer waited for (until it reports again)"})
+        "help": "lockstep: a follower silent for this many wall seconds is no longer waited for (until it reports again)", "gt": 0})
     ground_truth_tf_rate: float = field(default=20.0, metadata={
         "help": "/tf messages per sim second with world_frame -> base_link_gt, the ground-truth pose as its own "
                 "tree (not joined to map/odom); <= 0 = none; needs tf2_msgs"})

@@ -19,6 +19,7 @@ import numpy as np
 
 from agile_nav.geometry import pose_matrix
 from agile_nav.gridmap import DistanceField, GridMap
+from agile_nav.params import check_config
 from agile_nav.robot import model as robot
 
 
@@ -28,18 +29,18 @@ def logit(p: float) -> float:
 
 @dataclass
 class MappingConfig:
-    resolution: float = field(default=0.05, metadata={"help": "grid cell size (m)"})
+    resolution: float = field(default=0.05, metadata={"help": "grid cell size (m)", "gt": 0})
     bounds: list = field(default_factory=lambda: [-5.0, -10.0, 35.0, 10.0], metadata={
-        "help": "global grid extent [xmin, ymin, xmax, ymax] in the map frame (m); the grid never grows"})
-    p_hit: float = field(default=0.7, metadata={"help": "occupancy probability of a cell holding a beam endpoint"})
-    p_miss: float = field(default=0.4, metadata={"help": "occupancy probability of a cell a beam passes through"})
-    p_min: float = field(default=0.12, metadata={"help": "lower clamp of the cell probability"})
+        "help": "global grid extent [xmin, ymin, xmax, ymax] in the map frame (m); the grid never grows", "len": 4})
+    p_hit: float = field(default=0.7, metadata={"help": "occupancy probability of a cell holding a beam endpoint", "gt": 0, "lt": 1})
+    p_miss: float = field(default=0.4, metadata={"help": "occupancy probability of a cell a beam passes through", "gt": 0, "lt": 1})
+    p_min: float = field(default=0.12, metadata={"help": "lower clamp of the cell probability", "gt": 0, "lt": 1})
     p_max: float = field(default=0.95, metadata={
-        "help": "upper clamp of the cell probability (bounds how long a removed obstacle lingers)"})
+        "help": "upper clamp of the cell probability (bounds how long a removed obstacle lingers)", "gt": 0, "lt": 1})
     # the occupancy policy: which cells are obstacles in the EDF (/map carries the probability itself)
     occupied_percent: int = field(default=51, metadata={
         "help": "obstacle: an observed cell whose /map value (occupancy probability in percent, rounded) is at "
-                "or above this"})
+                "or above this", "ge": 1, "le": 100})
     unknown_is_occupied: bool = field(default=True, metadata={
         "help": "never-observed cells are obstacles in the EDF (the planner reaches unknown space through "
                 "frontier targets)"})
@@ -48,18 +49,30 @@ class MappingConfig:
     z_max: float = field(default=0.5, metadata={
         "help": "highest point height relative to the trunk that counts (m); above is overhang"})
     local_radius: float = field(default=6.0, metadata={
-        "help": "half side of the square local window around the robot that scans update (m)"})
+        "help": "half side of the square local window around the robot that scans update (m)", "gt": 0})
     surface_offset: float = field(default=0.01, metadata={
         "help": "the EDF puts obstacle surfaces this far inside the outer edge of their cells (m, below half a "
                 "cell so every obstacle cell keeps a negative value): a beam endpoint lies anywhere in its cell, "
                 "half a cell in on average, so edges narrowed every door by a cell (a 0.55 m door mapped 0.45 m; "
                 "0.47 m with 1 cm). Not more: the 0.5 x 0.3 m footprint does not hold the swinging legs, and at 2 cm "
-                "a thigh brushed the doorway's jamb in 1 of 2 missions"})
+                "a thigh brushed the doorway's jamb in 1 of 2 missions", "ge": 0})
     clear_margin: float = field(default=0.05, metadata={
-        "help": "beams stop clearing this far before their endpoint (m), so a hit does not erase its own wall"})
+        "help": "beams stop clearing this far before their endpoint (m), so a hit does not erase its own wall", "ge": 0})
     lidar_extrinsic: list = field(default_factory=lambda: list(robot.LIDAR_EXTRINSIC), metadata={
         "help": "pose of lidar_link in base_link [x, y, z, roll, pitch, yaw] (m, rad); default: the a1.xml site "
-                "(agile_nav/robot/model.py)"})
+                "(agile_nav/robot/model.py)", "len": 6})
+
+    def validate(self) -> None:
+        """Rules between fields (each field's range is in its metadata; `agile_nav.params.check`)."""
+        xmin, ymin, xmax, ymax = self.bounds
+        if not (xmin < xmax and ymin < ymax):
+            raise ValueError(f"bounds {self.bounds} must be [xmin, ymin, xmax, ymax] with min < max")
+        if not self.p_min < self.p_miss < 0.5 < self.p_hit < self.p_max:
+            raise ValueError("need 0 < p_min < p_miss < 0.5 < p_hit < p_max < 1")
+        if not self.z_min < self.z_max:
+            raise ValueError(f"z_min {self.z_min} must be below z_max {self.z_max}")
+        if not self.surface_offset < self.resolution / 2:
+            raise ValueError(f"surface_offset {self.surface_offset} must be below half a cell ({self.resolution / 2})")
 
 
 @dataclass
@@ -76,18 +89,8 @@ class OccupancyGrid:
     """Log-odds occupancy over a fixed extent."""
 
     def __init__(self, cfg: MappingConfig):
-        if len(cfg.bounds) != 4:
-            raise ValueError(f"bounds must be [xmin, ymin, xmax, ymax], got {cfg.bounds!r}")
+        check_config(cfg)  # the ranges in MappingConfig's field metadata and its validate()
         xmin, ymin, xmax, ymax = (float(v) for v in cfg.bounds)
-        if not (cfg.resolution > 0 and xmax > xmin and ymax > ymin):
-            raise ValueError(f"bad grid: resolution {cfg.resolution}, bounds {cfg.bounds}")
-        if not (0 < cfg.p_min < cfg.p_miss < 0.5 < cfg.p_hit < cfg.p_max < 1):
-            raise ValueError("need 0 < p_min < p_miss < 0.5 < p_hit < p_max < 1")
-        if not (0 < cfg.occupied_percent <= 100):
-            raise ValueError(f"occupied_percent must lie in 1..100, got {cfg.occupied_percent!r}")
-        if not 0.0 <= cfg.surface_offset < 0.5 * cfg.resolution:
-            raise ValueError(f"surface_offset must lie in [0, half a cell = {0.5 * cfg.resolution}), got "
-                             f"{cfg.surface_offset!r}")
         self.cfg = cfg
         self.resolution = float(cfg.resolution)
         self.origin_xy = (xmin, ymin)

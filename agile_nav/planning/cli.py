@@ -34,7 +34,7 @@ NODE_NAME = "planner"
 
 @dataclass
 class PlanConfig:
-    plan_output_dt: float = field(default=0.05, metadata={"help": "sampling step of the JSON trajectory (s)"})
+    plan_output_dt: float = field(default=0.05, metadata={"help": "sampling step of the JSON trajectory (s)", "gt": 0})
 
 
 class BadInput(ValueError):
@@ -68,8 +68,6 @@ def plan_on_map(gridmap: GridMap, start, goal, params: dict | None = None, optim
     params = dict(params or {})
     map_cfg, fp_cfg = _config(MapConfig, params), _config(FootprintConfig, params)
     search_cfg, plan_cfg = _config(SearchConfig, params), _config(PlanConfig, params)
-    if not (plan_cfg.plan_output_dt > 0):
-        raise BadInput("plan_output_dt must be > 0")
     try:  # malformed optimizer parameters cost the optimizer stage, not the plan (said in optimizer_note)
         nto_cfg, nto_error = from_dict(OptimizerConfig, params, strict=False), None
     except ValueError as e:

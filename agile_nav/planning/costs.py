@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from agile_nav.params import check_config
 from agile_nav.planning import cost_kernels as ck
 from agile_nav.planning.kernels import EdfTables
 from agile_nav.planning.minco import FALL, NCOEF
@@ -34,18 +35,8 @@ class TrajectoryCost:
         self.compiled = bool(compiled)
         self.edf = edf
         self.footprint = footprint
+        check_config(cfg)  # the ranges in OptimizerConfig's field metadata and its validate()
         K = int(cfg.nto_samples_per_segment)
-        if K < 2:
-            raise ValueError(f"nto_samples_per_segment must be >= 2, got {K}")
-        for name in ("nto_v_mx", "nto_v_my", "nto_v_max", "nto_w_max", "nto_a_max", "nto_w_dot_max", "nto_d_th"):
-            if not getattr(cfg, name) > 0:
-                raise ValueError(f"{name} must be > 0, got {getattr(cfg, name)!r}")
-        if not (0 <= cfg.nto_constraint_margin and 0 <= cfg.nto_ellipse_margin
-                and cfg.nto_constraint_margin + cfg.nto_ellipse_margin < 0.5):
-            raise ValueError(f"nto_constraint_margin + nto_ellipse_margin must lie in [0, 0.5), got "
-                             f"{cfg.nto_constraint_margin!r} + {cfg.nto_ellipse_margin!r}")
-        if not 1 <= int(cfg.nto_energy_derivative) <= 4:
-            raise ValueError(f"nto_energy_derivative must be 1..4, got {cfg.nto_energy_derivative}")
         alpha = np.arange(K + 1) / K
         self.alpha = alpha
         self.weights = np.full(K + 1, 1.0 / K)

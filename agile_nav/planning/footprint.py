@@ -15,10 +15,10 @@ from agile_nav.gridmap import DistanceField
 
 @dataclass
 class FootprintConfig:
-    footprint_length: float = field(default=0.5, metadata={"help": "robot rectangle length along body x (m)"})
-    footprint_width: float = field(default=0.3, metadata={"help": "robot rectangle width along body y (m)"})
-    footprint_circles: int = field(default=3, metadata={"help": "circles covering the rectangle"})
-    footprint_margin: float = field(default=0.05, metadata={"help": "safety margin: free when clearance >= this (m)"})
+    footprint_length: float = field(default=0.5, metadata={"help": "robot rectangle length along body x (m)", "gt": 0})
+    footprint_width: float = field(default=0.3, metadata={"help": "robot rectangle width along body y (m)", "gt": 0})
+    footprint_circles: int = field(default=3, metadata={"help": "circles covering the rectangle", "ge": 1})
+    footprint_margin: float = field(default=0.05, metadata={"help": "safety margin: free when clearance >= this (m)", "ge": 0})
 
 
 class Footprint:

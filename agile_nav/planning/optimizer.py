@@ -33,58 +33,64 @@ SOLVERS = ("lbfgs", "nlopt_mma", "nlopt_lbfgs", "scipy_lbfgsb")
 @dataclass
 class OptimizerConfig:
     # limits (paper Fig. 6)
-    nto_v_mx: float = field(default=PAPER_V_MX, metadata={"help": "ellipse semi-axis: max forward body velocity, m/s"})
-    nto_v_my: float = field(default=PAPER_V_MY, metadata={"help": "ellipse semi-axis: max lateral body velocity, m/s"})
-    nto_v_max: float = field(default=1.2, metadata={"help": "max |v_x|, |v_y| per world axis, m/s"})
-    nto_w_max: float = field(default=1.8, metadata={"help": "max |yaw rate|, rad/s"})
-    nto_a_max: float = field(default=1.6, metadata={"help": "max |a_x|, |a_y| per world axis, m/s^2"})
-    nto_w_dot_max: float = field(default=2.4, metadata={"help": "max |yaw acceleration|, rad/s^2"})
+    nto_v_mx: float = field(default=PAPER_V_MX, metadata={"help": "ellipse semi-axis: max forward body velocity, m/s", "gt": 0})
+    nto_v_my: float = field(default=PAPER_V_MY, metadata={"help": "ellipse semi-axis: max lateral body velocity, m/s", "gt": 0})
+    nto_v_max: float = field(default=1.2, metadata={"help": "max |v_x|, |v_y| per world axis, m/s", "gt": 0})
+    nto_w_max: float = field(default=1.8, metadata={"help": "max |yaw rate|, rad/s", "gt": 0})
+    nto_a_max: float = field(default=1.6, metadata={"help": "max |a_x|, |a_y| per world axis, m/s^2", "gt": 0})
+    nto_w_dot_max: float = field(default=2.4, metadata={"help": "max |yaw acceleration|, rad/s^2", "gt": 0})
     # cost weights (authors' release)
-    nto_lambda_s: float = field(default=0.1, metadata={"help": "weight of the control energy (Eq. 4)"})
-    nto_lambda_c: float = field(default=10.0, metadata={"help": "weight of the obstacle cost (Eq. 5)"})
-    nto_lambda_t: float = field(default=100.0, metadata={"help": "weight of the total duration (Eq. 6)"})
-    nto_d_th: float = field(default=0.5, metadata={"help": "obstacle cost threshold on footprint clearance, m"})
+    nto_lambda_s: float = field(default=0.1, metadata={"help": "weight of the control energy (Eq. 4)", "ge": 0})
+    nto_lambda_c: float = field(default=10.0, metadata={"help": "weight of the obstacle cost (Eq. 5)", "ge": 0})
+    nto_lambda_t: float = field(default=100.0, metadata={"help": "weight of the total duration (Eq. 6)", "ge": 0})
+    nto_d_th: float = field(default=0.5, metadata={"help": "obstacle cost threshold on footprint clearance, m", "gt": 0})
     nto_energy_derivative: int = field(default=2, metadata={
-        "help": "u in Eq. 4 is this derivative of [x, y, yaw] (2: acceleration, the paper's input)"})
+        "help": "u in Eq. 4 is this derivative of [x, y, yaw] (2: acceleration, the paper's input)", "ge": 1, "le": 4})
     nto_energy_yaw_weight: float = field(default=10.0, metadata={
-        "help": "R entry of yaw (x and y have 1): 10 halves needless yaw wobble at ~0.1% duration"})
+        "help": "R entry of yaw (x and y have 1): 10 halves needless yaw wobble at ~0.1% duration", "ge": 0})
     nto_obstacle_speed_floor: float = field(default=0.1, metadata={
-        "help": "m/s added (in quadrature) to the speed weighting Eq. 5 so slow parts keep a gradient"})
+        "help": "m/s added (in quadrature) to the speed weighting Eq. 5 so slow parts keep a gradient", "ge": 0})
     # penalties of the inequality constraints
-    nto_rho_ellipse: float = field(default=1e4, metadata={"help": "penalty weight of the ellipse (Eq. 7)"})
-    nto_rho_velocity: float = field(default=1e4, metadata={"help": "penalty weight of |v| and |w| bounds"})
-    nto_rho_acceleration: float = field(default=1e4, metadata={"help": "penalty weight of |a| and |w_dot| bounds"})
-    nto_rho_clearance: float = field(default=1e5, metadata={"help": "penalty weight of clearance < margin"})
+    nto_rho_ellipse: float = field(default=1e4, metadata={"help": "penalty weight of the ellipse (Eq. 7)", "ge": 0})
+    nto_rho_velocity: float = field(default=1e4, metadata={"help": "penalty weight of |v| and |w| bounds", "ge": 0})
+    nto_rho_acceleration: float = field(default=1e4, metadata={"help": "penalty weight of |a| and |w_dot| bounds", "ge": 0})
+    nto_rho_clearance: float = field(default=1e5, metadata={"help": "penalty weight of clearance < margin", "ge": 0})
     nto_rho_heading: float = field(default=1e3, metadata={
-        "help": "weight of lateral body velocity when yaw is tied to the direction of travel"})
+        "help": "weight of lateral body velocity when yaw is tied to the direction of travel", "ge": 0})
     nto_constraint_margin: float = field(default=0.03, metadata={
-        "help": "optimize against (1 - this) x each limit so sampling leaves room for the dense check"})
+        "help": "optimize against (1 - this) x each limit so sampling leaves room for the dense check", "ge": 0})
     nto_ellipse_margin: float = field(default=0.13, metadata={
         "help": "further margin on the ellipse only: the plan stays inside (1 - constraint margin - this) "
-                "x the ellipse, room for the trot's body-velocity ripple (p99 0.15 m/s forward, 0.25 sideways)"})
+                "x the ellipse, room for the trot's body-velocity ripple (p99 0.15 m/s forward, 0.25 sideways)", "ge": 0})
     nto_clearance_extra: float = field(default=0.03, metadata={
-        "help": "the clearance penalty starts this far (m) above the footprint margin"})
+        "help": "the clearance penalty starts this far (m) above the footprint margin", "ge": 0})
     nto_tie_yaw_to_heading: bool = field(default=False, metadata={
         "help": "NOY-T: yaw follows the direction of travel instead of being free"})
     # numerics
-    nto_samples_per_segment: int = field(default=16, metadata={"help": "cost samples per segment (K + 1 used)"})
-    nto_solver: str = field(default="lbfgs", metadata={"help": "lbfgs | nlopt_mma | nlopt_lbfgs | scipy_lbfgsb"})
-    nto_max_iterations: int = field(default=200, metadata={"help": "solver iteration limit"})
-    nto_lbfgs_memory: int = field(default=16, metadata={"help": "correction pairs kept by the L-BFGS solvers"})
-    nto_g_tol: float = field(default=1e-5, metadata={"help": "stop when |grad|_inf <= g_tol max(1, |x|_inf)"})
-    nto_f_rel_tol: float = field(default=1e-6, metadata={"help": "stop when the cost stalls (relative, 3 its)"})
-    nto_min_segment_duration: float = field(default=0.05, metadata={"help": "shortest initial segment, s"})
-    nto_window_segments: int = field(default=5, metadata={"help": "segments re-optimized by reoptimize_window"})
+    nto_samples_per_segment: int = field(default=16, metadata={"help": "cost samples per segment (K + 1 used)", "ge": 2})
+    nto_solver: str = field(default="lbfgs", metadata={"help": "lbfgs | nlopt_mma | nlopt_lbfgs | scipy_lbfgsb", "choices": SOLVERS})
+    nto_max_iterations: int = field(default=200, metadata={"help": "solver iteration limit (0: the initial guess, checked and repaired but not optimized)", "ge": 0})
+    nto_lbfgs_memory: int = field(default=16, metadata={"help": "correction pairs kept by the L-BFGS solvers", "ge": 1})
+    nto_g_tol: float = field(default=1e-5, metadata={"help": "stop when |grad|_inf <= g_tol max(1, |x|_inf)", "ge": 0})
+    nto_f_rel_tol: float = field(default=1e-6, metadata={"help": "stop when the cost stalls (relative, 3 its)", "ge": 0})
+    nto_min_segment_duration: float = field(default=0.05, metadata={"help": "shortest initial segment, s", "gt": 0})
+    nto_window_segments: int = field(default=5, metadata={"help": "segments re-optimized by reoptimize_window", "ge": 1})
     nto_window_max_iterations: int = field(default=30, metadata={
-        "help": "iteration limit of reoptimize_window (it starts from the followed, already optimized trajectory)"})
+        "help": "iteration limit of reoptimize_window (it starts from the followed, already optimized trajectory)", "ge": 1})
     nto_window_f_rel_tol: float = field(default=1e-4, metadata={
-        "help": "stall tolerance of reoptimize_window: stop once the window barely improves"})
+        "help": "stall tolerance of reoptimize_window: stop once the window barely improves", "ge": 0})
     # dense check and repair
-    nto_check_dt: float = field(default=0.01, metadata={"help": "sampling step of the feasibility check, s"})
-    nto_check_tolerance: float = field(default=1e-3, metadata={"help": "relative tolerance on every limit"})
-    nto_check_clearance_tolerance: float = field(default=1e-3, metadata={"help": "clearance tolerance, m"})
-    nto_check_state_tolerance: float = field(default=1e-6, metadata={"help": "start/goal/continuity tolerance"})
-    nto_repair_rounds: int = field(default=4, metadata={"help": "check/repair rounds before giving up"})
+    nto_check_dt: float = field(default=0.01, metadata={"help": "sampling step of the feasibility check, s", "gt": 0})
+    nto_check_tolerance: float = field(default=1e-3, metadata={"help": "relative tolerance on every limit", "ge": 0})
+    nto_check_clearance_tolerance: float = field(default=1e-3, metadata={"help": "clearance tolerance, m", "ge": 0})
+    nto_check_state_tolerance: float = field(default=1e-6, metadata={"help": "start/goal/continuity tolerance", "ge": 0})
+    nto_repair_rounds: int = field(default=4, metadata={"help": "check/repair rounds before giving up", "ge": 0})
+
+    def validate(self) -> None:
+        """Rules between fields (each field's range is in its metadata; `agile_nav.params.check`)."""
+        if not self.nto_constraint_margin + self.nto_ellipse_margin < 0.5:
+            raise ValueError(f"nto_constraint_margin + nto_ellipse_margin must be < 0.5, got "
+                             f"{self.nto_constraint_margin!r} + {self.nto_ellipse_margin!r}")
 
 
 @dataclass

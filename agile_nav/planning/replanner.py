@@ -1,7 +1,12 @@
 """The planner's online loop (paper Sections II, III-A/B) without ROS: goal -> replanned COM reference.
 
-`Replanner.step(t, robot)` runs once per cycle (10 Hz). A cycle (`_cycle`) runs these steps in this
-order and ends with the first one that acts:
+`Replanner.step(t, robot)` runs once per cycle (10 Hz). First its inputs: with the map or the pose missing,
+or stale (the pose's stamp `robot.t` older than `replanner_pose_timeout`, its uncertainty `robot.sigma`
+above `replanner_pose_sigma_max`, the map's stamp older than `replanner_map_timeout`), nothing is planned: a reference in motion brakes to a stop along its path, the
+stop is held, and the goal waits (state planning, the reason names the input and its age; error when an
+input went stale); once every input is fresh again the goal is planned anew, as a new goal. A
+reference never outlives its source. Then a cycle (`_cycle`) runs these steps in this order and ends with the
+first one that acts:
   1. a new goal: plan from the reference state `lead_time` ahead when the robot is on a reference in
      motion, else from the robot, to a local target (the goal, or the best point toward it within
      `horizon`, see `frontier.GoalGuidance`); a goal that came before the map is checked against it first;
@@ -31,6 +36,7 @@ import dataclasses
 
 import math
 import time
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -54,58 +60,73 @@ IDLE, PLANNING, FOLLOWING, REACHED, FAILED = "idle", "planning", "following", "r
 @dataclass
 class ReplannerConfig:
     replanner_lead_time: float = field(default=0.5, metadata={
-        "help": "replans start from the reference this far ahead (s); that part is kept as published"})
+        "help": "replans start from the reference this far ahead (s); that part is kept as published", "ge": 0})
     replanner_horizon: float = field(default=8.0, metadata={
-        "help": "path length (m) of a plan: farther goals get an intermediate target toward them"})
-    replanner_guidance_cell: float = field(default=0.2, metadata={"help": "cell of the coarse goal guidance grid (m)"})
+        "help": "path length (m) of a plan: farther goals get an intermediate target toward them", "gt": 0})
+    replanner_guidance_cell: float = field(default=0.2, metadata={"help": "cell of the coarse goal guidance grid (m)", "gt": 0})
     replanner_detour_factor: float = field(default=3.0, metadata={
-        "help": "guidance ranks cells not connected to the goal by this times their straight distance"})
+        "help": "guidance ranks cells not connected to the goal by this times their straight distance", "gt": 0})
     replanner_search_cpu_limit: float = field(default=0.5, metadata={
         "help": "CPU seconds one search call of the replanner may take before it gives up (its search_cpu_limit "
-                "when that is 0): a cycle that thinks for seconds leaves the robot on a stale reference"})
+                "when that is 0): a cycle that thinks for seconds leaves the robot on a stale reference", "ge": 0})
     replanner_passage_slack: float = field(default=0.01, metadata={
         "help": "targets lie beyond a passage only where its EDF exceeds the footprint's inscribed circle plus "
-                "margin by this much (m): a half-seen door stays a frontier until the lidar sees it"})
+                "margin by this much (m): a half-seen door stays a frontier until the lidar sees it", "ge": 0})
     replanner_refresh_remaining: float = field(default=3.0, metadata={
-        "help": "replan toward the goal when an intermediate plan has this little time left (s)"})
+        "help": "replan toward the goal when an intermediate plan has this little time left (s)", "ge": 0})
     replanner_refresh_gain: float = field(default=1.5, metadata={
-        "help": "replan when a new map offers a target this much closer to the goal (m of cost-to-go)"})
+        "help": "replan when a new map offers a target this much closer to the goal (m of cost-to-go)", "ge": 0})
     replanner_min_replan_interval: float = field(default=1.0, metadata={
-        "help": "at least this long (s) between replans that are not forced by a collision"})
+        "help": "at least this long (s) between replans that are not forced by a collision", "ge": 0})
     replanner_collision_clearance: float = field(default=0.02, metadata={
-        "help": "the remaining reference is in collision where its footprint clearance drops below this (m)"})
-    replanner_check_dt: float = field(default=0.05, metadata={"help": "sampling of the collision check (s)"})
-    replanner_drift_position: float = field(default=0.6, metadata={"help": "robot-reference distance that forces a replan (m)"})
-    replanner_drift_yaw: float = field(default=0.8, metadata={"help": "robot-reference yaw error that forces a replan (rad)"})
-    replanner_goal_tolerance: float = field(default=0.2, metadata={"help": "reached: position error below this (m)"})
-    replanner_goal_yaw_tolerance: float = field(default=0.2, metadata={"help": "reached: wrapped yaw error below this (rad)"})
+        "help": "the remaining reference is in collision where its footprint clearance drops below this (m)", "ge": 0})
+    replanner_check_dt: float = field(default=0.05, metadata={"help": "sampling of the collision check (s)", "gt": 0})
+    replanner_drift_position: float = field(default=0.6, metadata={"help": "robot-reference distance that forces a replan (m)", "gt": 0})
+    replanner_drift_yaw: float = field(default=0.8, metadata={"help": "robot-reference yaw error that forces a replan (rad)", "gt": 0})
+    replanner_goal_tolerance: float = field(default=0.2, metadata={"help": "reached: position error below this (m)", "gt": 0})
+    replanner_goal_yaw_tolerance: float = field(default=0.2, metadata={"help": "reached: wrapped yaw error below this (rad)", "gt": 0})
     replanner_settle_time: float = field(default=3.0, metadata={
-        "help": "after the final reference ends, replan from the robot when it is not at the goal within this (s)"})
+        "help": "after the final reference ends, replan from the robot when it is not at the goal within this (s)", "ge": 0})
     replanner_goal_snap_radius: float = field(default=0.5, metadata={
-        "help": "a goal whose footprint collides moves to the nearest free pose within this radius (m), else it is rejected"})
+        "help": "a goal whose footprint collides moves to the nearest free pose within this radius (m), else it is rejected", "ge": 0})
     replanner_optimize: bool = field(default=True, metadata={"help": "optimize the search trajectory (false: KD-T)"})
     replanner_plan_yaw: bool = field(default=True, metadata={"help": "plan yaw freely (false: tie it to the direction of travel)"})
     replanner_replan_iterations: int = field(default=30, metadata={
-        "help": "optimizer iterations of a replan (window re-optimizations refine it later)"})
+        "help": "optimizer iterations of a replan (window re-optimizations refine it later)", "ge": 1})
     replanner_reoptimize: bool = field(default=True, metadata={"help": "re-optimize the local window ahead every cycle"})
     replanner_reoptimize_period: float = field(default=0.0, metadata={
-        "help": "at least this long (s) between window re-optimizations (0: every cycle)"})
-    replanner_brake_deceleration: float = field(default=1.6, metadata={"help": "deceleration of a brake to a stop (m/s^2)"})
-    replanner_retry_period: float = field(default=0.5, metadata={"help": "after a failure, try again this often (s)"})
-    replanner_retry_time: float = field(default=10.0, metadata={"help": "give a goal up after failing this long (s)"})
-    replanner_reference_horizon: float = field(default=3.0, metadata={"help": "length of the published reference (s, >= 2)"})
-    replanner_reference_dt: float = field(default=0.05, metadata={"help": "sampling step of the published reference (s)"})
+        "help": "at least this long (s) between window re-optimizations (0: every cycle)", "ge": 0})
+    replanner_brake_deceleration: float = field(default=1.6, metadata={"help": "deceleration of a brake to a stop (m/s^2)", "gt": 0})
+    replanner_retry_period: float = field(default=0.5, metadata={"help": "after a failure, try again this often (s)", "gt": 0})
+    replanner_retry_time: float = field(default=10.0, metadata={"help": "give a goal up after failing this long (s)", "ge": 0})
+    replanner_reference_horizon: float = field(default=3.0, metadata={"help": "length of the published reference (s, >= 2)", "ge": 2})
+    replanner_reference_dt: float = field(default=0.05, metadata={"help": "sampling step of the published reference (s)", "gt": 0})
+    replanner_pose_timeout: float = field(default=1.0, metadata={
+        "help": "a navigation pose older than this (s, by its stamp, on the planner's clock) is stale: the "
+                "reference brakes to a stop and the goal waits for a fresh pose (lidar odometry on a loaded "
+                "2-core machine was 0.4-0.5 s old at times while tracking)", "gt": 0})
+    replanner_map_timeout: float = field(default=2.0, metadata={
+        "help": "a map older than this (s, by its stamp: the newest scan in it) is stale: the reference brakes "
+                "to a stop and the goal waits for a fresh map (the mapping node updates at 2 Hz); a static map never ages", "gt": 0})
+    replanner_pose_sigma_max: float = field(default=1.5, metadata={
+        "help": "a navigation pose whose position standard deviation (from its covariance) exceeds this (m) is not "
+                "trusted: the reference brakes to a stop until a trustworthy pose comes. Lidar odometry that lost "
+                "track adds ~1 m per second unseen until a reset; its drift model 1 % of the distance travelled",
+        "gt": 0})
 
 
 @dataclass
 class RobotState:
-    """Planar robot state in the map frame; velocity in the world frame."""
+    """Planar robot state in the map frame; velocity in the world frame; `t` the time it was measured
+    (the step's clock; None: now); `sigma` the standard deviation of its position (m; None: unknown)."""
     x: float
     y: float
     yaw: float
     vx: float = 0.0
     vy: float = 0.0
     wz: float = 0.0
+    t: float | None = None
+    sigma: float | None = None
 
 
 @dataclass
@@ -134,12 +155,16 @@ class Replanner:
         self.search_cfg, self.nto_cfg = self.pipeline.search_cfg, self.pipeline.nto_cfg
         self.footprint = self.pipeline.footprint
         self.map_version = 0
+        self.map_stamp: float | None = None  # time of the newest data in the map (None: a map that does not age)
+        self._stale_since: float | None = None  # since when an input is stale or missing (the goal waits)
+        self._goal_why = "new goal"  # what the next plan of a pending goal is for
         self._guidance: GoalGuidance | None = None
         self.goal: np.ndarray | None = None  # goal in use (moved out of collision if needed)
         self.requested_goal: np.ndarray | None = None  # the goal as asked for
         self._goal_pending = False
         self._goal_unchecked = False
         self.plan = None  # TimedTrajectory | BrakeTrajectory | None
+        self._history: deque = deque()  # (since, plan) of the recent references, to judge a pose by its stamp
         self.target: Target | None = None
         self.waypoints: np.ndarray | None = None
         self.state, self.reason, self.level = IDLE, "no goal yet", "ok"
@@ -160,9 +185,12 @@ class Replanner:
     def edf(self) -> DistanceField | None:
         return self.pipeline.edf
 
-    def set_map(self, gridmap: GridMap, edf: DistanceField | None = None) -> None:
-        """Plan on this map from the next cycle on; its EDF as given, or computed (`Pipeline.set_map`)."""
+    def set_map(self, gridmap: GridMap, edf: DistanceField | None = None, stamp: float | None = None) -> None:
+        """Plan on this map from the next cycle on; its EDF as given, or computed (`Pipeline.set_map`).
+        `stamp`: the time of its newest data (it goes stale `replanner_map_timeout` later); None: a
+        known map that does not age."""
         self.pipeline.set_map(gridmap, edf)
+        self.map_stamp = None if stamp is None else float(stamp)
         self.map_version += 1
         self._guidance = None
 
@@ -189,6 +217,7 @@ class Replanner:
             msg = "goal accepted; waiting for a map"
         self._goal_unchecked = self.edf is None
         self.goal, self.requested_goal, self._goal_pending = goal, requested, True
+        self._goal_why = "new goal"
         self._guidance = None
         self._fail_since = None
         self.state, self.reason, self.level = PLANNING, msg, "ok" if "moved" not in msg else "warn"
@@ -209,16 +238,67 @@ class Replanner:
         t0, c0 = time.perf_counter(), time.thread_time()
         self._new_plan = False
         stats: dict = {"event": "none"}
-        if self.goal is not None and (robot is None or self.edf is None):
-            missing = " and ".join(n for n, v in (("map", self.edf), ("odometry", robot)) if v is None)
-            self._set(PLANNING, f"goal waiting for {missing}", "warn")
-        elif self.goal is not None:
-            self._cycle(t, robot, stats)
+        waiting, stale = self._inputs(t, robot, stats)
+        if waiting:
+            if self.goal is not None and self.state != REACHED:
+                self._wait_for_inputs(t, waiting, stale)
+        else:
+            self._resume(t)
+            if self.goal is not None:
+                self._cycle(t, robot, stats)
         stats["cycle_ms"] = (time.perf_counter() - t0) * 1e3
         stats["cycle_cpu_ms"] = (time.thread_time() - c0) * 1e3  # this thread's CPU: less noisy on a shared machine
         stats.update(self.counts)
         return PlannerOutput(self.state, self.reason, self.level, self._reference(t), self.waypoints,
                              self._new_plan, None if self.goal is None else self.goal.copy(), stats)
+
+    # ---- stale inputs: a reference never outlives its source ------------------------------------
+    def _inputs(self, t: float, robot: RobotState | None, stats: dict) -> tuple[list[str], bool]:
+        """What the goal waits for (missing or stale inputs, named with their ages), and whether an
+        input went stale (it was there, but is too old now); the ages go into stats."""
+        cfg, waiting, stale = self.cfg, [], False
+        if self.edf is None:
+            waiting.append("map")
+        elif self.map_stamp is not None:
+            age = stats["map_age_s"] = t - self.map_stamp
+            if age > cfg.replanner_map_timeout:
+                waiting.append(f"a fresh map (the map is {age:.2f} s old, limit {cfg.replanner_map_timeout:g} s)")
+                stale = True
+        if robot is None:
+            waiting.append("odometry")
+        elif robot.t is not None:
+            age = stats["pose_age_s"] = t - robot.t
+            if age > cfg.replanner_pose_timeout:
+                waiting.append(f"a fresh pose (the navigation pose is {age:.2f} s old, limit "
+                               f"{cfg.replanner_pose_timeout:g} s)")
+                stale = True
+        if robot is not None and robot.sigma is not None:
+            stats["pose_sigma_m"] = robot.sigma
+            if robot.sigma > cfg.replanner_pose_sigma_max:
+                waiting.append(f"a trustworthy pose (the navigation pose is uncertain by {robot.sigma:.2f} m, "
+                               f"limit {cfg.replanner_pose_sigma_max:g} m)")
+                stale = True
+        stats["waiting_for"] = " and ".join(waiting)
+        return waiting, stale
+
+    def _wait_for_inputs(self, t: float, waiting: list[str], stale: bool) -> None:
+        """No planning on a stale pose or map: a reference in motion brakes to a stop along its path (once:
+        the stop is then held), and the goal waits; `_resume` plans again once every input is fresh."""
+        if self._stale_since is None:
+            self._stale_since = t
+            self._brake(t)
+        how = "" if self.plan is None else "; braking to a stop" if self.plan.t_end > t else "; holding the stop"
+        self._set(PLANNING, f"goal waiting for {' and '.join(waiting)}{how}", "error" if stale else "warn")
+
+    def _resume(self, t: float) -> None:
+        """Every input fresh again after a wait: plan anew (from the robot, unless it is still on a
+        reference in motion), with a fresh retry budget."""
+        if self._stale_since is None:
+            return
+        waited, self._stale_since = t - self._stale_since, None
+        if self.goal is not None and self.state != REACHED and not self._goal_pending:
+            self._goal_pending, self._fail_since = True, None
+            self._goal_why = f"inputs fresh again after {waited:.1f} s"
 
     def _cycle(self, t: float, robot: RobotState, stats: dict) -> None:
         """The steps of the module docstring, in order; the first that acts ends the cycle."""
@@ -240,7 +320,7 @@ class Replanner:
                 self.goal = None
                 self._stop(t, FAILED, msg, "error")
                 return True
-        self._replan(t, robot, "new goal", stats, from_robot=not self._following(t, robot))
+        self._replan(t, robot, self._goal_why, stats, from_robot=not self._following(t, robot))
         return True
 
     def _reached(self, t: float, robot: RobotState, stats: dict) -> bool:
@@ -278,9 +358,7 @@ class Replanner:
     def _correct_drift(self, t: float, robot: RobotState, stats: dict) -> bool:
         """5. the robot drifted off the reference: replan from the robot."""
         cfg = self.cfg
-        ref = state_at(self.plan, t)
-        err_p = float(np.hypot(robot.x - ref[0, 0], robot.y - ref[0, 1]))
-        err_y = abs(float(angle_diff(robot.yaw, ref[0, 2])))
+        err_p, err_y = self._off_reference(t, robot)
         stats.update(tracking_error_m=err_p, tracking_error_yaw=err_y)
         if not ((err_p > cfg.replanner_drift_position or err_y > cfg.replanner_drift_yaw)
                 and t - self._last_replan >= cfg.replanner_min_replan_interval):
@@ -348,9 +426,32 @@ class Replanner:
         """A reference is in motion and the robot is on it: replan from the reference."""
         if self.plan is None or t >= self.plan.t_end:
             return False
-        ref = state_at(self.plan, t)[0]
-        return bool(np.hypot(robot.x - ref[0], robot.y - ref[1]) <= self.cfg.replanner_drift_position
-                    and abs(angle_diff(robot.yaw, ref[2])) <= self.cfg.replanner_drift_yaw)
+        err_p, err_y = self._off_reference(t, robot)
+        return err_p <= self.cfg.replanner_drift_position and err_y <= self.cfg.replanner_drift_yaw
+
+    def _set_plan(self, t: float, plan) -> None:
+        """The reference from t on; the ones before stay known for a while (poses come a little late)."""
+        self.plan = plan
+        self._history.append((t, plan))
+        keep = t - self.cfg.replanner_pose_timeout - 1.0
+        while len(self._history) > 1 and self._history[1][0] <= keep:
+            self._history.popleft()
+
+    def _off_reference(self, t: float, robot: RobotState) -> tuple[float, float]:
+        """Position and yaw error of the robot from the reference that was in effect when the pose was
+        taken: a pose a few tenths of a second old (lidar odometry) is not a drift."""
+        t_pose = t if robot.t is None else min(robot.t, t)
+        plan = next((p for since, p in reversed(self._history) if since <= t_pose),
+                    self._history[0][1] if self._history else self.plan)
+        ref = state_at(plan, t_pose)[0]
+        return float(np.hypot(robot.x - ref[0], robot.y - ref[1])), abs(float(angle_diff(robot.yaw, ref[2])))
+
+    @staticmethod
+    def _now(t: float, robot: RobotState) -> RobotState:
+        """The robot's state at t: a pose taken earlier moved on with its velocity."""
+        dt = 0.0 if robot.t is None else max(t - robot.t, 0.0)
+        return RobotState(robot.x + robot.vx * dt, robot.y + robot.vy * dt, robot.yaw + robot.wz * dt,
+                          robot.vx, robot.vy, robot.wz, t)
 
     def _replan(self, t: float, robot: RobotState, why: str, stats: dict, from_robot: bool,
                 brake_on_failure: bool = False) -> None:
@@ -360,6 +461,7 @@ class Replanner:
         stats["event"] = "replan"
         stats["replan_reason"] = why
         if from_robot:
+            robot = self._now(t, robot)
             yaw_ref = state_at(self.plan, t)[0, 2] if self.plan is not None else robot.yaw
             yaw = yaw_ref + float(angle_diff(robot.yaw, yaw_ref))  # keep yaw unwrapped along the reference
             head = np.zeros((NSTATE, 3))
@@ -402,7 +504,8 @@ class Replanner:
             return self._plan_failed(t, msg, brake_on_failure)
         self.counts["plans"] += 1
         self.target = target
-        self.plan = TimedTrajectory(plan if prefix is None else concat(prefix, plan), t if prefix is not None else t_start)
+        self._set_plan(t, TimedTrajectory(plan if prefix is None else concat(prefix, plan),
+                                          t if prefix is not None else t_start))
         self._new_plan = True
         self._fail_since = None
         self._last_window = t
@@ -481,7 +584,7 @@ class Replanner:
         stats["window_ms"] = float(res.stats.get("optimize_ms", 0.0))
         stats["window_cpu_ms"] = (time.thread_time() - c0) * 1e3
         if res.ok and res.trajectory is not None:
-            self.plan = TimedTrajectory(concat(self._prefix(t, t_start), res.trajectory), t)
+            self._set_plan(t, TimedTrajectory(concat(self._prefix(t, t_start), res.trajectory), t))
             self.counts["windows"] += 1
         else:
             self.counts["windows_rejected"] += 1
@@ -521,7 +624,7 @@ class Replanner:
         """Replace the reference after t by a stop along its own path."""
         brake = self._brake_profile(t)
         if brake is not None:
-            self.plan = brake
+            self._set_plan(t, brake)
             self.counts["brakes"] += 1
 
     def _stop(self, t: float, state: str, msg: str, level: str) -> None:

@@ -22,6 +22,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from agile_nav.geometry import wrap_angle
+from agile_nav.params import check_config
 from agile_nav.planning import guide, kernels, obvp
 from agile_nav.planning.footprint import Footprint
 from agile_nav.gridmap import DistanceField, GridMap
@@ -31,52 +32,31 @@ from agile_nav.planning.trajectory import PiecewisePolynomial
 
 @dataclass
 class SearchConfig:
-    search_grid_size: float = field(default=0.4, metadata={"help": "roadmap cell size delta_g (m)"})
-    search_grid_bias: float = field(default=0.2, metadata={"help": "max uniform perturbation delta_b of a roadmap state (m)"})
-    search_neighbor_radius: int = field(default=3, metadata={"help": "neighbours within this many cells are connected"})
-    search_lambda_yaw: float = field(default=0.06, metadata={"help": "weight of the squared yaw change in the edge cost, Eq. 2"})
-    search_v_ref: float = field(default=1.2, metadata={"help": "reference linear speed for edge durations (m/s)"})
-    search_w_ref: float = field(default=1.2, metadata={"help": "reference yaw rate for edge durations (rad/s)"})
-    search_max_iterations: int = field(default=1200, metadata={"help": "max nodes closed (A* pops) before giving up"})
-    search_collision_dt: float = field(default=0.01, metadata={"help": "time step of the footprint check along an edge (s)"})
-    search_seed: int = field(default=0, metadata={"help": "seed of the roadmap perturbation"})
-    search_goal_snap_radius: float = field(default=0.5, metadata={"help": "a goal in collision moves to the nearest safe roadmap state within this radius (m)"})
+    search_grid_size: float = field(default=0.4, metadata={"help": "roadmap cell size delta_g (m)", "gt": 0})
+    search_grid_bias: float = field(default=0.2, metadata={"help": "max uniform perturbation delta_b of a roadmap state (m)", "ge": 0})
+    search_neighbor_radius: int = field(default=3, metadata={"help": "neighbours within this many cells are connected", "ge": 1})
+    search_lambda_yaw: float = field(default=0.06, metadata={"help": "weight of the squared yaw change in the edge cost, Eq. 2", "ge": 0})
+    search_v_ref: float = field(default=1.2, metadata={"help": "reference linear speed for edge durations (m/s)", "gt": 0})
+    search_w_ref: float = field(default=1.2, metadata={"help": "reference yaw rate for edge durations (rad/s)", "gt": 0})
+    search_max_iterations: int = field(default=1200, metadata={"help": "max nodes closed (A* pops) before giving up", "ge": 1})
+    search_collision_dt: float = field(default=0.01, metadata={"help": "time step of the footprint check along an edge (s)", "gt": 0})
+    search_seed: int = field(default=0, metadata={"help": "seed of the roadmap perturbation", "ge": 0})
+    search_goal_snap_radius: float = field(default=0.5, metadata={"help": "a goal in collision moves to the nearest safe roadmap state within this radius (m)", "ge": 0})
     search_shortcut: bool = field(default=True, metadata={"help": "after A*, join path nodes by single collision-free OBVP edges where that lowers the Eq. 2 cost (straighter, fewer segments)"})
     search_precheck: bool = field(default=True, metadata={"help": "answer goal_unreachable at once when no 8-connected chain of EDF cells admits the footprint's inscribed circle from start to goal (a necessary condition, see guide.py)"})
     search_complete: bool = field(default=True, metadata={"help": "when Alg. 1 on the perturbed grid fails, run the guided search: yaw hypotheses per state, guide-path states, clearance-weighted grid cost-to-go as heuristic, densification rounds"})
-    search_yaw_bins: int = field(default=8, metadata={"help": "guided search: a roadmap state holds one node per yaw bin of 2 pi / bins (several yaw and velocity hypotheses per state)"})
-    search_guide_clearance: float = field(default=0.3, metadata={"help": "guide path: clearance above the inscribed circle's need (m) below which a grid step costs more"})
-    search_guide_weight: float = field(default=3.0, metadata={"help": "guide path: extra cost factor of a step at zero clearance (keeps the guide on the passages' middle)"})
-    search_guide_spacing: float = field(default=0.15, metadata={"help": "guided search: spacing of the roadmap states seeded along the guide path (m)"})
-    search_grid_skip_detour: float = field(default=1.25, metadata={"help": "skip the Alg. 1 try (go to the guided search) when the guide path is longer than this times the straight line"})
-    search_grid_skip_strip: float = field(default=0.2, metadata={"help": "skip the Alg. 1 try when the guide path's narrowest strip of valid body origins is narrower than this (m; a door of about 0.44 m + this)"})
-    search_grid_recheck: float = field(default=1.0, metadata={"help": "when the Alg. 1 trajectory takes longer than this times the guide path's length at search_v_ref (Alg. 1's grid took a detour the guide avoids), also run the guided search and keep the shorter; 0: never"})
-    search_heuristic_weight: float = field(default=1.0, metadata={"help": "guided search: weight of the guide cost-to-go in f = g + w h"})
-    search_guided_iterations: int = field(default=4000, metadata={"help": "guided search: max nodes closed per densification round"})
-    search_densify_rounds: int = field(default=2, metadata={"help": "guided search: rounds that halve the cell of an extra perturbed grid around the guide path when a round fails"})
-    search_densify_band: float = field(default=1.0, metadata={"help": "guided search: the extra grid covers points within this distance of the guide path (m)"})
-    search_cpu_limit: float = field(default=0.0, metadata={"help": "give up (iteration_limit) after this many CPU seconds of one search call; 0: no limit (the online replanner sets its own, replanner_search_cpu_limit)"})
-
-
-def check_config(cfg: SearchConfig) -> None:
-    """Raise ValueError naming the first unusable setting."""
-    rules = [("search_grid_size", cfg.search_grid_size > 0), ("search_grid_bias", cfg.search_grid_bias >= 0),
-             ("search_neighbor_radius", cfg.search_neighbor_radius >= 1),
-             ("search_lambda_yaw", cfg.search_lambda_yaw >= 0), ("search_v_ref", cfg.search_v_ref > 0),
-             ("search_w_ref", cfg.search_w_ref > 0), ("search_max_iterations", cfg.search_max_iterations >= 1),
-             ("search_collision_dt", cfg.search_collision_dt > 0),
-             ("search_goal_snap_radius", cfg.search_goal_snap_radius >= 0),
-             ("search_yaw_bins", cfg.search_yaw_bins >= 1), ("search_guide_clearance", cfg.search_guide_clearance > 0),
-             ("search_guide_weight", cfg.search_guide_weight >= 0), ("search_guide_spacing", cfg.search_guide_spacing > 0),
-             ("search_heuristic_weight", cfg.search_heuristic_weight >= 0),
-             ("search_grid_recheck", cfg.search_grid_recheck >= 0),
-             ("search_guided_iterations", cfg.search_guided_iterations >= 1),
-             ("search_densify_rounds", cfg.search_densify_rounds >= 0), ("search_densify_band", cfg.search_densify_band > 0),
-             ("search_cpu_limit", cfg.search_cpu_limit >= 0)]
-    for name, ok in rules:
-        value = getattr(cfg, name)
-        if not ok or not math.isfinite(value):
-            raise ValueError(f"parameter {name} = {value!r} is out of range")
+    search_yaw_bins: int = field(default=8, metadata={"help": "guided search: a roadmap state holds one node per yaw bin of 2 pi / bins (several yaw and velocity hypotheses per state)", "ge": 1})
+    search_guide_clearance: float = field(default=0.3, metadata={"help": "guide path: clearance above the inscribed circle's need (m) below which a grid step costs more", "gt": 0})
+    search_guide_weight: float = field(default=3.0, metadata={"help": "guide path: extra cost factor of a step at zero clearance (keeps the guide on the passages' middle)", "ge": 0})
+    search_guide_spacing: float = field(default=0.15, metadata={"help": "guided search: spacing of the roadmap states seeded along the guide path (m)", "gt": 0})
+    search_grid_skip_detour: float = field(default=1.25, metadata={"help": "skip the Alg. 1 try (go to the guided search) when the guide path is longer than this times the straight line", "gt": 0})
+    search_grid_skip_strip: float = field(default=0.2, metadata={"help": "skip the Alg. 1 try when the guide path's narrowest strip of valid body origins is narrower than this (m; a door of about 0.44 m + this)", "ge": 0})
+    search_grid_recheck: float = field(default=1.0, metadata={"help": "when the Alg. 1 trajectory takes longer than this times the guide path's length at search_v_ref (Alg. 1's grid took a detour the guide avoids), also run the guided search and keep the shorter; 0: never", "ge": 0})
+    search_heuristic_weight: float = field(default=1.0, metadata={"help": "guided search: weight of the guide cost-to-go in f = g + w h", "ge": 0})
+    search_guided_iterations: int = field(default=4000, metadata={"help": "guided search: max nodes closed per densification round", "ge": 1})
+    search_densify_rounds: int = field(default=2, metadata={"help": "guided search: rounds that halve the cell of an extra perturbed grid around the guide path when a round fails", "ge": 0})
+    search_densify_band: float = field(default=1.0, metadata={"help": "guided search: the extra grid covers points within this distance of the guide path (m)", "gt": 0})
+    search_cpu_limit: float = field(default=0.0, metadata={"help": "give up (iteration_limit) after this many CPU seconds of one search call; 0: no limit (the online replanner sets its own, replanner_search_cpu_limit)", "ge": 0})
 
 
 _PLANS_IN_PROCESS = 0  # plans made in this process: the first is "cold" (first calls, caches empty)
@@ -111,7 +91,7 @@ class KinodynamicSearch:
 
     def __init__(self, edf: DistanceField, footprint: Footprint, bounds, config: SearchConfig | None = None):
         self.cfg = config or SearchConfig()
-        check_config(self.cfg)
+        check_config(self.cfg)  # the ranges in SearchConfig's field metadata
         self.edf = edf
         self.footprint = footprint
         self.bounds = tuple(float(b) for b in bounds)

@@ -46,6 +46,7 @@ import mujoco
 import numpy as np
 
 from agile_nav.geometry import quat_from_yaw, rpy_from_quat
+from agile_nav.params import check_config
 from agile_nav.robot import model as robot
 from agile_nav.sim import scene
 from agile_nav.sim.imu import Imu, ImuSample, ImuSpec
@@ -55,49 +56,47 @@ from agile_nav.sim.world import World
 
 @dataclass
 class SimConfig:
-    physics_dt: float = field(default=0.001, metadata={"help": "MuJoCo time step, s"})
-    control_dt: float = field(default=0.002, metadata={"help": "control period: one step() and one command, s"})
+    physics_dt: float = field(default=0.001, metadata={"help": "MuJoCo time step, s", "gt": 0})
+    control_dt: float = field(default=0.002, metadata={"help": "control period: one step() and one command, s", "gt": 0})
     kp: list = field(default_factory=lambda: [60.0, 60.0, 60.0],
-                     metadata={"help": "joint stiffness, N m/rad: 3 values (hip, thigh, calf) or 12"})
+                     metadata={"help": "joint stiffness, N m/rad: 3 values (hip, thigh, calf) or 12", "len": (3, 12), "ge": 0})
     kd: list = field(default_factory=lambda: [2.0, 2.0, 2.0],
-                     metadata={"help": "joint damping gain, N m s/rad: 3 values (hip, thigh, calf) or 12"})
-    torque_limit: float = field(default=robot.TORQUE_LIMIT, metadata={"help": "|tau| clamp per joint, N m"})
+                     metadata={"help": "joint damping gain, N m s/rad: 3 values (hip, thigh, calf) or 12", "len": (3, 12), "ge": 0})
+    torque_limit: float = field(default=robot.TORQUE_LIMIT, metadata={"help": "|tau| clamp per joint, N m", "gt": 0})
     command_timeout: float = field(default=0.1,
                                    metadata={"help": "sim seconds without a command before damping mode; <= 0 never"})
-    damping_kd: float = field(default=2.0, metadata={"help": "damping mode: tau = -damping_kd dq"})
-    floor_friction: float = field(default=0.8, metadata={"help": "floor sliding friction (feet also 0.8)"})
-    fall_height: float = field(default=0.15, metadata={"help": "fall when the trunk is below this height, m"})
-    fall_tilt: float = field(default=1.0, metadata={"help": "fall when |roll| or |pitch| exceeds this, rad"})
-    seed: int = field(default=0, metadata={"help": "seed of the sensor noise"})
-    lidar_rays: int = field(default=10000, metadata={"help": "rays per lidar scan"})
-    lidar_rate: float = field(default=10.0, metadata={"help": "lidar scans per second"})
-    lidar_min_elevation_deg: float = field(default=-7.0, metadata={"help": "lowest ray elevation, deg"})
-    lidar_max_elevation_deg: float = field(default=52.0, metadata={"help": "highest ray elevation, deg"})
-    lidar_min_range: float = field(default=0.1, metadata={"help": "closer hits are dropped, m"})
-    lidar_max_range: float = field(default=40.0, metadata={"help": "farther hits are dropped, m"})
-    lidar_range_noise: float = field(default=0.02, metadata={"help": "Gaussian range noise std, m"})
+    damping_kd: float = field(default=2.0, metadata={"help": "damping mode: tau = -damping_kd dq", "ge": 0})
+    floor_friction: float = field(default=0.8, metadata={"help": "floor sliding friction (feet also 0.8)", "ge": 0})
+    fall_height: float = field(default=0.15, metadata={"help": "fall when the trunk is below this height, m", "ge": 0})
+    fall_tilt: float = field(default=1.0, metadata={"help": "fall when |roll| or |pitch| exceeds this, rad", "gt": 0})
+    seed: int = field(default=0, metadata={"help": "seed of the sensor noise", "ge": 0})
+    lidar_rays: int = field(default=10000, metadata={"help": "rays per lidar scan", "ge": 1})
+    lidar_rate: float = field(default=10.0, metadata={"help": "lidar scans per second", "gt": 0})
+    lidar_min_elevation_deg: float = field(default=-7.0, metadata={"help": "lowest ray elevation, deg", "ge": -90, "le": 90})
+    lidar_max_elevation_deg: float = field(default=52.0, metadata={"help": "highest ray elevation, deg", "ge": -90, "le": 90})
+    lidar_min_range: float = field(default=0.1, metadata={"help": "closer hits are dropped, m", "ge": 0})
+    lidar_max_range: float = field(default=40.0, metadata={"help": "farther hits are dropped, m", "gt": 0})
+    lidar_range_noise: float = field(default=0.02, metadata={"help": "Gaussian range noise std, m", "ge": 0})
     lidar_stream: bool = field(default=True, metadata={
         "help": "fire lidar rays during step() at their own times (motion-true scans, pop_scan); false: "
                 "lidar_scan() casts an instantaneous scan when called"})
     lidar_stream_slices: int = field(default=10,
-                                     metadata={"help": "streamed scans are fired in this many bursts per scan"})
-    imu_gyro_noise: float = field(default=0.005, metadata={"help": "gyro white noise std, rad/s"})
-    imu_gyro_bias: float = field(default=0.002, metadata={"help": "gyro constant bias std (drawn at reset), rad/s"})
-    imu_accel_noise: float = field(default=0.05, metadata={"help": "accelerometer white noise std, m/s^2"})
-    imu_accel_bias: float = field(default=0.02, metadata={"help": "accelerometer bias std (drawn at reset), m/s^2"})
-    imu_orientation_noise: float = field(default=0.001, metadata={"help": "orientation noise std, rad"})
+                                     metadata={"help": "streamed scans are fired in this many bursts per scan", "ge": 1})
+    imu_gyro_noise: float = field(default=0.005, metadata={"help": "gyro white noise std, rad/s", "ge": 0})
+    imu_gyro_bias: float = field(default=0.002, metadata={"help": "gyro constant bias std (drawn at reset), rad/s", "ge": 0})
+    imu_accel_noise: float = field(default=0.05, metadata={"help": "accelerometer white noise std, m/s^2", "ge": 0})
+    imu_accel_bias: float = field(default=0.02, metadata={"help": "accelerometer bias std (drawn at reset), m/s^2", "ge": 0})
+    imu_orientation_noise: float = field(default=0.001, metadata={"help": "orientation noise std, rad", "ge": 0})
 
     def validate(self) -> None:
-        if self.physics_dt <= 0 or self.control_dt <= 0:
-            raise ValueError("physics_dt and control_dt must be positive")
+        """Rules between fields (each field's range is in its metadata; `agile_nav.params.check`)."""
         ratio = self.control_dt / self.physics_dt
         if abs(ratio - round(ratio)) > 1e-6 or round(ratio) < 1:
             raise ValueError(f"control_dt {self.control_dt} must be a whole multiple of physics_dt {self.physics_dt}")
-        for name in ("kp", "kd"):
-            if len(getattr(self, name)) not in (3, 12):
-                raise ValueError(f"{name} needs 3 values (hip, thigh, calf) or 12, got {getattr(self, name)!r}")
-        if self.lidar_rate <= 0:
-            raise ValueError("lidar_rate must be positive")
+        if not self.lidar_min_elevation_deg < self.lidar_max_elevation_deg:
+            raise ValueError("lidar_min_elevation_deg must be below lidar_max_elevation_deg")
+        if not self.lidar_min_range < self.lidar_max_range:
+            raise ValueError("lidar_min_range must be below lidar_max_range")
 
 
 class BaseState(NamedTuple):
@@ -137,7 +136,7 @@ def _per_joint(values) -> np.ndarray:
 class Simulator:
     def __init__(self, cfg: SimConfig | None = None, world: World | None = None):
         self.cfg = cfg = cfg or SimConfig()
-        cfg.validate()
+        check_config(cfg)
         self.world = world or World.load("open")
         self.model = scene.build_model(self.world, cfg.physics_dt, cfg.floor_friction, cfg.torque_limit)
         self.data = mujoco.MjData(self.model)

@@ -2,7 +2,8 @@
 node declares and says something the defaults do not (a value equal to the default is stated twice); the
 same parameter name in two config dataclasses carries one default, apart from the listed exceptions; the
 robot's mounts and limits come from agile_nav/robot/model.py. Also: nested parameters (`mpc.horizon`)
-from YAML dicts and `-p`, bad values logged and defaults kept, run-time changes validated, --list-params."""
+from YAML dicts and `-p`, run-time changes validated, --list-params; every numeric parameter of every node
+declares its range, and a bad value is refused naming the parameter and its range."""
 from __future__ import annotations
 
 import dataclasses
@@ -14,7 +15,7 @@ import yaml
 from rclpy.parameter import Parameter
 
 from agile_nav.nodes.common import declared_configs, declared_parameters
-from agile_nav.params import config_path, flatten, leaves, read_ros_params
+from agile_nav.params import ParameterError, config_path, flatten, leaves, read_ros_params
 
 NODES = {  # node name -> (module, class); config/<name>.yaml is its parameter file
     "sim": ("agile_nav.nodes.sim_node", "SimNode"),
@@ -37,6 +38,12 @@ DIFFERENT_DEFAULTS = {
         "the MPC plans normal forces up to 150 N; the WBC, tracking them plus its swing and base tasks, may use 200 N",
     ("eps_abs", frozenset({"MpcSettings", "WbcSettings"})):
         "tolerances of two different QPs: the MPC's in scaled forces (1e-3), the WBC's in accelerations and N (1e-5)",
+    ("horizon", frozenset({"MpcSettings", "NmpcSettings"})):
+        "two MPCs: the convex one plans 10 steps (0.4 s), the nonlinear one 13 (0.52 s: its issue asks >= 0.5 s)",
+    ("eps_abs", frozenset({"MpcSettings", "NmpcSettings"})):
+        "two MPCs' QPs: at the convex one's 1e-3 the nonlinear one's iterates cycled where h_s binds (1e-6)",
+    ("eps_abs", frozenset({"WbcSettings", "NmpcSettings"})):
+        "tolerances of two different QPs: the nonlinear MPC's in scaled forces (1e-6), the WBC's (1e-5)",
 }
 
 
@@ -201,15 +208,18 @@ def test_controller_settings_are_nested_parameters(ros_context, tmp_path):
     from agile_nav.nodes.controller_node import ControllerNode
 
     path = tmp_path / "controller.yaml"
-    path.write_text(yaml.safe_dump({"controller": {"ros__parameters": {
-        "mpc": {"horizon": 12, "dt": 0.05}, "safety": {"threshold": "high"}, "mpc_horizon": 7}}}))
-    node = ControllerNode(context=ros_context, cli_args=["--ros-args", "--params-file", str(path), "-p", "mpc.dt:=0.045",
-                                                         "-p", "reference.v_max_x:=1"])
+    section = {"mpc": {"horizon": 12, "dt": 0.05}, "safety": {"threshold": "high"}, "mpc_horizon": 7}
+    path.write_text(yaml.safe_dump({"controller": {"ros__parameters": section}}))
+    cli = ["--ros-args", "--params-file", str(path), "-p", "mpc.dt:=0.045", "-p", "reference.v_max_x:=1"]
+    with pytest.raises(ParameterError, match="safety.threshold: expected a number, got 'high'"):
+        ControllerNode(context=ros_context, cli_args=cli)  # a bad value stops the node
+    del section["safety"]
+    path.write_text(yaml.safe_dump({"controller": {"ros__parameters": section}}))
+    node = ControllerNode(context=ros_context, cli_args=cli)
     try:
         cfg = node.cfg
         assert cfg.mpc.horizon == 12 and cfg.mpc.dt == 0.045           # YAML dict, then -p (the later wins)
         assert cfg.reference.v_max_x == 1.0 and isinstance(cfg.reference.v_max_x, float)
-        assert cfg.safety.threshold == 3.0                               # bad value: logged, default kept
         assert node.controller.mpc.s.horizon == 12 and node.controller.mpc.safety is cfg.safety
         assert node.controller.reference.safety is cfg.safety           # one safety setting, two users
         assert node.controller.mpc_stand.s.horizon == cfg.mpc.horizon_stand
@@ -218,8 +228,10 @@ def test_controller_settings_are_nested_parameters(ros_context, tmp_path):
         assert not res.successful and "expected an integer" in res.reason
         res = node.set_parameters([Parameter("mpc.horizon", value=8)])[0]
         assert not res.successful and "start-up only" in res.reason
+        res = node.set_parameters([Parameter("mpc.horizon", value=0)])[0]  # out of range: says so first
+        assert not res.successful and res.reason == "parameter mpc.horizon = 0 is out of range: must be >= 1"
         table = parameter_table(node)
-        assert "mpc.horizon = 10  (here: 12)" in table and "safety.threshold = 3.0" in table
+        assert "mpc.horizon = 10  (here: 12)  [>= 1]" in table and "safety.threshold = 3.0  [> 0]" in table
         assert "h_s threshold h_th" in table
     finally:
         node.destroy_node()
@@ -232,10 +244,94 @@ def test_from_dict_takes_nested_and_dotted_keys():
     cfg = from_dict(ControllerConfig, {"mpc": {"horizon": 12}, "safety.enabled": False, "mu": 1})
     assert cfg.mpc.horizon == 12 and not cfg.safety.enabled and cfg.mu == 1.0
     assert ControllerConfig().mpc.horizon == 10  # defaults untouched
-    with pytest.raises(ValueError, match="unknown parameter"):
+    with pytest.raises(ValueError, match=r"unknown parameter\(s\) for ControllerConfig: mpc_horizon \(did you mean mpc.horizon\?\)"):
         from_dict(ControllerConfig, {"mpc_horizon": 12})
+    with pytest.raises(ParameterError, match="mpc.horizon = 0 is out of range: must be >= 1"):
+        from_dict(ControllerConfig, {"mpc": {"horizon": 0}})  # offline tools get the ranges too
     with pytest.raises(ValueError, match="expected a bool"):
         from_dict(ControllerConfig, {"safety": {"enabled": "yes"}})
     assert replace_leaves(cfg, {"mpc.dt": 0.05}).mpc.dt == 0.05 and cfg.mpc.dt == 0.04
     names = [n for n, _, _ in leaves(ControllerConfig)]
     assert "mpc.horizon" in names and "safety.threshold" in names and "mpc" not in names
+
+
+# Numeric parameters with no declared range, on purpose: any finite value means something -> what.
+ANY_FINITE = {
+    ("SimNodeConfig", "real_time_factor"): "<= 0 runs flat out",
+    ("SimNodeConfig", "ground_truth_tf_rate"): "<= 0 publishes none",
+    ("SimConfig", "command_timeout"): "<= 0 never times out",
+    ("EstimatorSettings", "ground_height"): "a height in the world",
+    ("EstimatorSettings", "gyro_bias_time_constant"): "<= 0: no bias estimate",
+    ("MappingConfig", "z_min"): "a height relative to the trunk (MappingConfig.validate orders z_min < z_max)",
+    ("MappingConfig", "z_max"): "a height relative to the trunk",
+}
+
+
+def unranged_numbers(classes) -> set[tuple[str, str]]:
+    """(dataclass, field) of every number or list parameter, nested ones too, whose metadata states no
+    range rule."""
+    from agile_nav.params import RULES, is_config
+    out = set()
+
+    def walk(obj):
+        for f in dataclasses.fields(obj):
+            v = getattr(obj, f.name)
+            if is_config(v):
+                walk(v)
+            elif isinstance(v, (int, float, list)) and not isinstance(v, bool) and not set(f.metadata) & set(RULES):
+                out.add((type(obj).__name__, f.name))
+    for cls in classes:
+        walk(cls())
+    return out
+
+
+def test_every_numeric_parameter_of_every_node_declares_its_range(ros_context, tmp_path):
+    classes = [c for cs in node_config_classes(ros_context, tmp_path).values() for c in cs]
+    missing = unranged_numbers(classes) - set(ANY_FINITE)
+    assert not missing, f"numeric parameters without a range (add gt/ge/lt/le/len to the field, or list them in ANY_FINITE): {sorted(missing)}"
+    assert not set(ANY_FINITE) - unranged_numbers(classes), "ANY_FINITE lists what has a range now"
+
+    @dataclasses.dataclass  # the scan can fail
+    class A:
+        rate: float = dataclasses.field(default=1.0, metadata={"help": "Hz"})
+    assert unranged_numbers([A]) == {("A", "rate")}
+
+
+def test_ranges_name_the_parameter_and_what_it_allows():
+    from agile_nav.params import check, check_config, param
+    from agile_nav.sim.simulator import SimConfig
+
+    @dataclasses.dataclass
+    class Inner:
+        gain: float = param(1.0, "a gain", ge=0, le=1)
+
+    @dataclasses.dataclass
+    class Cfg:
+        rate: float = param(10.0, "Hz", gt=0)
+        mode: str = param("a", "mode", choices=("a", "b"))
+        pose: list = param([0.0, 0.0, 0.0], "[x, y, yaw]", len=(3, 6))
+        name: str = param("x", "a name", min_len=1)
+        entries: list = param(["n:1"], "node:lag", check=(lambda e: ":" in e, "'node:lag'"))
+        inner: Inner = param(Inner(), "nested")
+
+        def validate(self):
+            if self.rate > 100:
+                raise ValueError("rate must not exceed 100 with this mode")
+
+    assert check(Cfg()) == []
+    bad = Cfg(rate=-10.0, mode="c", pose=[1.0, 2.0], name="", entries=["n:1", "typo"], inner=Inner(gain=2.0))
+    assert check(bad, "p_") == [
+        "parameter p_rate = -10.0 is out of range: must be > 0",
+        "parameter p_mode = 'c' is out of range: must be one of a, b",
+        "parameter p_pose = [1.0, 2.0] is out of range: must be 3 or 6 values",
+        "parameter p_name = '' is out of range: must be non-empty",
+        "parameter p_entries = ['n:1', 'typo'] is out of range: must be each 'node:lag'",
+        "parameter p_inner.gain = 2.0 is out of range: must be >= 0 and <= 1"]
+    assert check(Cfg(rate=float("nan"))) == ["parameter rate = nan is out of range: must be a finite number > 0"]
+    assert check(Cfg(pose=[0.0, float("inf"), 0.0])) == [
+        "parameter pose = [0.0, inf, 0.0] is out of range: must be finite numbers, 3 or 6 values"]
+    assert check(Cfg(rate=200.0)) == ["Cfg: rate must not exceed 100 with this mode"]  # rules between fields
+    with pytest.raises(ParameterError, match="physics_dt"):
+        check_config(SimConfig(control_dt=0.0015))  # not a whole number of physics steps
+    with pytest.raises(TypeError, match="unknown parameter rule"):
+        param(1.0, "typo'd rule", gte=0)

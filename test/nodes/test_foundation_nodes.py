@@ -163,10 +163,11 @@ def test_recorder_sqlite3_storage(ros_context, executor, tmp_path, processes):
     assert list(bag.glob("*.db3"))
 
 
-def test_bad_parameter_is_reported_and_default_kept(ros_context, executor):
+def test_bad_parameter_stops_the_node_and_a_bad_change_is_refused(ros_context, executor):
     from rclpy.parameter import Parameter
 
     from agile_nav.nodes.common import declare_config
+    from agile_nav.params import ParameterError
 
     @dataclasses.dataclass
     class Cfg:
@@ -177,8 +178,14 @@ def test_bad_parameter_is_reported_and_default_kept(ros_context, executor):
     node = rclpy.create_node("cfg_test", context=ros_context,
                              parameter_overrides=[Parameter("speed", value="fast")])
     try:
+        with pytest.raises(ParameterError, match="speed: expected a number, got 'fast'"):
+            declare_config(node, Cfg)
+    finally:
+        node.destroy_node()
+    node = rclpy.create_node("cfg_test", context=ros_context)
+    try:
         cfg = declare_config(node, Cfg)
-        assert cfg.speed == 1.0  # the bad value was rejected, not fatal
+        assert cfg.speed == 1.0
         assert node.describe_parameter("speed").description == "m/s"
         r = node.set_parameters([Parameter("speed", value="slower")])[0]
         assert not r.successful and "number" in r.reason

@@ -21,6 +21,7 @@ from agile_nav.nodes.common import diagnostic_values
 from agile_nav.conversions import edf_from_msg
 from agile_nav.nodes.mapping_node import MappingNode
 from agile_nav.nodes.odometry_node import OdometryNode
+from agile_nav.params import ParameterError
 from conftest import collect, make_node, spin_until, wait_for_subscribers
 
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -196,15 +197,16 @@ def test_mapping_node_qos_late_subscriber_and_bad_odometry(ros_context, executor
     assert mapping.integrated == 8 and mapping.mapper.outside_grid_total == 0
 
 
-def test_nodes_survive_inconsistent_parameters(ros_context, executor):
-    odo = OdometryNode(context=ros_context, parameter_overrides=[Parameter("initial_pose", value=[1.0, 2.0]),
-                                                                 Parameter("voxel_size", value=-1.0)])
-    mapping = MappingNode(context=ros_context, parameter_overrides=[Parameter("bounds", value=[0.0, 1.0]),
-                                                                    Parameter("p_hit", value=0.2)])
+def test_inconsistent_parameters_stop_the_nodes_and_bad_changes_are_refused(ros_context, executor):
+    with pytest.raises(ParameterError, match="(?s)voxel_size = -1.0 is out of range.*initial_pose = .* 3 or 6 values"):
+        OdometryNode(context=ros_context, parameter_overrides=[Parameter("initial_pose", value=[1.0, 2.0]),
+                                                               Parameter("voxel_size", value=-1.0)])
+    with pytest.raises(ParameterError, match=r"bounds = \[0.0, 1.0\] is out of range: must be 4 values"):
+        MappingNode(context=ros_context, parameter_overrides=[Parameter("bounds", value=[0.0, 1.0])])
+    with pytest.raises(ParameterError, match="p_min < p_miss < 0.5 < p_hit"):
+        MappingNode(context=ros_context, parameter_overrides=[Parameter("p_hit", value=0.2)])
+    odo = OdometryNode(context=ros_context)
     executor.add_node(odo)
-    executor.add_node(mapping)
-    assert odo.cfg.voxel_size > 0 and len(odo.cfg.initial_pose) == 3  # fell back to the defaults
-    assert len(mapping.cfg.bounds) == 4 and mapping.mapper.grid.width > 0
     # a malformed initial_pose at run time is refused with a reason; a good one is taken for the next reset
     bad = odo.set_parameters([Parameter("initial_pose", value=[1.0, 2.0])])[0]
     assert not bad.successful and "pose" in bad.reason

@@ -61,6 +61,7 @@ class Drive:
 
     def __init__(self, ctx, executor, params: dict, start=(1.0, 3.0, 0.0)):
         overrides = [Parameter("use_sim_time", value=True), Parameter("replanner_reference_horizon", value=2.5)]
+        overrides.append(Parameter("replanner_map_timeout", value=1e9))  # a map published once stays fresh here
         overrides += [Parameter(k, value=v) for k, v in params.items()]
         self.executor = executor
         self.node = PlannerNode(context=ctx, parameter_overrides=overrides)

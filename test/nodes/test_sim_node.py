@@ -17,6 +17,7 @@ from std_srvs.srv import Trigger
 from agile_nav import conversions as conv
 from agile_nav.nodes.common import LockstepReporter
 from agile_nav.nodes.sim_node import SimNode
+from agile_nav.params import ParameterError
 from agile_nav.robot import model as rm
 from conftest import collect, make_node, managed_executor, spin_until
 
@@ -209,8 +210,7 @@ def test_lockstep_steps_on_after_the_timeout_and_counts_misses(ros_context, exec
 
 def test_lockstep_followers_bound_how_far_sim_time_runs_ahead(ros_context, executor):
     sim = start_sim(ros_context, executor, lockstep=True, lockstep_timeout=0.5, odom_rate=50.0, imu_rate=50.0,
-                    lidar_rays=500, lockstep_followers=["slow_planner:0.15", "typo"], lockstep_follower_timeout=3.0)
-    assert any("typo" in e for e in sim.startup_errors)  # rejected, said, and the rest kept
+                    lidar_rays=500, lockstep_followers=["slow_planner:0.15"], lockstep_follower_timeout=3.0)
     node = make_node(ros_context, executor, "controller")
     StandController(node)
     report = LockstepReporter(make_node(ros_context, executor, "slow_planner"))
@@ -231,12 +231,14 @@ def test_lockstep_followers_bound_how_far_sim_time_runs_ahead(ros_context, execu
     assert sim.misses == misses and not sim.sim.fallen
 
 
-def test_bad_parameters_are_reported_and_the_node_runs_on(ros_context, executor):
-    sim = start_sim(ros_context, executor, world="no_such_world", kp=[1.0, 2.0], real_time_factor=0.0)
-    assert sim.sim.world.name == "open" and list(sim.sim.kp) == list(np.tile([60.0, 60.0, 60.0], 4))
-    assert len(sim.startup_errors) == 2
-    assert "no_such_world" in sim.startup_errors[0] and "kp" in sim.startup_errors[1]
+def test_a_missing_world_is_reported_and_the_node_runs_on_bad_parameters_stop_it(ros_context, executor):
+    sim = start_sim(ros_context, executor, world="no_such_world", real_time_factor=0.0)
+    assert sim.sim.world.name == "open" and len(sim.startup_errors) == 1 and "no_such_world" in sim.startup_errors[0]
     assert spin_until(executor, lambda: sim.sim.time > 0.2, 10.0)
+    with pytest.raises(ParameterError, match=r"kp = \[1.0, 2.0\] is out of range: must be 3 or 12 values"):
+        start_sim(ros_context, executor, kp=[1.0, 2.0])
+    with pytest.raises(ParameterError, match="lockstep_followers = \\['typo'\\] is out of range"):
+        start_sim(ros_context, executor, lockstep_followers=["typo"])
 
 
 def test_collisions_are_reported_with_geoms_and_sim_time(ros_context, executor, tmp_path):

@@ -239,7 +239,7 @@ def test_every_solver_gives_a_feasible_trajectory(box_map, solver):
     assert res.trajectory.duration < 12.0  # faster than the initial guess at half the limits (~13.3 s)
 
 
-@pytest.mark.parametrize("bad,match", [({"nto_solver": "x"}, "unknown solver"), ({"nto_v_my": 0.0}, "nto_v_my"),
+@pytest.mark.parametrize("bad,match", [({"nto_solver": "x"}, "nto_solver = 'x' .*one of lbfgs"), ({"nto_v_my": 0.0}, "nto_v_my"),
                                        ({"nto_samples_per_segment": 1}, "samples")])
 def test_bad_config_is_a_clear_error(box_map, bad, match):
     with pytest.raises(ValueError, match=match):

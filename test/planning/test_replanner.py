@@ -312,3 +312,129 @@ def test_a_half_seen_door_is_a_frontier_until_it_is_seen():
     rp.set_map(door_map(True))
     t, robot, out = drive(rp, robot, t, 20.0, until=lambda o: o.state == REACHED or rp.goal is None)
     assert out.state == REACHED, out.reason
+
+
+# ---- stale inputs: a reference never outlives its source ------------------------------------------
+def assert_brakes_to_rest(rp: Replanner, old, t: float) -> float:
+    """From t the reference follows `old` continuously and slows to rest within the braking deceleration;
+    returns the time it is at rest."""
+    for k in range(3):
+        assert np.allclose(rp.plan.evaluate([t], k), old.evaluate([t], k), atol=1e-9)
+    ts = np.arange(t, t + 5.0, 0.01)
+    speed = np.hypot(*rp.plan.evaluate(ts, 1)[:, :2].T)
+    assert speed[0] > 0.3  # it was moving
+    assert np.diff(speed).min() / 0.01 >= -1.05 * rp.cfg.replanner_brake_deceleration
+    assert speed[-1] < 1e-9 and np.abs(rp.plan.evaluate(ts[-1:], 1)).max() < 1e-9
+    return float(ts[np.argmax(speed < 1e-9)])
+
+
+def test_a_stale_pose_brakes_to_a_stop_says_so_and_a_fresh_one_resumes_the_goal():
+    rp = Replanner(fast_config())
+    rp.set_map(room())
+    rp.set_goal(9.0, 3.0, 0.0)
+    t, robot, out = drive(rp, RobotState(1.0, 3.0, 0.0), 0.0, 1.5)
+    assert out.state == FOLLOWING
+    seen = RobotState(robot.x, robot.y, robot.yaw, robot.vx, robot.vy, robot.wz, t=t)  # odometry stops here
+    old, t_last = rp.plan, t
+    while t - t_last <= rp.cfg.replanner_pose_timeout:  # young enough: followed as before
+        out = rp.step(t, seen)
+        assert out.state == FOLLOWING and rp.plan is old, out.reason
+        t = round(t + 0.1, 10)
+    out = rp.step(t, seen)
+    assert out.state == PLANNING and out.level == "error", out.reason
+    assert f"navigation pose is {t - t_last:.2f} s old" in out.reason and "braking to a stop" in out.reason
+    assert out.stats["pose_age_s"] == pytest.approx(t - t_last)
+    t_rest = assert_brakes_to_rest(rp, old, t)
+    assert t_rest - t <= 1.5 * 2.0 / rp.cfg.replanner_brake_deceleration + 0.1  # from at most 2 m/s
+    brake = rp.plan
+    for _ in range(30):  # held for as long as the pose stays stale: the stop, not the old reference
+        t = round(t + 0.1, 10)
+        out = rp.step(t, seen)
+        assert rp.plan is brake and out.state == PLANNING and "pose" in out.reason
+    assert "holding the stop" in out.reason
+    ts, p, v, a = out.reference
+    assert np.allclose(v, 0.0) and np.allclose(p, p[0])
+    stop = state_at(brake, t)[0]
+    # a fresh pose, 0.3 m off the stop (the robot slid, or the odometry corrected itself): planned anew from it
+    fresh = RobotState(stop[0] - 0.3, stop[1] + 0.2, stop[2], t=t)
+    out = rp.step(t, fresh)
+    assert out.state == FOLLOWING and out.new_plan and out.reason.startswith("inputs fresh again"), out.reason
+    ts, p, v, a = out.reference
+    assert np.allclose(p[0, :2], (fresh.x, fresh.y)) and np.allclose(v[0], 0.0)
+    t, robot, out = drive(rp, fresh, round(t + 0.1, 10), 20.0, until=lambda o: o.state == REACHED)
+    assert out.state == REACHED, out.reason
+
+
+def test_a_stale_map_brakes_to_a_stop_says_so_and_a_fresh_one_resumes_the_goal():
+    rp = Replanner(fast_config())
+    rp.set_map(room(), stamp=0.0)
+    rp.set_goal(9.0, 3.0, 0.0)
+
+    def refresh(t, out):  # a mapping node's update every 0.5 s
+        if round(t * 10) % 5 == 0:
+            rp.set_map(room(), stamp=t)
+
+    t, robot, out = drive(rp, RobotState(1.0, 3.0, 0.0), 0.0, 1.6, each=refresh)
+    assert out.state == FOLLOWING and rp.map_stamp == pytest.approx(1.5)
+    old, t_map = rp.plan, rp.map_stamp
+    while True:  # the mapping stops: its last map ages
+        out = rp.step(t, robot)
+        if out.state != FOLLOWING:
+            break
+        assert t - t_map <= rp.cfg.replanner_map_timeout, out.reason
+        old = rp.plan
+        t = round(t + 0.1, 10)
+        robot = on_reference(rp, t)
+    assert t - t_map > rp.cfg.replanner_map_timeout
+    assert out.state == PLANNING and out.level == "error", out.reason
+    assert f"the map is {t - t_map:.2f} s old" in out.reason and "braking to a stop" in out.reason
+    assert_brakes_to_rest(rp, old, t)
+    t, robot, out = drive(rp, robot, round(t + 0.1, 10), 3.0)
+    assert out.state == PLANNING and "holding the stop" in out.reason and np.allclose(out.reference[2], 0.0)
+    rp.set_map(room(), stamp=t)  # mapping is back
+    out = rp.step(t, robot)
+    assert out.state == FOLLOWING and out.new_plan and out.reason.startswith("inputs fresh again"), out.reason
+    t, robot, out = drive(rp, robot, round(t + 0.1, 10), 20.0, until=lambda o: o.state == REACHED, each=refresh)
+    assert out.state == REACHED, out.reason
+
+
+def test_an_untrustworthy_pose_brakes_to_a_stop_and_a_trustworthy_one_resumes_the_goal():
+    """A pose whose covariance says it is metres off (lidar odometry that lost track) is not planned on."""
+    rp = Replanner(fast_config())
+    rp.set_map(room())
+    rp.set_goal(9.0, 3.0, 0.0)
+    assert rp.step(0.0, RobotState(1.0, 3.0, 0.0, sigma=0.05)).stats["pose_sigma_m"] == 0.05
+    t, robot, out = drive(rp, on_reference(rp, 0.1), 0.1, 1.5)
+    assert out.state == FOLLOWING
+    old = rp.plan
+    lost = RobotState(robot.x, robot.y, robot.yaw, robot.vx, robot.vy, robot.wz, t=t,
+                      sigma=rp.cfg.replanner_pose_sigma_max + 1.0)
+    out = rp.step(t, lost)
+    assert out.state == PLANNING and out.level == "error" and "braking to a stop" in out.reason, out.reason
+    assert f"the navigation pose is uncertain by {lost.sigma:.2f} m" in out.reason
+    assert_brakes_to_rest(rp, old, t)
+    t = round(t + 0.1, 10)
+    out = rp.step(t, RobotState(*state_at(rp.plan, t)[0], *state_at(rp.plan, t)[1], t=t, sigma=0.05))
+    assert out.state == FOLLOWING and out.new_plan and out.reason.startswith("inputs fresh again"), out.reason
+
+
+def test_a_late_pose_is_judged_against_the_reference_of_its_time():
+    """Lidar odometry comes a few tenths of a second late: a robot on the reference is no drift, though the
+    reference (re-optimized every cycle) has moved on 0.5-1 m by the time its pose arrives."""
+    rp = Replanner(ReplannerConfig())  # window re-optimization every cycle
+    rp.set_map(room())
+    rp.set_goal(9.0, 3.0, 0.0)
+    lag, t, out = 0.8, 0.0, rp.step(0.0, RobotState(1.0, 3.0, 0.0, t=0.0))
+    trail = [(0.0, RobotState(1.0, 3.0, 0.0))]
+    speeds = []
+    for _ in range(60):
+        t = round(t + 0.1, 10)
+        trail.append((t, on_reference(rp, t)))
+        stamp, seen = next((ts, r) for ts, r in reversed(trail) if ts <= t - lag + 1e-9) if t >= lag else trail[0]
+        out = rp.step(t, RobotState(seen.x, seen.y, seen.yaw, seen.vx, seen.vy, seen.wz, t=stamp))
+        speeds.append(float(np.hypot(*state_at(rp.plan, t)[1, :2])))
+        if out.state == REACHED:
+            break
+    assert max(speeds) > 1.0  # at speed, 0.8 s late: 0.8 m or more behind the reference of now
+    assert rp.counts["replans_drift"] == 0, out.reason
+    assert out.state in (FOLLOWING, REACHED) and trail[-1][1].x > 7.0
