@@ -2,6 +2,7 @@
 """Locomotion controller benchmark (not a test): solve times, closed-loop real-time factor, top speed.
 
     .venv/bin/python scripts/bench_control.py [--quick]
+    .venv/bin/python scripts/bench_control.py --compare [--quick]     # convex vs nonlinear MPC, side by side
 
 Prints WBC ms per control step and MPC ms per solve (median / p95, targets < 1 ms and < 10 ms), the
 in-process closed-loop real-time factor (Simulator + Controller, ground-truth state), and the top forward
@@ -12,6 +13,7 @@ controller's cost reads as a multiple of the physics it drives.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from pathlib import Path
@@ -20,8 +22,11 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a source checkout
 
-from agile_nav.eval.harness import Profile, load_controller_config, run  # noqa: E402
+from agile_nav.eval.harness import Profile, arc_profile, load_controller_config, make_profile, run  # noqa: E402
+from agile_nav.geometry import rpy_from_quat, world_to_body_xy  # noqa: E402
 from agile_nav.params import replace_leaves  # noqa: E402
+
+MPC_KINDS = ("convex", "nonlinear")
 
 
 def physics_only_ms(steps: int = 2000) -> float:
@@ -78,11 +83,116 @@ def lockstep_rtf(sim_seconds: float = 3.0) -> tuple[float, int]:
         rclpy.shutdown()
 
 
+class Trace:
+    """on_step recorder for `run`: the trunk's body-frame planar velocity and yaw rate at every step, and
+    the MPC's solve times, wall (as the controller reports them) and this thread's CPU time (without what
+    the shared machine's other processes take)."""
+
+    def __init__(self, wall_ms: list, cpu_ms: list):
+        self.v, self.wall_ms, self.cpu_ms = [], wall_ms, cpu_ms
+        self._wrapped = False
+
+    def __call__(self, sim, ctl, _source):
+        if not self._wrapped:
+            for mpc in (ctl.mpc, ctl.mpc_stand):
+                mpc.solve = self._timed(mpc.solve)
+            self._wrapped = True
+        _, quat, v_world, w_body = sim.base_state()
+        yaw = rpy_from_quat(*quat)[2]
+        self.v.append((*world_to_body_xy(v_world[0], v_world[1], yaw), w_body[2]))
+
+    def _timed(self, solve):
+        def timed(*args, **kwargs):
+            t0, c0 = time.perf_counter(), time.thread_time()
+            out = solve(*args, **kwargs)
+            self.cpu_ms.append((time.thread_time() - c0) * 1e3)
+            self.wall_ms.append((time.perf_counter() - t0) * 1e3)
+            return out
+        return timed
+
+    def gait_mean(self, window: int) -> np.ndarray:
+        v = np.asarray(self.v)
+        return np.column_stack([np.convolve(v[:, i], np.ones(window) / window, mode="same") for i in range(3)])
+
+    def ripple_p99(self, window: int, skip: int) -> str:
+        """p99 of |raw - gait-cycle mean|: planar velocity [m/s] / yaw rate [rad/s], after `skip` steps."""
+        d = (np.asarray(self.v) - self.gait_mean(window))[skip + window:len(self.v) - window]
+        return f"{np.percentile(np.hypot(d[:, 0], d[:, 1]), 99):.3f} / {np.percentile(np.abs(d[:, 2]), 99):.3f}"
+
+
+def compare(quick: bool) -> int:
+    """Convex and nonlinear MPC on the same runs: solve times, tracking, the 1.75 rad/s turn, in-stride
+    ripple, pushes, top speed."""
+    base = load_controller_config()
+    rows: dict[str, dict[str, str]] = {}
+    window = int(round(base.gait_period / base.control_dt))
+    skip = int(1.0 / base.control_dt)
+    load0 = os.getloadavg()
+    for kind in MPC_KINDS:
+        cfg = replace_leaves(base, {"mpc_kind": kind})
+        wall, cpu, failures = [], [], [0, 0]
+
+        def trial(profile, config=cfg):
+            tr = Trace(wall, cpu)
+            m = run(profile, config, seed=3, on_step=tr)
+            failures[0] += m["mpc_failures"]
+            failures[1] += m["wbc_failures"]
+            return m, tr
+
+        def put(name, value):
+            rows.setdefault(name, {})[kind] = value
+
+        fell = lambda m: " FELL" if m["fell"] else ""  # noqa: E731
+        m, tr = trial(make_profile("random", 12.0 if quick else 40.0, seed=3, cfg=cfg))
+        put("random commands (cmd_vel ellipse), fell", str(m["fell"]))
+        put("  velocity RMSE gait-mean / raw [m/s]", f"{m['rmse_lin']:.3f} / {m['rmse_lin_raw']:.3f}")
+        put("  yaw-rate RMSE gait-mean / raw [rad/s]", f"{m['rmse_wz']:.3f} / {m['rmse_wz_raw']:.3f}")
+        put("  in-stride ripple p99, speed [m/s] / yaw rate [rad/s]", tr.ripple_p99(window, skip))
+        m, tr = trial(Profile("yaw_175", 5.0, lambda t: (0.0, 0.0, 1.75)))
+        wz = tr.gait_mean(window)[skip:-window, 2]
+        put("yaw 1.75 rad/s in place: peak yaw rate gait-mean / raw", f"{wz.max():.3f} / "
+            f"{np.asarray(tr.v)[skip:, 2].max():.3f}{fell(m)}")
+        m, tr = trial(arc_profile("arc_175"))
+        wz = tr.gait_mean(window)[window:-window, 2]
+        put("arc, 1.04 m/s sideways at 1.75 rad/s: peak yaw rate gait-mean / raw",
+            f"{wz.max():.3f} / {np.asarray(tr.v)[:, 2].max():.3f}{fell(m)}")
+        put("  max tracking error [m]", f"{m['max_tracking_error_m']:.3f}")
+        put("  planner ellipse max raw / gait-mean", f"{m['max_ellipse_raw']:.3f} / {m['max_ellipse_mean']:.3f}")
+        put("  in-stride ripple p99 in the arc, speed / yaw rate", tr.ripple_p99(window, int(0.5 / cfg.control_dt)))
+        for force in (60.0, 150.0, 250.0):
+            m, _ = trial(Profile(f"push_{force:.0f}", 7.0, lambda t: (0.5, 0.0, 0.0),
+                                 push=(4.0, 0.1, (0.0, force, 0.0))))
+            put(f"push {force:.0f} N x 0.1 s sideways at 0.5 m/s: fell / min height",
+                f"{m['fell']} / {m['min_height']:.3f}")
+        # top speed: slow ramp with the safety constraint off and the ellipse widened (as in the default mode)
+        top = replace_leaves(cfg, {"safety.enabled": False, "reference.v_max_x": 4.0})
+        cap = 3.5
+        r, _ = trial(Profile("bench_ramp", cap / 0.25 + 3.0, lambda t: (min(cap, 0.25 * t), 0.0, 0.0),
+                             settle=1e9), top)
+        put("top forward speed, 2 s mean (ramp 0.25 m/s^2 to 3.5)", f"{r['max_forward_speed_2s']:.2f}"
+            + (f" FELL {r['fall_time']:.1f} s" if r["fell"] else " no fall"))
+        put("MPC solve ms, all runs: wall median / p95", f"{np.median(wall):.2f} / {np.percentile(wall, 95):.2f}")
+        put("MPC solve ms, all runs: CPU median / p95 / p99",
+            f"{np.median(cpu):.2f} / {np.percentile(cpu, 95):.2f} / {np.percentile(cpu, 99):.2f}")
+        put("MPC / WBC failures, all runs", f"{failures[0]} / {failures[1]}")
+    load1 = os.getloadavg()
+    print(f"convex vs nonlinear MPC ({'quick' if quick else 'full'} runs; 1-min load average {load0[0]:.2f} at "
+          f"the start, {load1[0]:.2f} at the end; {os.cpu_count()} CPUs)")
+    width = max(len(k) for k in rows) + 2
+    print(f"{'':{width}}{'convex':>24}{'nonlinear':>24}")
+    for name, vals in rows.items():
+        print(f"{name:{width}}{vals.get('convex', ''):>24}{vals.get('nonlinear', ''):>24}")
+    return 0
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="shorter runs")
     ap.add_argument("--no-lockstep", action="store_true", help="skip the ROS lockstep figure")
+    ap.add_argument("--compare", action="store_true", help="convex vs nonlinear MPC side by side (mpc_kind)")
     a = ap.parse_args(argv)
+    if a.compare:
+        return compare(a.quick)
     cfg = load_controller_config()
     dur = 4.0 if a.quick else 10.0
 

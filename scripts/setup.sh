@@ -68,4 +68,12 @@ if ! "$PY" -c 'import tf2_msgs.msg' >/dev/null 2>&1 || [ -d install/tf2_msgs ]; 
     scripts/build_tf2_msgs.sh "$PY" || true
   fi
 fi
+# the nonlinear MPC's C code (casadi, built by the system compiler, cached in ~/.cache/agile_nav/nmpc):
+# built now so a controller with mpc_kind nonlinear does not compile at start-up (best-effort: it builds
+# on first use otherwise, and needs cc then)
+if command -v cc >/dev/null 2>&1; then
+  "$PY" -m agile_nav.control.nmpc >/dev/null 2>&1 || say "could not build the nonlinear MPC's code now (it builds on first use)"
+else
+  say "no C compiler (cc): mpc_kind nonlinear needs one (apt install gcc), or nmpc.compile none"
+fi
 say "ready: source scripts/env.sh, then scripts/ros2run agile_nav <executable>"

@@ -16,18 +16,21 @@ from agile_nav.control.blas import limit_blas_threads
 from agile_nav.control.estimator import ContactPhase, EstimatorSettings
 from agile_nav.control.frames import AlignmentSettings
 from agile_nav.control.gait import GaitScheduler, trot
+from agile_nav.control.nmpc import Nmpc, NmpcSettings, future_footholds
 from agile_nav.control.reference import ReferenceManager, ReferenceSettings
 from agile_nav.control.robot_model import RobotModel
 from agile_nav.control.safety import SafetySettings
 from agile_nav.control.srb_mpc import MpcSettings, SrbMpc
-from agile_nav.control.state import RobotState
-from agile_nav.control.swing import SwingPlanner
+from agile_nav.control.state import STATE_SOURCES, RobotState
+from agile_nav.control.swing import SwingPlanner, foothold
 from agile_nav.control.wbc import WbcSettings, WholeBodyController
 from agile_nav.geometry import angle_diff, rpy_from_quat, world_to_body_xy
 from agile_nav.params import param
 from agile_nav.robot import model as robot
 
 GRAVITY = np.array([0.0, 0.0, -9.81])
+GAIT_MODES = ("auto", "walk", "stand")
+MPC_KINDS = ("convex", "nonlinear")
 
 
 @dataclass
@@ -37,29 +40,33 @@ class ControllerConfig:
     several parts use (friction, torque limit) are stated once here and passed to each."""
     state_source: str = param("ground_truth", "where the state comes from: ground_truth (the sim's), or "
                               "estimator (leg kinematics + IMU, `estimator.*`: what a robot knows; not yet the "
-                              "default: at 1.4-1.8 m/s it fell in 1 of 2 corridor and 2 of 5 clutter missions)")
-    control_dt: float = param(0.002, "control period [s] (the WBC runs every period)")
-    mu: float = param(0.6, "friction coefficient used by MPC and WBC (the sim's feet have 0.8)")
+                              "default: at 1.4-1.8 m/s it fell in 1 of 2 corridor and 2 of 5 clutter missions)", choices=tuple(STATE_SOURCES))
+    control_dt: float = param(0.002, "control period [s] (the WBC runs every period)", gt=0)
+    mu: float = param(0.6, "friction coefficient used by MPC and WBC (the sim's feet have 0.8)", gt=0)
     torque_limit: float = param(robot.TORQUE_LIMIT, "joint torque limit [N m] of the MPC, WBC and damping "
-                                "(default: the motors', agile_nav/robot/model.py)")
-    body_height: float = param(0.29, "trunk height reference while walking/standing [m]")
-    gait_period: float = param(0.4, "trot cycle [s]; legged_control's 0.6 s also works with mpc.dt 0.05, mpc.horizon 12")
-    gait_duty: float = param(0.5, "trot stance fraction")
-    fast_gait_period: float = param(0.4, "fast (flying) trot cycle [s]")
-    fast_gait_duty: float = param(0.4, "fast trot stance fraction (< 0.5 gives a flight phase: flying trot)")
-    fast_gait_speed: float = param(1.0, "planar speed above which the fast trot is used [m/s]")
-    fast_gait_max_lateral: float = param(0.5, "body lateral speed above which the fast trot is not used [m/s]")
-    gait_mode: str = param("auto", "auto: walk when commanded, stand when still; walk: always trot; stand")
-    stand_still_time: float = param(0.3, "time with a zero command before walking stops [s]")
-    swing_apex: float = param(0.08, "swing-foot apex height [m]")
-    swing_feedback: float = param(0.1, "capture-point gain on (v - v_des) in the foothold [s]")
-    foothold_reach: list = param([0.2, 0.12], "max foothold offset from the hip, x and y [m]")
-    fall_height: float = param(0.14, "trunk below this height = fallen [m]")
-    fall_tilt: float = param(0.9, "roll or pitch beyond this = fallen [rad]")
-    damping_kd: float = param(1.0, "joint damping [N m s/rad] after a fall")
+                                "(default: the motors', agile_nav/robot/model.py)", gt=0)
+    body_height: float = param(0.29, "trunk height reference while walking/standing [m]", gt=0)
+    gait_period: float = param(0.4, "trot cycle [s]; legged_control's 0.6 s also works with mpc.dt 0.05, mpc.horizon 12", gt=0)
+    gait_duty: float = param(0.5, "trot stance fraction", gt=0, lt=1)
+    fast_gait_period: float = param(0.4, "fast (flying) trot cycle [s]", gt=0)
+    fast_gait_duty: float = param(0.4, "fast trot stance fraction (< 0.5 gives a flight phase: flying trot)", gt=0, lt=1)
+    fast_gait_speed: float = param(1.0, "planar speed above which the fast trot is used [m/s]", ge=0)
+    fast_gait_max_lateral: float = param(0.5, "body lateral speed above which the fast trot is not used [m/s]", ge=0)
+    gait_mode: str = param("auto", "auto: walk when commanded, stand when still; walk: always trot; stand", choices=GAIT_MODES)
+    stand_still_time: float = param(0.3, "time with a zero command before walking stops [s]", ge=0)
+    swing_apex: float = param(0.08, "swing-foot apex height [m]", gt=0)
+    swing_feedback: float = param(0.1, "capture-point gain on (v - v_des) in the foothold [s]", ge=0)
+    foothold_reach: list = param([0.2, 0.12], "max foothold offset from the hip, x and y [m]", len=2, ge=0)
+    fall_height: float = param(0.14, "trunk below this height = fallen [m]", ge=0)
+    fall_tilt: float = param(0.9, "roll or pitch beyond this = fallen [rad]", gt=0)
+    damping_kd: float = param(1.0, "joint damping [N m s/rad] after a fall", ge=0)
     mjcf_path: str = param("", "robot MJCF (empty: agile_nav/robot/a1.xml)")
     blas_single_thread: bool = param(True, "run numpy's OpenBLAS on one thread (small matrices; 3-6x faster here)")
+    mpc_kind: str = param("convex", "which SRB MPC: convex (linearised about the reference heading, "
+                          "agile_nav/control/srb_mpc.py) or nonlinear (full rotation dynamics, real-time iteration, "
+                          "casadi, nmpc.*: agile_nav/control/nmpc.py)", choices=MPC_KINDS)
     mpc: MpcSettings = param(MpcSettings(), "SRB MPC")
+    nmpc: NmpcSettings = param(NmpcSettings(), "the nonlinear MPC's own settings (mpc_kind nonlinear; it shares mpc.*)")
     wbc: WbcSettings = param(WbcSettings(), "whole-body QP")
     reference: ReferenceSettings = param(ReferenceSettings(), "cmd_vel / trajectory reference")
     safety: SafetySettings = param(SafetySettings(), "velocity safety constraint h_s (MPC and cmd_vel clamp)")
@@ -82,10 +89,9 @@ class Controller:
         if cfg.blas_single_thread:
             limit_blas_threads(1)
         self.model = RobotModel(cfg.mjcf_path or None)
-        self.mpc = SrbMpc(self.model.mass, self.model.nominal_inertia, cfg.mpc, cfg.mu, cfg.torque_limit, cfg.safety)
         # standing: 4 feet double the QP, and a short horizon is plenty with all feet down
-        self.mpc_stand = SrbMpc(self.model.mass, self.model.nominal_inertia,
-                                replace(cfg.mpc, horizon=cfg.mpc.horizon_stand), cfg.mu, cfg.torque_limit, cfg.safety)
+        self.mpc = self._make_mpc(cfg.nmpc.horizon if cfg.mpc_kind == "nonlinear" else cfg.mpc.horizon)
+        self.mpc_stand = self._make_mpc(cfg.mpc.horizon_stand)
         self.wbc = WholeBodyController(cfg.wbc, self.model.joint_damping, cfg.mu, cfg.torque_limit)
         self.reference = ReferenceManager(cfg.reference, cfg.safety)
         self.gait = GaitScheduler(trot(cfg.gait_period, cfg.gait_duty),
@@ -96,6 +102,15 @@ class Controller:
         self.wbc_ms: deque = deque(maxlen=20000)
         self.reset()
 
+    def _make_mpc(self, horizon: int):
+        cfg = self.cfg
+        args = (self.model.mass, self.model.nominal_inertia, replace(cfg.mpc, horizon=horizon))
+        if cfg.mpc_kind == "convex":
+            return SrbMpc(*args, cfg.mu, cfg.torque_limit, cfg.safety)
+        if cfg.mpc_kind == "nonlinear":
+            return Nmpc(*args, cfg.nmpc, cfg.mu, cfg.torque_limit, cfg.safety)
+        raise ValueError(f"mpc_kind must be one of {', '.join(MPC_KINDS)}, not {cfg.mpc_kind!r}")
+
     def _com_offset_z(self) -> float:
         kin = self.model.update(np.zeros(3), np.array([1.0, 0, 0, 0]), np.zeros(3), np.zeros(3),
                                 robot.STANDING_Q, np.zeros(12))
@@ -103,8 +118,8 @@ class Controller:
 
     def set_gait_mode(self, mode: str) -> None:
         """'auto' (walk when commanded, stand when still), 'walk' (trot even in place) or 'stand'."""
-        if mode not in ("auto", "walk", "stand"):
-            raise ValueError(f"gait mode must be auto, walk or stand, not {mode!r}")
+        if mode not in GAIT_MODES:
+            raise ValueError(f"gait mode must be one of {', '.join(GAIT_MODES)}, not {mode!r}")
         self.gait_mode = mode
 
     def reset(self) -> None:
@@ -207,8 +222,23 @@ class Controller:
             if np.any(self.swing.target[i]):
                 feet_now[i] = self.swing.target[i]
         com_path = kin.com + np.column_stack([pos[:N, :2] - pos[0, :2], np.zeros(N)])
-        feet = feet_now[None, :, :] - com_path[:, None, :]
         legs = np.array([kin.J_feet[3 * i:3 * i + 3, 6 + 3 * i:9 + 3 * i] for i in range(4)])
+        if isinstance(mpc, Nmpc):
+            # its horizon outlasts a gait cycle: a foot's next stance is on its next foothold (the swing
+            # planner's rule at the reference's velocity, turned with its heading), not where it stands now
+            # (with those stale lever arms it trotted at 0.81 m/s for 1.0)
+            hips = kin.hips[:, :2] - kin.com[:2]
+            st = self.gait.gait.stance_time
+
+            def place(i, k):
+                c, s = np.cos(pos[k, 2] - rpy[2]), np.sin(pos[k, 2] - rpy[2])
+                hip = com_path[k, :2] + [c * hips[i, 0] - s * hips[i, 1], s * hips[i, 0] + c * hips[i, 1]]
+                return foothold(hip, com_path[k, :2], vel[k, :2], vel[k, :2], vel[k, 2], 0.0, st, cfg.body_height,
+                                self.swing.k_feedback, self.swing.reach, robot.FOOT_RADIUS)
+
+            feet = future_footholds(contacts, feet_now, com_path, place)
+        else:
+            feet = feet_now[None, :, :] - com_path[:, None, :]
         self.plan = mpc.solve(t, x0, x_ref, contacts, feet, legs)  # used when cfg.mpc.torque_limits
         self.plan_time = t
         if not self.plan.ok:
