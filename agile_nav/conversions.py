@@ -321,6 +321,15 @@ def odometry_to_msg(s: OdomState, pose_cov: np.ndarray | None = None,
     return msg
 
 
+def unit_quaternion(q) -> np.ndarray:
+    """q normalised; ValueError when it is far from unit length (a zero quaternion is no orientation)."""
+    q = np.asarray(q, float)
+    norm = float(np.linalg.norm(q))
+    if not abs(norm - 1.0) < 0.1:
+        raise ValueError(f"Odometry orientation is not a unit quaternion (norm {norm:.3g})")
+    return q / norm
+
+
 def odometry_from_msg(msg: Odometry) -> OdomState:
     p, q = msg.pose.pose.position, msg.pose.pose.orientation
     tw = msg.twist.twist
@@ -328,7 +337,7 @@ def odometry_from_msg(msg: Odometry) -> OdomState:
                      tw.angular.x, tw.angular.y, tw.angular.z])
     if not np.isfinite(vals).all():
         raise ValueError("Odometry has a non-finite value")
-    quat = vals[3:7] / max(np.linalg.norm(vals[3:7]), 1e-12)
+    quat = unit_quaternion(vals[3:7])
     return OdomState(stamp_to_sec(msg.header.stamp), vals[0:3], quat, vals[7:10], vals[10:13],
                      msg.header.frame_id, msg.child_frame_id)
 

@@ -7,4 +7,5 @@
 # the world's extent on the command line; for one known world set bounds to it (corridor:
 # [-0.5, -4.5, 30.5, 4.5]): a 180 x 620 grid, EDF ~3 ms.
 mapping:
-  ros__parameters: {}
+  ros__parameters:
+    use_sim_time: true  # the graph runs on the sim's /clock: /map at 2 Hz sim time, the stale-map check and /lockstep/done in sim time

@@ -6,4 +6,5 @@
 # This file holds only what a deployment changes from them (nothing here). scripts/demo.sh sets
 # initial_pose to the sim's start pose on the command line, e.g. [1.0, 0.0, 0.0] in the corridor.
 odometry:
-  ros__parameters: {}
+  ros__parameters:
+    use_sim_time: true  # the graph runs on the sim's /clock: the scan watchdog and /lockstep/done in sim time

@@ -296,6 +296,15 @@ def diagnostic_values(status: DiagnosticStatus) -> dict[str, str]:
     return {kv.key: kv.value for kv in status.values}
 
 
+def time_restarted(node: Node, last: float) -> bool:
+    """A message stamped before `last` (the newest stamp seen) is a restart of time (a sim restarted), not an
+    out-of-order message, when the node clock went back with it. Without use_sim_time the clock says
+    nothing about the stamps' time base (sim stamps on a wall clock): a jump back counts as a restart."""
+    if not node.get_parameter("use_sim_time").value:
+        return True
+    return node.get_clock().now().nanoseconds * 1e-9 < last
+
+
 class RateStats:
     """Running timing figures (ms) for diagnostics: last, median and p95 of a recent window; with a
     `deadline` (s, the period the work must fit in), also how many of all samples missed it."""
@@ -337,10 +346,24 @@ class Stopwatch:
 LOCKSTEP_DONE_TOPIC = "/lockstep/done"
 
 
+def scan_end_time(stamp: float, times, now: float) -> float:
+    """Sim time a scan stamped `stamp` (its start) with per-point offsets `times` was complete: what a
+    node that finished it reports as done, so a lockstep sim never holds short of the next scan. The node
+    clock `now` (sim time, the scan's publication at the latest) when the scan has no usable times."""
+    if times is not None and len(times) and np.isfinite(stamp):
+        finite = np.asarray(times, dtype=float)
+        finite = finite[np.isfinite(finite)]
+        if len(finite):
+            return max(now, stamp + float(finite.max()))
+    return now
+
+
 class LockstepReporter:
     """Tells a lockstep sim that this node has finished its work up to a sim time: std_msgs/Header on
     /lockstep/done, frame_id = the node's name, stamp = that time. The sim holds time for the nodes in
-    its `lockstep_followers`, so their latency in sim time stays bounded however slow the machine."""
+    its `lockstep_followers`, so their latency in sim time stays bounded however slow the machine.
+    Stamps are sim times: the node runs with use_sim_time, and reports the stamp of the input it finished
+    (`done(t)`) or, for a timer-driven node, the tick its timer waits for next (`done_until_next`)."""
 
     def __init__(self, node: Node):
         self._pub = node.create_publisher(Header, LOCKSTEP_DONE_TOPIC, 10)
@@ -351,6 +374,16 @@ class LockstepReporter:
         if t is None:
             t = self._node.get_clock().now().nanoseconds * 1e-9
         self._pub.publish(Header(frame_id=self._node.get_name(), stamp=sec_to_stamp(t)))
+
+    def done_until_next(self, timer) -> None:
+        """A periodic node has nothing to do before its timer's next tick: report that tick's time. The sim
+        then holds at the next tick + lag, never before it, so a tick the timer skipped (rcl moves a late
+        timer past missed periods) or a cycle that did not report cannot stall sim time below the tick
+        that would report next (with lag >= the period); before, reporting the cycle's own time held the
+        sim short of a skipped tick until lockstep_follower_timeout (4-5 wall s in most missions)."""
+        now = self._node.get_clock().now().nanoseconds * 1e-9
+        until = timer.time_until_next_call()
+        self.done(now + max(0.0, until * 1e-9) if until is not None else now)
 
 
 def make_executor(kind: str | None = None, context=None):

@@ -9,6 +9,10 @@ torque; empty position/velocity after a fall = pure damping torque) and /diagnos
 /joint_commands is built as bytes (agile_nav/cdr.py): the same wire format, without rclpy's message
 classes; `self.imu` is then a cdr.ImuData (quaternion x, y, z, w) instead of a sensor_msgs/Imu.
 
+Malformed messages on any input are refused and counted per topic (`rejected /topic` on /diagnostics); a
+/trajectory not newer than the current one (a duplicate, or older) is refused, so it neither replaces nor
+refreshes the reference; a joint state older than the last one answered is refused, a duplicate counted.
+
 Timing: one control step per state. A step runs when the joint state and the ground-truth odometry of
 the same stamp have both arrived (`wait_for_odom`), and its command carries that stamp, which is what
 the sim's lockstep waits for. Without lockstep it simply answers every state.
@@ -131,6 +135,8 @@ class ControllerNode(Node):
         self.imu = None
         self.steps = 0
         self.rejected = 0
+        self.rejected_by: dict[str, int] = {}  # input topic -> messages refused
+        self.duplicates = 0  # joint states of a stamp already answered (no second command)
         self.last_error = ""
         self.timing = RateStats(500, deadline=self.controller.cfg.control_dt)  # a step must fit in its period
         self.mpc_timing = RateStats(500, deadline=self.controller.cfg.mpc.period)
@@ -165,9 +171,11 @@ class ControllerNode(Node):
     # ------------------------------------------------------------------ inputs
     def _reject(self, what: str, e: Exception) -> None:
         self.rejected += 1
+        self.rejected_by[what] = self.rejected_by.get(what, 0) + 1
         self.last_error = f"{what}: {e}"
         self.get_logger().warn(f"rejected {what}: {e}", throttle_duration_sec=1.0)
-        self.diag.set(WARN, f"rejected {what}: {e}", rejected=self.rejected)
+        self.diag.set(WARN, f"rejected {what}: {e}", rejected=self.rejected,
+                      **{f"rejected {k}": n for k, n in self.rejected_by.items()})
 
     def _on_joints(self, msg: JointState) -> None:
         self._take_joints(msg, conv.stamp_to_sec(msg.header.stamp))
@@ -188,6 +196,14 @@ class ControllerNode(Node):
                 raise ValueError("joint state needs positions and velocities")
         except ValueError as e:
             self._reject("/joint_states", e)
+            return
+        if stamp <= self._answered:  # a command per stamp, and time never goes back
+            if stamp < self._answered:
+                self._reject("/joint_states", ValueError(
+                    f"out of order: stamp {stamp:.3f} s before the last answered {self._answered:.3f} s"))
+            else:
+                self.duplicates += 1
+                self.diag.values.update(duplicate_joint_states=self.duplicates)
             return
         self._joints = (stamp, q, dq)
         self._maybe_step()
@@ -214,8 +230,15 @@ class ControllerNode(Node):
 
     def _on_imu(self, msg: Imu) -> None:
         q, w, a = msg.orientation, msg.angular_velocity, msg.linear_acceleration
-        self.imu = ImuReading(conv.stamp_to_sec(msg.header.stamp), np.array([q.w, q.x, q.y, q.z]),
-                              np.array([w.x, w.y, w.z]), np.array([a.x, a.y, a.z]))
+        self._take_imu(ImuReading(conv.stamp_to_sec(msg.header.stamp), np.array([q.w, q.x, q.y, q.z]),
+                                  np.array([w.x, w.y, w.z]), np.array([a.x, a.y, a.z])))
+
+    def _take_imu(self, r: ImuReading) -> None:
+        if not (np.isfinite(r.t) and np.all(np.isfinite(r.orientation)) and np.all(np.isfinite(r.angular_velocity))
+                and np.all(np.isfinite(r.linear_acceleration))):
+            self._reject("/imu", ValueError("non-finite value"))
+            return
+        self.imu = r
 
     def _on_imu_bytes(self, data: bytes) -> None:
         try:
@@ -224,7 +247,7 @@ class ControllerNode(Node):
             self._reject("/imu", e)
             return
         x, y, z, w = d.orientation_xyzw
-        self.imu = ImuReading(d.time, np.array([w, x, y, z]), d.angular_velocity, d.linear_acceleration)
+        self._take_imu(ImuReading(d.time, np.array([w, x, y, z]), d.angular_velocity, d.linear_acceleration))
 
     def _on_cmd_vel(self, msg: Twist) -> None:
         try:
@@ -240,6 +263,11 @@ class ControllerNode(Node):
             ref = conv.reference_from_msg(msg)
         except ValueError as e:
             self._reject("/trajectory", e)
+            return
+        if self._nav_trajectory is not None and not ref.t[0] > self._nav_trajectory[0][0]:
+            # a duplicate or an older plan must not replace (nor refresh) the newer one
+            self._reject("/trajectory", ValueError(f"starts at {ref.t[0]:.3f} s, not newer than the current "
+                                                   f"one ({self._nav_trajectory[0][0]:.3f} s): older or duplicated"))
             return
         self._nav_trajectory = (ref.t, ref.p, ref.v)
         self._set_trajectory(self.time)
@@ -386,7 +414,7 @@ def _odom_state(d: cdr.OdometryData) -> conv.OdomState:
     if not np.isfinite(vals).all():
         raise ValueError("Odometry has a non-finite value")
     x, y, z, w = d.orientation_xyzw
-    quat = np.array([w, x, y, z]) / max(float(np.linalg.norm(d.orientation_xyzw)), 1e-12)
+    quat = conv.unit_quaternion([w, x, y, z])
     return conv.OdomState(d.time, d.position, quat, d.linear, d.angular, d.frame_id, d.child_frame_id)
 
 

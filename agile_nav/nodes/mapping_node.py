@@ -22,7 +22,10 @@ Publishes   at `update_rate` (2 Hz, node clock: sim time under `use_sim_time`), 
   `/diagnostics`  integration and EDF ms, scans integrated / skipped, points outside the grid; WARN when
                   no scan was integrated for `stale_timeout` (no scans, or no odometry for them): the
                   map is stale.
-Points outside the grid are ignored and counted (throttled warning); the grid never grows.
+Points outside the grid are ignored and counted (throttled warning); the grid never grows. Scans not
+newer than the last one (duplicates, out of order) or stamped more than `max_stamp_ahead` after the node
+clock are skipped with the reason; malformed or out-of-order odometry is refused and counted
+(`odom_rejected`, `last_odom_rejected` on /diagnostics). Time going back with the node clock is a sim reset.
 """
 from __future__ import annotations
 
@@ -44,7 +47,7 @@ from agile_nav.conversions import (Grid, cloud_in_frame, edf_to_msg, grid_to_msg
                                   odometry_from_msg, stamp_to_sec)
 from agile_nav.geometry import rot_from_quat
 from agile_nav.nodes.common import (OK, WARN, DiagnosticsPublisher, LockstepReporter, RateStats, declare_config,
-                                    run_node)
+                                    run_node, scan_end_time, time_restarted)
 from agile_nav.perception.occupancy import LocalMapper, MappingConfig, edf_on_grid
 from agile_nav.perception.pose_buffer import WAIT, PoseBuffer
 
@@ -66,6 +69,9 @@ class MappingNodeConfig:
         "help": "the lidar's scan period (s): a scan integrated slower than this counts as a missed deadline on /diagnostics", "gt": 0})
     max_pending_scans: int = field(default=10, metadata={"help": "scans kept while waiting for their odometry (1 s at 10 Hz)", "ge": 1})
     warn_period: float = field(default=2.0, metadata={"help": "at most one warning of each kind per this many seconds", "ge": 0})
+    max_stamp_ahead: float = field(default=1.0, metadata={
+        "help": "a scan stamped more than this after the node clock is refused (it would wait for odometry that "
+                "never comes, holding up the scans behind it) (s)", "gt": 0})
     stale_timeout: float = field(default=1.0, metadata={
         "help": "no scan integrated for this long (s, node clock): /diagnostics warns that the map is stale, "
                 "naming the input that is missing (/points, or the odometry for them)", "gt": 0})
@@ -104,13 +110,16 @@ class MappingNode(Node):
         self.edf_ms = RateStats(deadline=1.0 / max(self.ncfg.update_rate, 1e-3))
         self.integrated = 0
         self.skipped = 0
+        self.odom_rejected = 0
         self.last_skip = ""
         self.last_scan_time: float | None = None
+        self.last_taken: float | None = None  # stamp of the newest scan taken in
         self.last_base: np.ndarray | None = None
         self.dirty = False
         self.published = 0
         # node-clock times of the last scan in, odometry in and scan integrated: what a stale map lacks
         self.points_at = self.odom_at = self.integrated_at = None
+        self.scan_done_at: float | None = None  # sim time the newest scan in ends: what lockstep is told
         self.diag.set(OK, "waiting for scans and odometry", integrated=0, skipped=0)
 
     # ---- inputs ---------------------------------------------------------------------------------
@@ -120,11 +129,21 @@ class MappingNode(Node):
         self.get_logger().warning(reason, throttle_duration_sec=self.ncfg.warn_period)
         self.diag.set(WARN, reason, skipped=self.skipped)
 
+    def _reject_odom(self, reason: str) -> None:
+        self.odom_rejected += 1
+        self.get_logger().warning(reason, throttle_duration_sec=self.ncfg.warn_period)
+        self.diag.values.update(odom_rejected=self.odom_rejected, last_odom_rejected=reason)
+
     def _on_odom(self, msg: Odometry) -> None:
         try:
             t, T = pose_from_odometry(msg)
         except ValueError as e:
-            self.get_logger().warning(f"odometry ignored: {e}", throttle_duration_sec=self.ncfg.warn_period)
+            self._reject_odom(f"odometry ignored: {e}")
+            return
+        last = self.poses.latest_time
+        # older than the last: out of order, unless the clock went back with it (a sim reset restarts the history)
+        if last is not None and t < last and not time_restarted(self, last):
+            self._reject_odom(f"odometry ignored: out of order, stamp {t:.3f} s before the last {last:.3f} s")
             return
         self.poses.add(t, T)
         self.odom_at = self._now()
@@ -133,16 +152,16 @@ class MappingNode(Node):
             self._report_done()
 
     def _on_points(self, msg: PointCloud2) -> None:
-        self.points_at = self._now()
+        self.points_at = self.scan_done_at = self._now()  # a scan that does not decode: done by now
         try:
             self._take_points(msg)
         finally:
             self._report_done()
 
     def _report_done(self) -> None:
-        """Every scan in is integrated or skipped: a lockstep sim may run on."""
-        if not self.pending:
-            self.lockstep.done()
+        """Every scan in is integrated or skipped: a lockstep sim may run on past the newest one."""
+        if not self.pending and self.scan_done_at is not None:
+            self.lockstep.done(self.scan_done_at)
 
     def _take_points(self, msg: PointCloud2) -> None:
         try:
@@ -153,7 +172,19 @@ class MappingNode(Node):
         if len(cloud.xyz) == 0:
             self._warn("scan skipped: no finite points")
             return
-        self.pending.append((stamp_to_sec(msg.header.stamp), cloud.xyz, cloud.time))
+        stamp, now = stamp_to_sec(msg.header.stamp), self._now()
+        if now > 0 and stamp > now + self.ncfg.max_stamp_ahead:  # now 0: no clock yet, nothing to judge by
+            self._warn(f"scan skipped: stamped {stamp:.3f} s, {stamp - now:.1f} s after the clock")
+            return
+        last = self.last_taken
+        # a duplicate would count its evidence twice, an older scan step the map's stamp back; unless the
+        # clock went back with it (a sim reset)
+        if last is not None and stamp <= last and not (stamp < last and time_restarted(self, last)):
+            self._warn(f"scan skipped: out of order, stamp {stamp:.3f} s not after the last {last:.3f} s")
+            return
+        self.last_taken = stamp
+        self.scan_done_at = scan_end_time(stamp, cloud.time, self.points_at)
+        self.pending.append((stamp, cloud.xyz, cloud.time))
         while len(self.pending) > self.ncfg.max_pending_scans:
             t, _, _ = self.pending.popleft()
             self._warn(f"scan at {t:.3f} s skipped: no odometry for it on {self.ncfg.odom_topic}")

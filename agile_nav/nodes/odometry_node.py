@@ -19,7 +19,10 @@ Service     `~/reset` (std_srvs/Trigger): restart the pipeline with base_link at
             (set that parameter first to reset elsewhere: `ros2 param set /odometry initial_pose
             "[x, y, yaw]"`).
 Empty, tiny, NaN-laden, out-of-order or wrong-frame scans are skipped with a throttled warning; a scan
-more than `time_jump_reset` older than the last one (the sim was reset) restarts the pipeline.
+more than `time_jump_reset` older than the last one restarts the pipeline when the node clock went back
+with it (the sim was reset), else it is skipped as out of order; a scan stamped more than `max_stamp_ahead`
+after the node clock is skipped (so is every scan while the /clock stands still). With `imu_topic`, a scan
+without an IMU sample near it is registered on the lidar alone and the diagnostics say so (WARN).
 Works in sim time and real time alike: everything is stamped from the scans.
 """
 from __future__ import annotations
@@ -39,7 +42,7 @@ from agile_nav.conversions import (OdomState, cloud_in_frame, odometry_to_msg, q
 from agile_nav.geometry import rot_from_quat
 from agile_nav.nodes.common import (ERROR, OK, WARN, DiagnosticsPublisher, LockstepReporter, RateStats, declare_config,
                                     run_node)
-from agile_nav.nodes.common import TfPublisher, transform_msg
+from agile_nav.nodes.common import TfPublisher, scan_end_time, time_restarted, transform_msg
 from agile_nav.geometry import pose_matrix
 from agile_nav.perception.odometry import LidarOdometry, OdometryConfig, level_from_imu
 from agile_nav.perception.pose_buffer import PoseBuffer
@@ -63,6 +66,9 @@ class OdometryNodeConfig:
         "help": "the lidar's scan period (s): a scan processed slower than this counts as a missed deadline on /diagnostics", "gt": 0})
     time_jump_reset: float = field(default=1.0, metadata={
         "help": "a scan this much older than the last one means time restarted (sim reset): restart at initial_pose (s)", "gt": 0})
+    max_stamp_ahead: float = field(default=1.0, metadata={
+        "help": "a scan stamped more than this after the node clock is refused (an absurd stamp would otherwise "
+                "become the last scan time, and the next good scan look like a sim reset) (s)", "gt": 0})
     publish_tf: bool = field(default=True, metadata={
         "help": "publish map_frame -> odom_frame on /tf with every scan's stamp: the identity, since initial_pose "
                 "puts odom on map at the start (no localiser corrects drift); needs tf2_msgs"})
@@ -87,6 +93,7 @@ class OdometryNode(Node):
         if self.ncfg.imu_topic:
             self.create_subscription(Imu, self.ncfg.imu_topic, self._on_imu, qos_profile_sensor_data)
         self.unlevelled = 0
+        self.imu_missing = False  # the last scan found no IMU sample to level it (an IMU dropout)
         self.srv = self.create_service(Trigger, "~/reset", self._on_reset)
         self.diag = DiagnosticsPublisher(self)
         self.lockstep = LockstepReporter(self)
@@ -96,6 +103,7 @@ class OdometryNode(Node):
         self.last_reason = ""
         self.skipped_at = -100
         self.registered_at: float | None = None  # node-clock time of the last registered scan
+        self.scan_done_at: float | None = None  # sim time the last scan in ends: what lockstep is told
         self.interrupted_at, self.last_interruption = -100, ""  # scan count and reason of the last interruption
         self.last_tracking = None  # Tracking of the last registered scan
         self.diag.set(OK, "waiting for scans", registered=0, skipped=0)
@@ -150,6 +158,7 @@ class OdometryNode(Node):
         if not self.ncfg.imu_topic:
             return None
         R = self.imu.nearest(t, self.ncfg.imu_max_age)
+        self.imu_missing = R is None
         if R is None:
             self.unlevelled += 1
             return None
@@ -171,18 +180,24 @@ class OdometryNode(Node):
                 pass  # a bad stamp: the scan is refused with its reason below
         try:
             self._register(msg)
-        finally:  # processed or skipped: a lockstep sim may run on
-            self.lockstep.done()
+        finally:  # processed or skipped: a lockstep sim may run on past the scan
+            self.lockstep.done(self.scan_done_at if self.scan_done_at is not None else self._now())
 
     def _register(self, msg: PointCloud2) -> None:
+        self.scan_done_at = None  # a scan that does not decode: done by the node clock now
         try:
             cloud = cloud_in_frame(msg, self.ncfg.lidar_frame)
         except ValueError as e:
             self._skip(str(e))
             return
-        stamp = stamp_to_sec(msg.header.stamp)
+        stamp, now = stamp_to_sec(msg.header.stamp), self._now()
+        if now > 0 and stamp > now + self.ncfg.max_stamp_ahead:  # now 0: no clock yet, nothing to judge by
+            self._skip(f"scan stamped {stamp:.3f} s, {stamp - now:.1f} s after the clock")
+            return
+        self.scan_done_at = scan_end_time(stamp, cloud.time, now)
         last = self.odometry.last_stamp
-        if last is not None and stamp < last - self.ncfg.time_jump_reset:
+        # time going back is a sim reset only when the clock went back with it (else an out-of-order scan)
+        if last is not None and stamp < last - self.ncfg.time_jump_reset and time_restarted(self, last):
             self.get_logger().warning(f"time jumped back from {last:.3f} s to {stamp:.3f} s (sim reset?): "
                                       f"odometry restarted at initial_pose {list(self.cfg.initial_pose)}")
             self.odometry.reset(self.cfg.initial_pose)
@@ -228,6 +243,9 @@ class OdometryNode(Node):
         if tr.state == "interrupted":
             return WARN, f"interrupted: {tr.reason}" + (
                 f"; the pose is uncertain by {tr.sigma_lost:.2f} m more until a reset" if tr.sigma_lost > 0 else "")
+        if self.imu_missing:
+            return WARN, (f"tracking on the lidar alone: no {self.ncfg.imu_topic} within {self.ncfg.imu_max_age} s "
+                          f"of the scan ({self.unlevelled} scans unlevelled so far)")
         if tr.sigma_lost > 0:
             return WARN, (f"tracking, but uncertain by {tr.sigma_lost:.2f} m more since losing track "
                           "(~/reset at a known pose clears it)")

@@ -16,7 +16,9 @@ Subscribes  `goal_topic` (geometry_msgs/PoseStamped): frame `planner_frame`, or 
               diagnostic. A /map of another resolution than `map_edf_resolution` is resampled and its
               EDF computed here. Or a nav2 map file `static_map` (then /map and /edf are not used): its
               EDF is computed here, unknown cells follow `map_unknown_is_occupied`.
-            `odom_topic` (nav_msgs/Odometry: /odom or /ground_truth/odom; twist in the child frame).
+            `odom_topic` (nav_msgs/Odometry: /odom or /ground_truth/odom; twist in the child frame). A
+              malformed one, or one older than the pose held (unless the node clock went back with it: a
+              sim reset), is refused and counted (`odom_rejected`, `last_odom_rejected`).
 Publishes   `/trajectory` (trajectory_msgs/MultiDOFJointTrajectory, every cycle while a reference
               exists: `replanner_reference_horizon` s at `replanner_reference_dt`, header.stamp = first
               point), `/trajectory_path` (nav_msgs/Path of the rest of the reference), `/plan`
@@ -53,7 +55,7 @@ from agile_nav.conversions import (Grid, Reference, edf_from_msg, grid_from_msg,
                                    path_to_msg, pose_to_xyyaw, reference_to_msg, stamp_to_sec)
 from agile_nav.gridmap import GridMap, MapConfig
 from agile_nav.nodes.common import (ERROR, OK, STALE, WARN, DiagnosticsPublisher, LockstepReporter, RateStats, declare_config,
-                                    run_node)
+                                    run_node, time_restarted)
 from agile_nav.planning import kernels
 from agile_nav.planning.footprint import Footprint, FootprintConfig
 from agile_nav.planning.optimizer import OptimizerConfig
@@ -97,6 +99,7 @@ class PlannerNode(Node):
         kernels.warm_up()  # compile or load the search kernels now, not inside the first 10 Hz cycle
         self.robot: RobotState | None = None
         self.odom_t = -math.inf
+        self.odom_rejected, self.last_odom_rejected = 0, ""
         self.odom_frame: str | None = None
         self.cycles = 0
         self.cycle_ms = RateStats(deadline=1.0 / max(self.ncfg.planner_rate, 1e-3))  # a cycle must fit in its period
@@ -188,12 +191,21 @@ class PlannerNode(Node):
         self.replanner.set_map(gm, edf, stamp=t)  # resampled (and its EDF computed) off map_edf_resolution
         self.map_note = f"/map + /edf at {t:.2f} s"
 
+    def _reject_odom(self, why: str) -> None:
+        self.odom_rejected += 1
+        self.last_odom_rejected = why
+        self.get_logger().warning(why, throttle_duration_sec=2.0)
+        self.diag.values.update(odom_rejected=self.odom_rejected, last_odom_rejected=why)
+
     def _on_odom(self, msg: Odometry) -> None:
         try:
             s = odometry_from_msg(msg)
         except ValueError as e:
-            self.get_logger().warning(f"odometry ignored: {e}", throttle_duration_sec=2.0)
-            return
+            return self._reject_odom(f"odometry ignored: {e}")
+        # an older pose than the one held is out of order (the robot did not go back), unless the clock went
+        # back with it (a sim reset)
+        if s.t < self.odom_t and not time_restarted(self, self.odom_t):
+            return self._reject_odom(f"odometry ignored: out of order, stamp {s.t:.3f} s before {self.odom_t:.3f} s")
         yaw = s.yaw
         c, si = math.cos(yaw), math.sin(yaw)
         vb = s.lin_vel_body
@@ -238,8 +250,8 @@ class PlannerNode(Node):
         t = self._now()
         try:
             self._cycle(t)
-        finally:  # this cycle's plan is out: a lockstep sim may run on
-            self.lockstep.done(t)
+        finally:  # this cycle's plan is out: a lockstep sim may run on to the next tick
+            self.lockstep.done_until_next(self.timer)
 
     def _cycle(self, t: float) -> None:
         self.cycles += 1

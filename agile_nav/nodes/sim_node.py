@@ -17,9 +17,10 @@ last command and counts a miss. Until a first controller appears, sim time is he
 (for at most `lockstep_start_timeout` wall seconds); with nobody publishing commands after that it runs
 as if not in lockstep. Besides the controller, the nodes in `lockstep_followers` ('node:lag') bound
 how far sim time runs ahead of them: once a follower has reported on /lockstep/done (std_msgs/Header,
-frame_id = node name, stamp = the sim time it has finished), sim time never passes that stamp + lag
-(lag = its period + a latency budget), so perception and planning lag the same in sim time on any
-machine; a follower silent for `lockstep_follower_timeout` wall seconds is not waited for.
+frame_id = node name, stamp = the sim time it has finished: a scan's end, a timer's next tick), sim time
+never passes that stamp + lag, so perception and planning lag the same in sim time on any machine; a
+follower silent for `lockstep_follower_timeout` wall seconds is not waited for. While held, /clock is
+republished at the held time (see docs/INTERFACES.md, Lockstep).
 """
 from __future__ import annotations
 
@@ -81,7 +82,8 @@ class SimNodeConfig:
     max_steps_per_tick: int = field(default=50, metadata={"help": "control periods per timer tick, at most", "ge": 1})
     lockstep_followers: list = field(default_factory=lambda: ["planner:0.15", "mapping:0.15", "odometry:0.15"], metadata={
         "help": "lockstep: 'node:lag' entries; sim time never runs more than lag s past the last time that "
-                "node reported done on /lockstep/done (period + latency budget), once it has reported", "check": (follower_entry_ok, "'node:lag' with lag > 0 s")})
+                "node reported done on /lockstep/done (a scan's end, a timer's next tick), once it has reported; a "
+                "timer-driven node's lag >= its period, so one tick without a report cannot stall sim time", "check": (follower_entry_ok, "'node:lag' with lag > 0 s")})
     lockstep_follower_timeout: float = field(default=5.0, metadata={
         "help": "lockstep: a follower silent for this many wall seconds is no longer waited for (until it reports again)", "gt": 0})
     ground_truth_tf_rate: float = field(default=20.0, metadata={
@@ -210,6 +212,12 @@ class SimNode(Node):
             if t_next > t_done + self._followers[name] + 1e-9:
                 return name
         return None
+
+    def _publish_held_clock(self) -> None:
+        """Held by a follower: its sim-time timers must see the time it is held at, also when clock_rate
+        skipped this step's /clock (else a tick due before it would never come)."""
+        if self._every["clock"] and self.steps % self._every["clock"]:
+            self.pub_clock.publish(Clock(clock=conv.sec_to_stamp(self.sim.time)))
 
     def _startup_error(self, text: str) -> None:
         self.startup_errors.append(text)
@@ -381,6 +389,7 @@ class SimNode(Node):
                 else:
                     self._command_ready = True
                     self.holds += 1
+                    self._publish_held_clock()
             elif stamp < self.sim.time - 2 * self.sim.cfg.control_dt - self.cfg.lockstep_timeout:
                 self.get_logger().warn(
                     f"lockstep: /joint_commands stamped {stamp:.3f} s answers no recent state (sim time "
