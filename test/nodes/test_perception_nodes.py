@@ -125,10 +125,10 @@ def test_odometry_and_mapping_nodes_chain_in_sim_time(ros_context, executor, cor
     assert markers and {mk.ns for mk in markers[-1].markers} == {"local_window", "local_occupied"}
 
     # skips are reported on /diagnostics with their reasons; processing time too
-    spin_until(executor, lambda: any("process_last_ms" in diagnostic_values(s)
-                                     for s in statuses(diags, "odometry")), 3.0)
+    # (the 1 Hz wall-clock status may have gone out before the bad scans: wait for one after them)
+    assert spin_until(executor, lambda: any(int(diagnostic_values(s).get("skipped", 0)) >= 2  # empty + NaN (+ frame)
+                                            for s in statuses(diags, "odometry")), 3.0)
     odo_vals = [diagnostic_values(s) for s in statuses(diags, "odometry")]
-    assert any(int(v.get("skipped", 0)) >= 2 for v in odo_vals)  # empty + NaN (the wrong frame too)
     assert any("process_last_ms" in v for v in odo_vals)
     assert spin_until(executor, lambda: any(int(diagnostic_values(s).get("integrated", 0)) == N_SCANS
                                             for s in statuses(diags, "mapping")), 3.0)
