@@ -10,8 +10,8 @@ torque; empty position/velocity after a fall = pure damping torque) and /diagnos
 classes; `self.imu` is then a cdr.ImuData (quaternion x, y, z, w) instead of a sensor_msgs/Imu.
 
 Malformed messages on any input are refused and counted per topic (`rejected /topic` on /diagnostics); a
-/trajectory not newer than the current one (a duplicate, or older) is refused, so it neither replaces nor
-refreshes the reference; a joint state older than the last one answered is refused, a duplicate counted.
+/trajectory that starts before the current one (out of order) is refused, so it neither replaces nor
+refreshes the reference (one re-sent with the same start is a refresh, counted); a joint state older than the last one answered is refused, a duplicate counted.
 
 Timing: one control step per state. A step runs when the joint state and the ground-truth odometry of
 the same stamp have both arrived (`wait_for_odom`), and its command carries that stamp, which is what
@@ -137,6 +137,7 @@ class ControllerNode(Node):
         self.rejected = 0
         self.rejected_by: dict[str, int] = {}  # input topic -> messages refused
         self.duplicates = 0  # joint states of a stamp already answered (no second command)
+        self.duplicate_trajectories = 0  # /trajectory re-sent with the same start: taken as a refresh
         self.last_error = ""
         self.timing = RateStats(500, deadline=self.controller.cfg.control_dt)  # a step must fit in its period
         self.mpc_timing = RateStats(500, deadline=self.controller.cfg.mpc.period)
@@ -264,11 +265,17 @@ class ControllerNode(Node):
         except ValueError as e:
             self._reject("/trajectory", e)
             return
-        if self._nav_trajectory is not None and not ref.t[0] > self._nav_trajectory[0][0]:
-            # a duplicate or an older plan must not replace (nor refresh) the newer one
-            self._reject("/trajectory", ValueError(f"starts at {ref.t[0]:.3f} s, not newer than the current "
-                                                   f"one ({self._nav_trajectory[0][0]:.3f} s): older or duplicated"))
-            return
+        if self._nav_trajectory is not None:
+            current = self._nav_trajectory[0][0]
+            if ref.t[0] < current:  # an older plan (out of order) must not replace the newer one
+                self._reject("/trajectory", ValueError(f"starts at {ref.t[0]:.3f} s, before the current one "
+                                                       f"({current:.3f} s): out of order"))
+                return
+            if ref.t[0] == current:
+                # the planner re-sent the plan of this instant (two cycles at one sim time): a refresh,
+                # not a fault; refusing it let the reference go stale and stopped the robot mid-mission
+                self.duplicate_trajectories += 1
+                self.diag.values.update(duplicate_trajectories=self.duplicate_trajectories)
         self._nav_trajectory = (ref.t, ref.p, ref.v)
         self._set_trajectory(self.time)
 

@@ -276,9 +276,15 @@ def test_controller_survives_malformed_and_out_of_order_inputs(ros_context, exec
     kept = ctl._nav_trajectory
     older = conv.Reference(t=np.array([t0 - 0.02, t0 + 1.5]), p=np.ones((2, 3)), v=np.zeros((2, 3)), a=np.zeros((2, 3)))
     rejected = ctl.rejected
-    f.published(f.traj, [conv.reference_to_msg(older), conv.reference_to_msg(ref)])  # older, then a duplicate
-    assert ctl.rejected == rejected + 2 and "older or duplicated" in ctl.last_error, ctl.last_error
+    f.published(f.traj, [conv.reference_to_msg(older)])
+    assert ctl.rejected == rejected + 1 and "out of order" in ctl.last_error, ctl.last_error
     assert np.array_equal(ctl._nav_trajectory[1], kept[1])
+    # the same plan re-sent (two planner cycles at one sim time): a refresh, counted, never a rejection
+    # (refusing it let the reference go stale and stopped a clutter mission, which then collided)
+    dup = ctl.duplicate_trajectories
+    f.published(f.traj, [conv.reference_to_msg(ref)])
+    assert ctl.rejected == rejected + 1 and ctl.duplicate_trajectories == dup + 1
+    assert np.array_equal(ctl._nav_trajectory[1], kept[1]) and ctl.controller.reference.mode == "trajectory"
     # duplicated and older joint states: no second command for a stamp, none for an older one; named
     k, rejected, dup = len(f.commands), ctl.rejected, ctl.duplicates
     f.published(f.odom, [f.odom_msg(f.t)])
