@@ -113,17 +113,24 @@ def encode_joint_state(sec: int, nanosec: int, frame_id: str, names: Sequence[st
     """sensor_msgs/JointState; None (or an empty array) gives an empty sequence."""
     prefix, offset = _joint_prefix(frame_id, tuple(names))
     parts = [ENCAPSULATION_LE, _pack_time(sec, nanosec), prefix]
-    for values in (position, velocity, effort):
-        arr = _EMPTY if values is None else _double_array(values)
-        pad = -offset & 3
-        parts.append(_ZEROS[:pad] + _U32.pack(arr.size))
-        offset += pad + 4
-        if arr.size:
-            pad = -offset & 7
-            parts.append(_ZEROS[:pad])
-            parts.append(arr.tobytes())
-            offset += pad + 8 * arr.size
+    arrays = [_EMPTY if values is None else _double_array(values) for values in (position, velocity, effort)]
+    for arr, (pad4, pad8) in zip(arrays, _sequence_pads(offset, [a.size for a in arrays])):
+        parts.append(_ZEROS[:pad4] + _U32.pack(arr.size) + _ZEROS[:pad8])
+        parts.append(arr.tobytes())
     return b"".join(parts)
+
+
+def _sequence_pads(offset: int, sizes: Sequence[int]) -> list[tuple[int, int]]:
+    """Consecutive float64 sequences of `sizes` values from payload `offset`: per sequence the padding
+    before its uint32 count and between the count and the values (none for an empty sequence)."""
+    out = []
+    for n in sizes:
+        pad4 = -offset & 3
+        offset += pad4 + 4
+        pad8 = (-offset & 7) if n else 0
+        offset += pad8 + 8 * n
+        out.append((pad4, pad8))
+    return out
 
 
 _HEADER_PREFIXES: dict[tuple[str, ...], tuple[bytes, int]] = {}
@@ -186,6 +193,92 @@ def encode_odometry(sec: int, nanosec: int, frame_id: str, child_frame_id: str, 
 def encode_clock(sec: int, nanosec: int) -> bytes:
     """rosgraph_msgs/Clock."""
     return ENCAPSULATION_LE + _pack_time(sec, nanosec)
+
+
+# ---------------------------------------------------------------- encoding in place (one publisher's stream)
+
+
+class _Template:
+    """A message's bytes with every field but the stamp and one float64 block fixed: each encode writes
+    those two in place and copies the buffer out (a node at 500 Hz builds no parts list, no join)."""
+
+    __slots__ = ("buf", "block")
+
+    def __init__(self, data: bytes, doubles: int):
+        self.buf = bytearray(data)
+        self.block = np.frombuffer(self.buf, _F8, doubles, len(data) - 8 * doubles)  # the message's tail
+
+    def out(self, sec: int, nanosec: int) -> bytes:
+        try:
+            _TIME.pack_into(self.buf, 4, sec, nanosec)
+        except struct.error as e:
+            raise CdrError(f"stamp ({sec!r}, {nanosec!r}) does not fit int32 sec, uint32 nanosec: {e}") from None
+        return bytes(self.buf)
+
+
+class ImuEncoder:
+    """encode_imu's bytes for one frame and fixed covariances, written in place. Not thread-safe: one
+    per publishing thread."""
+
+    def __init__(self, frame_id: str, orientation_covariance=None, angular_velocity_covariance=None,
+                 linear_acceleration_covariance=None):
+        self._t = _Template(encode_imu(0, 0, frame_id, (0.0, 0.0, 0.0, 1.0), np.zeros(3), np.zeros(3),
+                                       orientation_covariance, angular_velocity_covariance,
+                                       linear_acceleration_covariance), _IMU_DOUBLES)
+        b = self._t.block
+        self._orientation, self._angular, self._linear = b[0:4], b[13:16], b[25:28]
+
+    def encode(self, sec: int, nanosec: int, orientation_xyzw, angular_velocity, linear_acceleration) -> bytes:
+        self._orientation[:] = orientation_xyzw
+        self._angular[:] = angular_velocity
+        self._linear[:] = linear_acceleration
+        return self._t.out(sec, nanosec)
+
+
+class OdometryEncoder:
+    """encode_odometry's bytes for one frame pair and fixed covariances, written in place. Not
+    thread-safe: one per publishing thread."""
+
+    def __init__(self, frame_id: str, child_frame_id: str, pose_covariance=None, twist_covariance=None):
+        self._t = _Template(encode_odometry(0, 0, frame_id, child_frame_id, np.zeros(3), (0.0, 0.0, 0.0, 1.0),
+                                            np.zeros(3), np.zeros(3), pose_covariance, twist_covariance),
+                            _ODOM_DOUBLES)
+        b = self._t.block
+        self._position, self._orientation, self._linear, self._angular = b[0:3], b[3:7], b[43:46], b[46:49]
+
+    def encode(self, sec: int, nanosec: int, position, orientation_xyzw, linear, angular) -> bytes:
+        self._position[:] = position
+        self._orientation[:] = orientation_xyzw
+        self._linear[:] = linear
+        self._angular[:] = angular
+        return self._t.out(sec, nanosec)
+
+
+class JointStateEncoder:
+    """encode_joint_state's bytes for one frame and name list with position, velocity and effort of
+    len(names) values each (the layout a robot's stream keeps), written in place; other sizes go through
+    encode_joint_state. Not thread-safe: one per publishing thread."""
+
+    def __init__(self, frame_id: str, names: Sequence[str]):
+        self._frame_id, self._names = frame_id, tuple(names)
+        n = self._n = len(self._names)
+        self._t = _Template(encode_joint_state(0, 0, frame_id, self._names, np.zeros(n), np.zeros(n), np.zeros(n)), 0)
+        _, offset = _joint_prefix(frame_id, self._names)
+        self._fields = []
+        for pad4, pad8 in _sequence_pads(offset, (n, n, n)):
+            offset += pad4 + 4 + pad8
+            self._fields.append(np.frombuffer(self._t.buf, _F8, n, 4 + offset))
+            offset += 8 * n
+
+    def encode(self, sec: int, nanosec: int, position, velocity, effort) -> bytes:
+        p, v, e = self._fields
+        try:
+            if len(position) == len(velocity) == len(effort) == self._n:
+                p[:], v[:], e[:] = position, velocity, effort
+                return self._t.out(sec, nanosec)
+        except (TypeError, ValueError):  # None, a scalar, another shape: the general path says what is wrong
+            pass
+        return encode_joint_state(sec, nanosec, self._frame_id, self._names, position, velocity, effort)
 
 
 # ---------------------------------------------------------------- decoding
@@ -329,32 +422,42 @@ class OdometryData:
 
 
 class JointStateDecoder:
-    """decode_joint_state with a memory of the last names block: a robot sends the same names in
-    every message, so when the bytes match, the names are not parsed again."""
+    """decode_joint_state with a memory of the last message's layout: a robot sends the same frame,
+    names and array sizes in every message, so when every byte but the stamp and the values matches
+    the last message's, only those are read; otherwise (and always the first time) the whole message
+    is parsed and checked as decode_joint_state does."""
 
     def __init__(self):
-        self._names_block = b""
-        self._names: tuple[str, ...] = ()
+        self._layout = None  # (size, [(lo, hi, bytes)] fixed, [(offset, count)] values, frame_id, names)
 
     def decode(self, data) -> JointStateData:
+        fast = self._layout
+        if fast is not None and isinstance(data, bytes) and len(data) == fast[0] and \
+                all(data[lo:hi] == fixed for lo, hi, fixed in fast[1]):
+            sec, nanosec = _TIME.unpack_from(data, 4)
+            p, v, e = (np.frombuffer(data, _F8, n, at).copy() for at, n in fast[2])
+            return JointStateData(sec, nanosec, fast[3], fast[4], p, v, e)
         r = _Reader(_payload(data, "JointState"), "JointState")
         sec, nanosec = r.time()
         frame_id = r.string("header.frame_id")
-        r.align(4)
-        start, size = r.pos, len(self._names_block)
-        if size and r.buf[start:start + size] == self._names_block:
-            names, r.pos = self._names, start + size
-        else:
-            count = r.u32("name count")
-            if 4 * count > len(r.buf) - r.pos:
-                raise r.fail(f"name claims {count} strings, more than the bytes left")
-            names = tuple(r.string(f"name[{i}]") for i in range(count))
-            self._names_block, self._names = bytes(r.buf[start:r.pos]), names
-        position = r.double_sequence("position")
-        velocity = r.double_sequence("velocity")
-        effort = r.double_sequence("effort")
+        count = r.u32("name count")
+        if 4 * count > len(r.buf) - r.pos:
+            raise r.fail(f"name claims {count} strings, more than the bytes left")
+        names = tuple(r.string(f"name[{i}]") for i in range(count))
+        if fast is not None and names == fast[4]:
+            names = fast[4]  # the same tuple object while the names repeat (callers may cache on it)
+        spans, values, arrays = [(0, 4)], [], []  # data offsets: the header; after the stamp, up to the values
+        lo = 12
+        for what in ("position", "velocity", "effort"):
+            arrays.append(r.double_sequence(what))
+            start = 4 + r.pos - 8 * arrays[-1].size
+            spans.append((lo, start))
+            values.append((start, arrays[-1].size))
+            lo = 4 + r.pos
         r.finish()
-        return JointStateData(sec, nanosec, frame_id, names, position, velocity, effort)
+        if isinstance(data, bytes):
+            self._layout = (len(data), [(a, b, data[a:b]) for a, b in spans], values, frame_id, names)
+        return JointStateData(sec, nanosec, frame_id, names, *arrays)
 
 
 def decode_joint_state(data) -> JointStateData:

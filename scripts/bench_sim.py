@@ -79,26 +79,39 @@ CONTROLLER = r"""
 import sys, time, json
 import numpy as np
 import rclpy
-from rclpy.qos import QoSProfile
 from sensor_msgs.msg import JointState
-from agile_nav import conversions as conv
+from agile_nav import cdr
 from agile_nav.robot import model as rm
 rclpy.init()
 node = rclpy.create_node("bench_pd_controller")
+# raw CDR both ways, as the real controller (serialized_io): the figures are the sim's, not this node's
 pub = node.create_publisher(JointState, "/joint_commands", 10)
+decoder = cdr.JointStateDecoder()
+zeros = np.zeros(12)
 count = [0]
-def on_state(msg):
-    t = conv.stamp_to_sec(msg.header.stamp)
-    pub.publish(conv.joint_state_to_msg(rm.JOINT_NAMES, t, rm.STANDING_Q, np.zeros(12), np.zeros(12)))
+def on_state(data):
+    msg = decoder.decode(data)
+    pub.publish(cdr.encode_joint_state(msg.sec, msg.nanosec, "", rm.JOINT_NAMES, rm.STANDING_Q, zeros, zeros))
     count[0] += 1
-node.create_subscription(JointState, "/joint_states", on_state, 10)
+node.create_subscription(JointState, "/joint_states", on_state, 10, raw=True)
+from rclpy.experimental import EventsExecutor
+ex = EventsExecutor()
+ex.add_node(node)
 end = time.monotonic() + float(sys.argv[1])
 while time.monotonic() < end:
-    rclpy.spin_once(node, timeout_sec=0.05)
+    ex.spin_once(timeout_sec=0.05)
 print(json.dumps({"commands": count[0]}))
+ex.shutdown()
 node.destroy_node()
 rclpy.shutdown()
 """
+
+
+def process_cpu_seconds(pid: int) -> float:
+    """utime + stime of one process, from /proc."""
+    with open(f"/proc/{pid}/stat") as f:
+        rest = f.read().rsplit(")", 1)[1].split()
+    return (int(rest[11]) + int(rest[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def bench_node(world: str, lockstep: bool, seconds: float, rays: int) -> dict:
@@ -134,11 +147,11 @@ def bench_node(world: str, lockstep: bool, seconds: float, rays: int) -> dict:
         if client.wait_for_service(timeout_sec=10.0):
             future = client.call_async(Trigger.Request())
             rclpy.spin_until_future_complete(node, future, timeout_sec=10.0)
-        first = dict(latest), time.monotonic()
+        first, cpu0 = (dict(latest), time.monotonic()), process_cpu_seconds(procs[-1].pid)
         end = time.monotonic() + seconds
         while time.monotonic() < end:
             rclpy.spin_once(node, timeout_sec=0.1)
-        last = dict(latest), time.monotonic()
+        last, cpu1 = (dict(latest), time.monotonic()), process_cpu_seconds(procs[-1].pid)
     finally:
         node.destroy_node()
         rclpy.shutdown()
@@ -153,7 +166,11 @@ def bench_node(world: str, lockstep: bool, seconds: float, rays: int) -> dict:
     if not s0 or not s1:
         return {"error": "no status from the sim node: " + procs[-1].stderr.read()[-500:]}
     rtf = (s1["sim_time"] - s0["sim_time"]) / (w1 - w0)
+    periods = max(1, s1["steps"] - s0["steps"])
     return {"lockstep": lockstep, "rtf": rtf, "node_reported_rtf": s1["real_time_factor"],
+            "sim_cpu_ms_per_period": (cpu1 - cpu0) / periods * 1e3,
+            **{k: round(s1[k], 3) for k in ("step_p50_ms", "publish_p50_ms", "wait_p50_ms", "period_p50_ms")
+               if k in s1},
             "misses": s1["command_misses"] - s0["command_misses"],
             "steps": s1["steps"] - s0["steps"], "fallen": s1["fallen"]}
 
@@ -163,9 +180,12 @@ def main() -> int:
     ap.add_argument("--world", default="corridor")
     ap.add_argument("--seconds", type=float, default=5.0, help="sim seconds for physics, wall for nodes")
     ap.add_argument("--no-ros", action="store_true", help="skip the node figures")
+    ap.add_argument("--nodes-only", action="store_true", help="only the node figures (no physics, lidar)")
     args = ap.parse_args()
     world = World.load(args.world)
     print(f"world {world.name}: {len(world.obstacles)} obstacles")
+    if args.nodes_only:
+        return bench_nodes(args)
     ph = bench_physics(world, args.seconds)
     print(f"physics: raw mj_step {ph['mj_step_per_s']:.0f} steps/s (baseline); Simulator.step with the joint "
           f"law {ph['sim_physics_steps_per_s']:.0f} physics steps/s = {ph['sim_rtf_core']:.1f}x real time "
@@ -177,6 +197,10 @@ def main() -> int:
               f"{li['points_per_scan']:.0f} points/scan")
     if args.no_ros:
         return 0
+    return bench_nodes(args)
+
+
+def bench_nodes(args) -> int:
     free = bench_node(args.world, False, args.seconds, 10000)
     print(f"node free-running flat out (10k rays, all topics): rtf {free.get('rtf', float('nan')):.2f} "
           f"(baseline) {free}")

@@ -49,6 +49,11 @@ from agile_nav.sim.world import World
 
 
 RATE_WINDOW = 2.0  # wall seconds over which the achieved real-time factor is measured
+PACE_PERIOD = 0.002  # wall s between ticks while the sim paces itself (or runs flat out)
+# lockstep with a controller: commands drive the steps, the tick only declares misses and releases
+# follower holds, so it runs at this fraction of lockstep_timeout (a miss is declared up to that much
+# late); ticking every 2 ms woke the node 2-5 times per period, ~70 us of CPU each on 2 loaded cores
+LOCKSTEP_TICK_FRACTION = 0.25
 
 
 def follower_entry_ok(entry: str) -> bool:
@@ -145,6 +150,7 @@ class SimNode(Node):
         self.diag = DiagnosticsPublisher(self, "sim")
 
         self.steps = 0
+        self.ticks = 0  # wall timer callbacks (each one a wake-up of the node)
         self.misses = 0
         self.rejected = 0
         self.commands = 0
@@ -153,6 +159,7 @@ class SimNode(Node):
         dt = self.sim.cfg.control_dt
         self.step_ms, self.publish_ms = RateStats(1000), RateStats(1000)
         self.wait_ms, self.period_ms = RateStats(1000), RateStats(1000, deadline=dt)
+        self.state_out_ms = RateStats(1000)  # from the period's start to its joint states sent
         self._last_advance: float | None = None
         self._command_stamp = -np.inf  # stamp of the latest command taken
         self.control_periods = 0  # periods stepped while a controller commands
@@ -167,10 +174,15 @@ class SimNode(Node):
         self._anchor = (time.monotonic(), self.sim.time)
         self._created = time.monotonic()
         self._next_hold_publish = 0.0
-        self._imu_covariances = [np.diag([var] * 3).ravel() for var in self._imu_variances()]  # for serialized_io
+        # serialized_io: the 500 Hz messages written in place into one buffer each
+        self._joints_cdr = cdr.JointStateEncoder("", robot.JOINT_NAMES)
+        self._joint_names = tuple(robot.JOINT_NAMES)
+        self._imu_cdr = cdr.ImuEncoder("imu_link", *(np.diag([var] * 3).ravel() for var in self._imu_variances()))
+        self._odom_cdr = cdr.OdometryEncoder(self.cfg.world_frame, "base_link")
         self._publish_state()
         self._publish_status()
-        self.create_timer(0.002, self._tick)
+        self._tick_period = PACE_PERIOD
+        self._tick_timer = self.create_timer(PACE_PERIOD, self._tick)
         self.create_timer(1.0, self._publish_status)
         self.get_logger().info(
             f"world '{world.name}' ({len(world.obstacles)} obstacles), start {self.start}, "
@@ -233,14 +245,23 @@ class SimNode(Node):
         return float(s[0]), float(s[1]), float(s[2])
 
     # ------------------------------------------------------------------ stepping
+    def _set_tick_period(self, period: float) -> None:
+        if period != self._tick_period:
+            self._tick_period = period
+            self._tick_timer.timer_period_ns = int(period * 1e9)
+
     def _tick(self) -> None:
         """Wall timer: advance the sim as pacing / lockstep allow."""
+        self.ticks += 1
         now = time.monotonic()
         if self.cfg.lockstep and now >= self._next_presence_check:
             self._controller_present = self.count_publishers("/joint_commands") > 0
             self._next_presence_check = now + 0.5
-        if (self.cfg.lockstep and not self._controller_present and self.steps == 0
-                and now - self._created < self.cfg.lockstep_start_timeout):
+        starting = (self.cfg.lockstep and not self._controller_present and self.steps == 0
+                    and now - self._created < self.cfg.lockstep_start_timeout)
+        self._set_tick_period(max(PACE_PERIOD, LOCKSTEP_TICK_FRACTION * self.cfg.lockstep_timeout)
+                              if self.cfg.lockstep and (self._controller_present or starting) else PACE_PERIOD)
+        if starting:
             if now >= self._next_hold_publish:  # hold time still; repeat the state for late joiners
                 self._publish_state()
                 self._next_hold_publish = now + 0.1
@@ -275,13 +296,21 @@ class SimNode(Node):
             self.control_periods += 1
             if self._command_stamp < self.sim.time - 1e-6:
                 self.control_missed += 1
-        self.sim.step()
+        self.sim.step(lidar=False)
         t1 = time.perf_counter()
         self.steps += 1
-        self._publish_state()
+        # the joint states first: in lockstep the controller computes the next command while the lidar
+        # fires this period's rays and the other topics go out
+        stamp = cdr.stamp_from_sec(self.sim.time)
+        self._publish_joints(stamp)
         t2 = time.perf_counter()
-        self.step_ms.add(t1 - t0)
-        self.publish_ms.add(t2 - t1)
+        self.sim.advance_lidar()
+        t3 = time.perf_counter()
+        self._publish_others(stamp)
+        t4 = time.perf_counter()
+        self.step_ms.add(t1 - t0 + t3 - t2)
+        self.publish_ms.add(t2 - t1 + t4 - t3)
+        self.state_out_ms.add(t2 - t0)
         if self._last_advance is not None:
             self.period_ms.add(t0 - self._last_advance)
         self._last_advance = t0
@@ -293,23 +322,32 @@ class SimNode(Node):
         self._check_events()
 
     def _publish_state(self) -> None:
-        sim, t, k = self.sim, self.sim.time, self.steps
-        raw = self.cfg.serialized_io
-        sec, nanosec = cdr.stamp_from_sec(t)
-        # joint states first: in lockstep the controller can start on them while the rest goes out
+        stamp = cdr.stamp_from_sec(self.sim.time)
+        self._publish_joints(stamp)
+        self._publish_others(stamp)
+
+    def _publish_joints(self, stamp: tuple[int, int]) -> None:
+        sim, k = self.sim, self.steps
         if self._every["joints"] and k % self._every["joints"] == 0:
             q, dq, tau = sim.joint_state()
-            self.pub_joints.publish(cdr.encode_joint_state(sec, nanosec, "", robot.JOINT_NAMES, q, dq, tau) if raw
-                                    else conv.joint_state_to_msg(robot.JOINT_NAMES, t, q, dq, tau))
+            if self.cfg.serialized_io:
+                self.pub_joints.publish(self._joints_cdr.encode(*stamp, q, dq, tau))
+            else:
+                self.pub_joints.publish(conv.joint_state_to_msg(robot.JOINT_NAMES, sim.time, q, dq, tau))
+
+    def _publish_others(self, stamp: tuple[int, int]) -> None:
+        """Everything of the state but the joint states (see _advance); `stamp` (sec, nanosec) of sim.time."""
+        sim, t, k = self.sim, self.sim.time, self.steps
+        raw = self.cfg.serialized_io
+        sec, nanosec = stamp
         if self._every["clock"] and k % self._every["clock"] == 0:
             self.pub_clock.publish(cdr.encode_clock(sec, nanosec) if raw else Clock(clock=conv.sec_to_stamp(t)))
         if self._every["odom"] and k % self._every["odom"] == 0:
             pos, quat, v_world, w_body = sim.base_state()
             v_body = rot_from_quat(*quat).T @ v_world
             if raw:
-                self.pub_odom.publish(cdr.encode_odometry(
-                    sec, nanosec, self.cfg.world_frame, "base_link", pos, (quat[1], quat[2], quat[3], quat[0]),
-                    v_body, w_body))
+                self.pub_odom.publish(self._odom_cdr.encode(sec, nanosec, pos, (quat[1], quat[2], quat[3], quat[0]),
+                                                            v_body, w_body))
             else:
                 self.pub_odom.publish(conv.odometry_to_msg(conv.OdomState(
                     t, pos, quat, v_body, w_body, self.cfg.world_frame, "base_link")))
@@ -336,8 +374,7 @@ class SimNode(Node):
     def _imu_bytes(self, sec: int, nanosec: int) -> bytes:
         s = self.sim.imu()
         w, x, y, z = s.orientation
-        return cdr.encode_imu(sec, nanosec, "imu_link", (x, y, z, w), s.angular_velocity, s.linear_acceleration,
-                              *self._imu_covariances)
+        return self._imu_cdr.encode(sec, nanosec, (x, y, z, w), s.angular_velocity, s.linear_acceleration)
 
     def _imu_msg(self, t: float) -> Imu:
         s = self.sim.imu()
@@ -373,7 +410,13 @@ class SimNode(Node):
     def _take_command(self, msg, stamp: float) -> None:
         """A JointState message or its cdr.JointStateData, stamped `stamp` (s)."""
         try:
-            q_des, dq_des, tau_ff = conv.joint_state_from_msg(msg, robot.JOINT_NAMES)
+            arrays = (msg.position, msg.velocity, msg.effort)
+            if (isinstance(msg, cdr.JointStateData) and msg.name == self._joint_names
+                    and all(a.size in (0, 12) for a in arrays)):
+                # the controller's usual command: names in our order, so no matching; set_command checks values
+                q_des, dq_des, tau_ff = (a if a.size else None for a in arrays)
+            else:
+                q_des, dq_des, tau_ff = conv.joint_state_from_msg(msg, robot.JOINT_NAMES)
             self.sim.set_command(q_des, dq_des, tau_ff)
         except ValueError as e:
             self._reject_command(str(e))
@@ -448,7 +491,7 @@ class SimNode(Node):
             "startup_errors": self.startup_errors,
             "control_periods": self.control_periods, "control_missed": self.control_missed,
             **self.step_ms.summary("step"), **self.publish_ms.summary("publish"), **self.wait_ms.summary("wait"),
-            **self.period_ms.summary("period"),
+            **self.period_ms.summary("period"), **self.state_out_ms.summary("state_out"), "timer_ticks": self.ticks,
         }
 
     def _publish_status(self) -> None:

@@ -128,6 +128,15 @@ class Scan:
     index: int
 
 
+def _index(ids) -> slice | np.ndarray:
+    """Ids as a slice when they run consecutively (the model's joints and motors do): slicing MuJoCo's
+    arrays every control period is cheaper than fancy indexing."""
+    ids = np.asarray(ids, int)
+    if len(ids) and np.array_equal(ids, np.arange(ids[0], ids[0] + len(ids))):
+        return slice(int(ids[0]), int(ids[0]) + len(ids))
+    return ids
+
+
 def _per_joint(values) -> np.ndarray:
     v = np.asarray(values, float)
     return np.tile(v, 4) if v.size == 3 else v.reshape(12)
@@ -142,9 +151,9 @@ class Simulator:
         self.data = mujoco.MjData(self.model)
         self.substeps = int(round(cfg.control_dt / cfg.physics_dt))
         m = self.model
-        self._qadr = np.array([m.jnt_qposadr[m.joint(n).id] for n in robot.JOINT_NAMES])
-        self._vadr = np.array([m.jnt_dofadr[m.joint(n).id] for n in robot.JOINT_NAMES])
-        self._act = np.array([m.actuator(n + scene.MOTOR_SUFFIX).id for n in robot.JOINT_NAMES])
+        self._qadr = _index([m.jnt_qposadr[m.joint(n).id] for n in robot.JOINT_NAMES])
+        self._vadr = _index([m.jnt_dofadr[m.joint(n).id] for n in robot.JOINT_NAMES])
+        self._act = _index([m.actuator(n + scene.MOTOR_SUFFIX).id for n in robot.JOINT_NAMES])
         self._base_q = m.jnt_qposadr[m.joint(robot.FREE_JOINT).id]
         self._base_v = m.jnt_dofadr[m.joint(robot.FREE_JOINT).id]
         self.kp, self.kd = _per_joint(cfg.kp), _per_joint(cfg.kd)
@@ -154,6 +163,7 @@ class Simulator:
         self._obstacle_geom = np.array([(m.geom(g).name or "").startswith(scene.OBSTACLE_PREFIX)
                                         for g in range(m.ngeom)])
         self._foot_geoms = np.array([m.geom(b).id for b in robot.FOOT_BODIES])
+        self._tilt_cos = math.cos(cfg.fall_tilt) * (1.0 - 1e-9) if cfg.fall_tilt < math.pi / 2 else 0.0
         self._rng = np.random.default_rng(cfg.seed)
         self._lidar = Lidar(m, robot.LIDAR_SITE, LidarSpec(
             cfg.lidar_rays, cfg.lidar_min_elevation_deg, cfg.lidar_max_elevation_deg, cfg.lidar_min_range,
@@ -241,9 +251,14 @@ class Simulator:
         return self._imu.read(self.data)
 
     # ------------------------------------------------------------------ stepping
-    def step(self, n: int = 1) -> None:
-        """Advance n control periods; MuJoCo applies the joint law (the motors) at every physics step."""
+    def step(self, n: int = 1, lidar: bool = True) -> None:
+        """Advance n control periods; MuJoCo applies the joint law (the motors) at every physics step.
+        `lidar=False` (n = 1): the caller fires the period's due rays with advance_lidar() before the
+        next step (the sim node does, after sending the joint states, so the cast is off the lockstep
+        round trip); the scans are the same, since nothing moves in between."""
         m, d = self.model, self.data
+        if not lidar and n != 1:
+            raise ValueError("step(lidar=False) advances one period: the lidar fires between periods")
         for _ in range(n):
             timeout = self.cfg.command_timeout
             if (not self.damping_mode and timeout > 0
@@ -256,13 +271,18 @@ class Simulator:
             mujoco.mj_step1(m, d)  # leave positions, contacts and sensors current for the caller
             self._check_fall()
             self._check_collisions()
-            if self.cfg.lidar_stream:
-                self._advance_lidar()
+            if lidar:
+                self.advance_lidar()
 
     def _check_fall(self) -> None:
         if self.fallen:
             return
         pos, quat = self.data.qpos[self._base_q + 2], self.data.qpos[self._base_q + 3:self._base_q + 7]
+        _, x, y, _ = quat.tolist()
+        # the trunk's z axis, world z component: cos(roll) cos(pitch) for a unit quaternion; both tilts
+        # within fall_tilt (< pi/2) keep it above cos(fall_tilt), so the Euler angles are needed only below
+        if pos >= self.cfg.fall_height and self._tilt_cos > 0 and 1.0 - 2.0 * (x * x + y * y) > self._tilt_cos:
+            return
         roll, pitch, _ = rpy_from_quat(*quat)
         if pos < self.cfg.fall_height:
             self.fallen, self.fall_reason = True, f"trunk height {pos:.3f} m < {self.cfg.fall_height} m"
@@ -314,7 +334,10 @@ class Simulator:
         """The oldest finished streamed scan (cfg.lidar_stream), or None."""
         return self._scans.pop(0) if self._scans else None
 
-    def _advance_lidar(self) -> None:
+    def advance_lidar(self) -> None:
+        """Fire the streamed rays due by now (cfg.lidar_stream; step() calls it unless lidar=False)."""
+        if not self.cfg.lidar_stream:
+            return
         spec, n = self._lidar.spec, self._lidar.spec.rays
         phase = self.time - self._scan_start
         slices = max(1, self.cfg.lidar_stream_slices)

@@ -238,3 +238,20 @@ def test_encoders_reject_what_they_cannot_write():
         cdr.encode_joint_state(0, -1, "", ["a"])
     with pytest.raises(cdr.CdrError, match="expected a string"):
         cdr.encode_joint_state(0, 0, "", ["a", 3])
+
+
+def test_layout_memory_reads_new_values_and_sees_any_other_change():
+    """JointStateDecoder's fast path (the last message's layout): new stamps and values are read; a
+    message differing anywhere else (a name's letter, the frame, an array's size) is parsed in full."""
+    rng = np.random.default_rng(3)
+    decoder = cdr.JointStateDecoder()
+    names = ["FL_hip", "FL_thigh", "FL_calf"]
+    for i in range(50):
+        sec, nanosec = random_stamp(rng)
+        frame, these = ("", names) if i % 5 else (random_text(rng), [n[:-1] + "X" for n in names])
+        n = 3 if i % 7 else int(rng.integers(0, 6))
+        arrays = [random_doubles(rng, n) for _ in range(3)]
+        d = decoder.decode(cdr.encode_joint_state(sec, nanosec, frame, these, *arrays))
+        assert (d.sec, d.nanosec, d.frame_id, d.name) == (sec, nanosec, frame, tuple(these))
+        for got, given in zip((d.position, d.velocity, d.effort), arrays):
+            assert same(got, given)

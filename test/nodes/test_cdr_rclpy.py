@@ -137,10 +137,7 @@ def random_imu(rng):
     return cdr.encode_imu(sec, nanosec, frame, o, w, a, oc, wc, ac), msg
 
 
-def random_odometry(rng):
-    sec, nanosec = random_stamp(rng)
-    frame, child = random_text(rng), random_text(rng)
-    p, q, v, w, pc, tc = (random_doubles(rng, n) for n in (3, 4, 3, 3, 36, 36))
+def odometry_message(sec, nanosec, frame, child, p, q, v, w) -> Odometry:
     msg = Odometry(child_frame_id=child)
     msg.header.stamp, msg.header.frame_id = Time(sec=sec, nanosec=nanosec), frame
     pose, twist = msg.pose.pose, msg.twist.twist
@@ -148,6 +145,14 @@ def random_odometry(rng):
     pose.orientation.x, pose.orientation.y, pose.orientation.z, pose.orientation.w = q.tolist()
     twist.linear.x, twist.linear.y, twist.linear.z = v.tolist()
     twist.angular.x, twist.angular.y, twist.angular.z = w.tolist()
+    return msg
+
+
+def random_odometry(rng):
+    sec, nanosec = random_stamp(rng)
+    frame, child = random_text(rng), random_text(rng)
+    p, q, v, w, pc, tc = (random_doubles(rng, n) for n in (3, 4, 3, 3, 36, 36))
+    msg = odometry_message(sec, nanosec, frame, child, p, q, v, w)
     msg.pose.covariance, msg.twist.covariance = pc, tc
     return cdr.encode_odometry(sec, nanosec, frame, child, p, q, v, w, pc, tc), msg
 
@@ -306,7 +311,9 @@ def test_sim_rejects_bad_commands_and_runs_on(ros_context, executor, serialized)
 @pytest.mark.parametrize("serialized", [True, False])
 def test_controller_answers_states_and_rejects_malformed_bytes(ros_context, executor, serialized):
     from agile_nav.nodes.controller_node import ControllerNode
-    ctl = ControllerNode(context=ros_context, parameter_overrides=[Parameter("serialized_io", value=serialized)])
+    # on the ground truth: this test feeds /ground_truth/odom, whose raw path it checks
+    ctl = ControllerNode(context=ros_context, parameter_overrides=[Parameter("serialized_io", value=serialized),
+                                                                   Parameter("state_source", value="ground_truth")])
     executor.add_node(ctl)
     probe = make_node(ros_context, executor, "probe")
     pub_js = probe.create_publisher(JointState, "/joint_states", 10)
@@ -352,3 +359,38 @@ def test_lockstep_stand_with_either_path_on_either_side(ros_context, executor, s
     assert sim.misses <= 2 and sim.rejected == 0 and ctl.rejected == 0
     assert ctl.steps >= 240 and not sim.sim.fallen
     assert ctl.imu is not None
+
+
+def test_in_place_encoders_write_rclpys_bytes_message_after_message():
+    """The sim's 500 Hz encoders reuse one buffer per stream: every message out of one encoder, with new
+    stamps and values each time, is rclpy's serialization of that message (no value of an earlier one
+    left behind); a JointState of another size falls back to the general encoder, still rclpy's bytes."""
+    rng = np.random.default_rng(7)
+    frame, child, names = random_text(rng), random_text(rng), [random_text(rng) for _ in range(12)]
+    covariances = [random_doubles(rng, 9) for _ in range(3)]
+    imu_enc = cdr.ImuEncoder(frame, *covariances)
+    odom_enc = cdr.OdometryEncoder(frame, child)
+    joint_enc = cdr.JointStateEncoder(frame, names)
+    for i in range(N_RANDOM):
+        sec, nanosec = random_stamp(rng)
+        o, w, a = random_doubles(rng, 4), random_doubles(rng, 3), random_doubles(rng, 3)
+        imu = Imu()
+        imu.header.stamp, imu.header.frame_id = Time(sec=sec, nanosec=nanosec), frame
+        imu.orientation.x, imu.orientation.y, imu.orientation.z, imu.orientation.w = o.tolist()
+        imu.angular_velocity.x, imu.angular_velocity.y, imu.angular_velocity.z = w.tolist()
+        imu.linear_acceleration.x, imu.linear_acceleration.y, imu.linear_acceleration.z = a.tolist()
+        imu.orientation_covariance, imu.angular_velocity_covariance, imu.linear_acceleration_covariance = covariances
+        assert_same_bytes_as_rclpy(imu_enc.encode(sec, nanosec, o, w, a), imu)
+
+        p, q, v, t = random_doubles(rng, 3), random_doubles(rng, 4), random_doubles(rng, 3), random_doubles(rng, 3)
+        odom = odometry_message(sec, nanosec, frame, child, p, q, v, t)
+        assert_same_bytes_as_rclpy(odom_enc.encode(sec, nanosec, p, q, v, t), odom)
+
+        n = 12 if i % 4 else int(rng.integers(0, 20))  # now and then another size: the general path
+        arrays = [random_doubles(rng, n) for _ in range(3)]
+        joints = JointState(name=names, position=arrays[0].tolist(), velocity=arrays[1].tolist(),
+                            effort=arrays[2].tolist())
+        joints.header.stamp, joints.header.frame_id = Time(sec=sec, nanosec=nanosec), frame
+        ours = joint_enc.encode(sec, nanosec, *arrays)
+        assert_same_bytes_as_rclpy(ours, joints)
+        assert messages_equal(deserialize_message(ours, JointState), joints)
