@@ -11,8 +11,10 @@ run time is refused with the reason, the node keeps its value.
 from __future__ import annotations
 
 from collections import deque
+from dataclasses import dataclass
 
 import os
+import random
 import signal
 import sys
 import threading
@@ -33,7 +35,7 @@ from rclpy.signals import SignalHandlerOptions
 from std_msgs.msg import Header
 
 from agile_nav.conversions import sec_to_stamp
-from agile_nav.params import (ParameterError, check, closest_hint, coerce_value, describe_range, leaf_fields,
+from agile_nav.params import (ParameterError, check, param, closest_hint, coerce_value, describe_range, leaf_fields,
                               replace_leaves)
 
 T = TypeVar("T")
@@ -305,6 +307,15 @@ def time_restarted(node: Node, last: float) -> bool:
     return node.get_clock().now().nanoseconds * 1e-9 < last
 
 
+def stamp_ahead(stamp: float, now: float, limit: float) -> str | None:
+    """Why a message stamped `stamp` is refused: more than `limit` s after the node clock `now` (it would
+    become the newest stamp and make the good messages after it look old); None when it is not (now 0:
+    no clock yet, nothing to judge by)."""
+    if now > 0 and stamp > now + limit:
+        return f"stamped {stamp:.3f} s, {stamp - now:.1f} s after the clock"
+    return None
+
+
 class RateStats:
     """Running timing figures (ms) for diagnostics: last, median and p95 of a recent window; with a
     `deadline` (s, the period the work must fit in), also how many of all samples missed it."""
@@ -473,6 +484,92 @@ def run_node(factory: Callable[..., Node], args: list[str] | None = None,
             rclpy.shutdown()
         stop.restore()
     return code
+
+
+
+# ---------------------------------------------------------------- link faults (test only)
+
+def _topic_list_ok(v: str) -> bool:
+    return all(t.strip().startswith("/") for t in v.split(",")) if v.strip() else True
+
+
+@dataclass
+class LinkFaultConfig:
+    """Test only: a lossy, slow network link in front of some of a node's subscriptions, for a kernel
+    without the netem qdisc (agile_nav.eval.two_hosts). Off unless `link_fault_topics` names some."""
+    link_fault_topics: str = param(
+        "", "test only: comma-separated absolute topic names whose incoming messages this node drops and "
+            "delays as a lossy link would (empty: none)",
+        check=(_topic_list_ok, "comma-separated absolute topic names"))
+    link_fault_drop: float = param(0.0, "test only: fraction of those messages dropped, at random", ge=0.0, le=1.0)
+    link_fault_delay: float = param(
+        0.0, "test only: wall-clock seconds each kept message is held before the node's callback sees it "
+             "(order kept, as on one link)", ge=0.0, le=10.0)
+
+
+class LinkFaults:
+    """The node's LinkFaultConfig (read at start-up) and the messages it holds back.
+    Delays run on the steady clock: a link's latency is wall time, whatever sim time does. Held
+    messages are released by a steady timer ticking every `TICK` s while any is held (this rclpy's
+    EventsExecutor has no guard conditions to wake it from a thread). `dropped` and `delayed` count.
+    The delay counts from when the executor takes the message, so a busy node adds its own wait."""
+
+    TICK = 0.001
+
+    def __init__(self, node: Node):
+        cfg = declare_config(node, LinkFaultConfig)
+        self.topics = {t.strip() for t in cfg.link_fault_topics.split(",") if t.strip()}
+        self.drop, self.delay = cfg.link_fault_drop, cfg.link_fault_delay
+        self._node = node
+        self._rng = random.Random()
+        self._held: deque = deque()  # (due, callback, message), in arrival order
+        self._timer = None
+        self._lock = threading.Lock()  # a multi-threaded executor may run both at once
+        self.dropped = self.delayed = 0
+
+    def wrap(self, topic: str, callback: Callable[[Any], None]) -> Callable[[Any], None]:
+        """`callback` itself when `topic` (a resolved name) is not faulted."""
+        if topic not in self.topics or (self.drop == 0.0 and self.delay == 0.0):
+            return callback
+        self._node.get_logger().warn(f"test-only link faults on {topic}: drop {self.drop:g}, "
+                                     f"delay {self.delay * 1e3:g} ms")
+        if self.delay > 0.0 and self._timer is None:  # made now: an executor may not see a timer made later
+            self._timer = self._node.create_timer(
+                self.TICK, self._release, clock=rclpy.clock.Clock(clock_type=rclpy.clock.ClockType.STEADY_TIME))
+            self._timer.cancel()
+
+        def faulty(msg):
+            if self.drop > 0.0 and self._rng.random() < self.drop:
+                self.dropped += 1
+            elif self.delay > 0.0:
+                self.delayed += 1
+                with self._lock:
+                    self._held.append((time.monotonic() + self.delay, callback, msg))
+                    if self._timer.is_canceled():
+                        self._timer.reset()
+            else:
+                callback(msg)
+        return faulty
+
+    def _release(self) -> None:
+        now, due = time.monotonic(), []
+        with self._lock:
+            while self._held and self._held[0][0] <= now:
+                due.append(self._held.popleft())
+            if not self._held:
+                self._timer.cancel()  # no 1 kHz wake-ups while nothing is held
+        for _, callback, msg in due:
+            callback(msg)
+
+
+def subscribe(node: Node, msg_type, topic: str, callback: Callable[[Any], None], qos, **kwargs):
+    """`node.create_subscription(...)`, through the node's test-only link faults (declared on the first
+    call: every node that subscribes this way has the `link_fault_*` parameters)."""
+    faults = getattr(node, "_agile_link_faults", None)
+    if faults is None:
+        faults = node._agile_link_faults = LinkFaults(node)  # noqa: SLF001
+    return node.create_subscription(msg_type, topic, faults.wrap(node.resolve_topic_name(topic), callback),
+                                    qos, **kwargs)
 
 
 # ---------------------------------------------------------------- TF

@@ -47,7 +47,7 @@ from agile_nav.conversions import (Grid, cloud_in_frame, edf_to_msg, grid_to_msg
                                   odometry_from_msg, stamp_to_sec)
 from agile_nav.geometry import rot_from_quat
 from agile_nav.nodes.common import (OK, WARN, DiagnosticsPublisher, LockstepReporter, RateStats, declare_config,
-                                    run_node, scan_end_time, time_restarted)
+                                    run_node, scan_end_time, stamp_ahead, subscribe, time_restarted)
 from agile_nav.perception.occupancy import LocalMapper, MappingConfig, edf_on_grid
 from agile_nav.perception.pose_buffer import WAIT, PoseBuffer
 
@@ -101,8 +101,8 @@ class MappingNode(Node):
         self.map_pub = self.create_publisher(OccupancyGrid, self.ncfg.map_topic, LATCHED)
         self.edf_pub = self.create_publisher(Image, self.ncfg.edf_topic, LATCHED)
         self.marker_pub = self.create_publisher(MarkerArray, self.ncfg.markers_topic, 1)
-        self.create_subscription(PointCloud2, self.ncfg.points_topic, self._on_points, qos_profile_sensor_data)
-        self.create_subscription(Odometry, self.ncfg.odom_topic, self._on_odom, 50)
+        subscribe(self, PointCloud2, self.ncfg.points_topic, self._on_points, qos_profile_sensor_data)
+        subscribe(self, Odometry, self.ncfg.odom_topic, self._on_odom, 50)
         self.timer = self.create_timer(1.0 / max(self.ncfg.update_rate, 1e-3), self._publish)
         self.diag = DiagnosticsPublisher(self)
         self.lockstep = LockstepReporter(self)
@@ -173,8 +173,9 @@ class MappingNode(Node):
             self._warn("scan skipped: no finite points")
             return
         stamp, now = stamp_to_sec(msg.header.stamp), self._now()
-        if now > 0 and stamp > now + self.ncfg.max_stamp_ahead:  # now 0: no clock yet, nothing to judge by
-            self._warn(f"scan skipped: stamped {stamp:.3f} s, {stamp - now:.1f} s after the clock")
+        ahead = stamp_ahead(stamp, now, self.ncfg.max_stamp_ahead)
+        if ahead:
+            self._warn(f"scan skipped: {ahead}")
             return
         last = self.last_taken
         # a duplicate would count its evidence twice, an older scan step the map's stamp back; unless the

@@ -15,7 +15,10 @@ Subscribes  `goal_topic` (geometry_msgs/PoseStamped): frame `planner_frame`, or 
               pair that does not match (grid size, frame, non-finite distances) is refused with a
               diagnostic. A /map of another resolution than `map_edf_resolution` is resampled and its
               EDF computed here. Or a nav2 map file `static_map` (then /map and /edf are not used): its
-              EDF is computed here, unknown cells follow `map_unknown_is_occupied`.
+              EDF is computed here, unknown cells follow `map_unknown_is_occupied`; the mapping node's
+              `map_topic` is then read only to check the navigation pose against the known map
+              (`planning.map_match`): when the obstacles the lidar saw do not lie on the known map's
+              (a wrong initial pose, a bad relocalisation), the goal waits and an ERROR says so.
             `odom_topic` (nav_msgs/Odometry: /odom or /ground_truth/odom; twist in the child frame). A
               malformed one, or one older than the pose held (unless the node clock went back with it: a
               sim reset), is refused and counted (`odom_rejected`, `last_odom_rejected`).
@@ -55,9 +58,10 @@ from agile_nav.conversions import (Grid, Reference, edf_from_msg, grid_from_msg,
                                    path_to_msg, pose_to_xyyaw, reference_to_msg, stamp_to_sec)
 from agile_nav.gridmap import GridMap, MapConfig
 from agile_nav.nodes.common import (ERROR, OK, STALE, WARN, DiagnosticsPublisher, LockstepReporter, RateStats, declare_config,
-                                    run_node, time_restarted)
+                                    run_node, subscribe, time_restarted)
 from agile_nav.planning import kernels
 from agile_nav.planning.footprint import Footprint, FootprintConfig
+from agile_nav.planning.map_match import MapFit, MapFitConfig, map_fit, observed_obstacles
 from agile_nav.planning.optimizer import OptimizerConfig
 from agile_nav.planning.pipeline import published_field
 from agile_nav.planning.reference import sample_path, sample_velocities
@@ -114,13 +118,17 @@ class PlannerNode(Node):
         self.path_pub = self.create_publisher(Path, "/trajectory_path", 10)
         self.plan_pub = self.create_publisher(Path, "/plan", LATCHED)
         self.marker_pub = self.create_publisher(MarkerArray, "/planner/markers", 1)
-        self.create_subscription(PoseStamped, self.ncfg.goal_topic, self._on_goal, 10)
-        self.create_subscription(Odometry, self.ncfg.odom_topic, self._on_odom, 20)
+        subscribe(self, PoseStamped, self.ncfg.goal_topic, self._on_goal, 10)
+        subscribe(self, Odometry, self.ncfg.odom_topic, self._on_odom, 20)
+        self.fit_cfg = declare_config(self, MapFitConfig)
+        self.map_fit: MapFit | None = None  # the last check of the navigation pose against the known map
         if self.ncfg.static_map:
             self._load_static_map(self.ncfg.static_map)
+            if self.fit_cfg.map_fit_min > 0:  # the mapping node's map, built at the navigation pose, to check it
+                subscribe(self, OccupancyGrid, self.ncfg.map_topic, self._on_map_to_fit, LATCHED)
         else:
-            self.create_subscription(OccupancyGrid, self.ncfg.map_topic, self._on_map, LATCHED)
-            self.create_subscription(Image, self.ncfg.edf_topic, self._on_edf, LATCHED)
+            subscribe(self, OccupancyGrid, self.ncfg.map_topic, self._on_map, LATCHED)
+            subscribe(self, Image, self.ncfg.edf_topic, self._on_edf, LATCHED)
         self.create_service(Trigger, "~/cancel", self._on_cancel)
         self.timer = self.create_timer(1.0 / max(self.ncfg.planner_rate, 1e-3), self._on_timer)
         self.diag.set(STALE, "waiting for a map and odometry", state=IDLE, reason="no map and no odometry yet",
@@ -139,6 +147,30 @@ class PlannerNode(Node):
             self.map_note = f"static map unusable: {e}"
             self.get_logger().error(self.map_note)
             self.diag.event(ERROR, self.map_note, ready=False)
+
+    def _on_map_to_fit(self, msg: OccupancyGrid) -> None:
+        """With a known map: do the obstacles the lidar saw at the navigation pose lie on the known map's?
+        If not, the pose is wrong (a wrong initial pose, a bad relocalisation) and the goal waits."""
+        known = self.replanner.edf
+        try:
+            grid = grid_from_msg(msg)
+        except ValueError as e:
+            self.get_logger().warning(f"map for the fit check ignored: {e}", throttle_duration_sec=2.0)
+            return
+        if known is None or abs(grid.origin[2]) > 1e-6:
+            return
+        fit = self.map_fit = map_fit(known, observed_obstacles(grid.data, grid.resolution, grid.origin[:2],
+                                                             self.fit_cfg.map_fit_occupied_percent),
+                                     self.fit_cfg.map_fit_tolerance)
+        fits = fit.fits(self.fit_cfg)
+        doubt = None if fits in (None, True) else (
+            f"a pose that fits the known map (only {100 * fit.fit:.0f}% of {fit.cells} obstacle cells the lidar saw "
+            f"lie on it, need {100 * self.fit_cfg.map_fit_min:.0f}%: check the initial pose)")
+        if doubt and self.replanner.pose_doubt is None:
+            self.get_logger().error(f"the navigation pose does not fit the known map: waiting for {doubt}")
+        elif doubt is None and self.replanner.pose_doubt is not None:
+            self.get_logger().info(f"the navigation pose fits the known map again ({100 * fit.fit:.0f}% of {fit.cells} cells)")
+        self.replanner.pose_doubt = doubt
 
     def _resolution(self, res: float) -> float:
         """OccupancyGrid carries a float32 resolution (0.05 -> 0.0500000007): snap it to the EDF resolution
@@ -302,6 +334,8 @@ class PlannerNode(Node):
             reason = "ready: waiting for a goal"
         ocfg = self.replanner.nto_cfg
         ages = {k: st[k] for k in ("pose_age_s", "pose_sigma_m", "map_age_s") if k in st}
+        if self.map_fit is not None:
+            ages.update(known_map_fit=round(self.map_fit.fit, 3), known_map_fit_cells=self.map_fit.cells)
         values = dict(state=state, reason=reason, ready=ready, map=self.map_note, **ages,
                       ellipse_v_mx=float(ocfg.nto_v_mx), ellipse_v_my=float(ocfg.nto_v_my),
                       goal="-" if out.goal is None else " ".join(f"{g:.3f}" for g in out.goal),

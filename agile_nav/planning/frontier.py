@@ -14,7 +14,11 @@ admits the footprint's inscribed circle, so narrow doors stay open) (unknown spa
 the ranking is not fooled by the edge of the known map), from a virtual source linked to the goal cell
 (cost 0) and to every cell by `detour_factor` x its straight-line distance to the goal. A cell that
 cannot reach the goal through known free space is thus still ranked by how close it gets; a goal outside
-the map (factor 1) makes the ranking a straight-line one.
+the map (factor 1) makes the ranking a straight-line one. The same links also cap the cost of a connected
+cell at that factor x its straight distance, which leaves a basin in front of a wall whose way round is a
+longer detour (a robot north of the doorway world's wall, the door 4.5 m away); `cap_detours=False` links
+the virtual source only to cells that cannot reach the goal, so a connected cell's cost is its path
+length and no such basin exists (the replanner's fallback when no target makes progress).
 """
 from __future__ import annotations
 
@@ -83,7 +87,7 @@ class GoalGuidance:
     """Cost-to-go toward one goal on one map; `target(start, horizon)` picks the local target."""
 
     def __init__(self, gridmap: GridMap, edf: DistanceField, footprint: Footprint, goal, cell: float = 0.2,
-                 detour_factor: float = 3.0, passage_slack: float = 0.0):
+                 detour_factor: float = 3.0, passage_slack: float = 0.0, cap_detours: bool = True):
         self.goal = np.asarray(goal, dtype=float).reshape(3)
         self.cell = float(cell)
         x0, y0, x1, y1 = gridmap.bounds
@@ -104,13 +108,18 @@ class GoalGuidance:
         # the search cannot thread; the target then stays on this side until the lidar sees the door
         self.plannable = (self._block_max(edf) >= need + passage_slack).reshape(self.h, self.w)
         self._plan_graph = None
+        self.cap_detours = bool(cap_detours)
+        self._gridmap, self._unknown = gridmap, None
         self.guide_ok = self._guide(gridmap, need, detour_factor)
+
+    def _sub_points(self) -> np.ndarray:
+        """(h * w * 16, 2) a 4 x 4 lattice of points inside each coarse cell, cell by cell."""
+        sx, sy = np.meshgrid(self._sub, self._sub)
+        return (self.centers[:, None, :] + np.column_stack([sx.ravel(), sy.ravel()])[None]).reshape(-1, 2)
 
     def _block_max(self, edf: DistanceField) -> np.ndarray:
         """(h * w,) the EDF's largest value over a 4 x 4 lattice of points inside each coarse cell."""
-        sx, sy = np.meshgrid(self._sub, self._sub)
-        pts = self.centers[:, None, :] + np.column_stack([sx.ravel(), sy.ravel()])[None]
-        return edf.distance(pts.reshape(-1, 2)).reshape(len(self.centers), -1).max(axis=1)
+        return edf.distance(self._sub_points()).reshape(len(self.centers), -1).max(axis=1)
 
     # ---- construction -------------------------------------------------------------------------
     def _guide(self, gridmap: GridMap, need: float, detour_factor: float) -> bool:
@@ -124,6 +133,13 @@ class GoalGuidance:
         straight = np.hypot(*(self.centers - self.goal[:2]).T)
         factor = detour_factor if inside else 1.0
         cand = np.flatnonzero(trav.ravel())
+        if inside and not self.cap_detours:
+            # the straight-line links only next to the goal (its own cell may be too tight to count) and
+            # where the goal is out of reach
+            near = cand[straight[cand] <= 1.5 * self.cell]
+            dist = dijkstra(csr_matrix((lens, (src, dst)), shape=(n, n)), directed=True, indices=[gcell, *near],
+                            min_only=True)
+            cand = cand[~np.isfinite(dist[cand]) | (straight[cand] <= 1.5 * self.cell)]
         vsrc = [np.full(len(cand), n)]
         vdst = [cand]
         vlen = [factor * straight[cand] + 1e-6]
@@ -179,6 +195,26 @@ class GoalGuidance:
         out = [Target(np.array([*self.centers[k], self._heading(k)]), False, float(cost[k]), float(dist[k]))
                for k in ranked]
         return out if max_candidates > 1 else out[0]
+
+    def way_unknown(self, start) -> bool:
+        """The guidance's way from start to the goal crosses never-observed space (a coarse cell holding
+        some): a map that fills in may open it or close it."""
+        gm = self._gridmap
+        if gm.unknown is None or not gm.unknown.any():
+            return False
+        if self._unknown is None:
+            pts = self._sub_points()
+            rc = gm.world_to_cell(pts)
+            inside = gm.contains(pts)
+            hit = np.zeros(len(pts), dtype=bool)
+            hit[inside] = gm.unknown[rc[inside, 0], rc[inside, 1]]
+            self._unknown = hit.reshape(len(self.centers), -1).any(axis=1)
+        k = self._start_cell(np.asarray(start, dtype=float)[:2])
+        while k is not None and 0 <= k < self._n:
+            if self._unknown[k]:
+                return True
+            k = int(self.pred[k])
+        return False
 
     def _start_cell(self, xy) -> int | None:
         """The planning cell of the start, or the nearest plannable one within 1 m."""

@@ -9,9 +9,12 @@ reference never outlives its source. Then a cycle (`_cycle`) runs these steps in
 first one that acts:
   1. a new goal: plan from the reference state `lead_time` ahead when the robot is on a reference in
      motion, else from the robot, to a local target (the goal, or the best point toward it within
-     `horizon`, see `frontier.GoalGuidance`); a goal that came before the map is checked against it first;
+     `horizon`, see `frontier.GoalGuidance`; when no point makes progress on its capped ranking, the goal is
+     ranked by path length from then on); a goal that came before the map is checked against it first;
   2. reached: nothing to do until the next goal;
-  3. failed: try again every `retry_period`; give the goal up after failing for `retry_time`;
+  3. failed: try again every `retry_period`; give the goal up after failing for `retry_time`. No point
+     closer to the goal while the way toward it crosses unobserved space is not a failure at first: the
+     robot stands and retries for `observe_time` (state planning) while the map fills in;
   4. the remaining reference against the newest EDF: an obstacle less than `lead_time` ahead -> brake
      along the path to a stop and fail (step 3 retries); later -> replan from the reference `lead_time`
      ahead (the first `lead_time` seconds stay exactly as published, and p, v, a, j are continuous after
@@ -99,6 +102,10 @@ class ReplannerConfig:
     replanner_brake_deceleration: float = field(default=1.6, metadata={"help": "deceleration of a brake to a stop (m/s^2)", "gt": 0})
     replanner_retry_period: float = field(default=0.5, metadata={"help": "after a failure, try again this often (s)", "gt": 0})
     replanner_retry_time: float = field(default=10.0, metadata={"help": "give a goal up after failing this long (s)", "ge": 0})
+    replanner_observe_time: float = field(default=5.0, metadata={
+        "help": "no reachable point is closer to the goal, but the way toward it crosses never-observed space: "
+                "stand and retry this long (s, state planning) for the map to show it before failing (a restarted "
+                "mapping node fills its map in a few scans)", "ge": 0})
     replanner_reference_horizon: float = field(default=3.0, metadata={"help": "length of the published reference (s, >= 2)", "ge": 2})
     replanner_reference_dt: float = field(default=0.05, metadata={"help": "sampling step of the published reference (s)", "gt": 0})
     replanner_pose_timeout: float = field(default=1.0, metadata={
@@ -156,9 +163,12 @@ class Replanner:
         self.footprint = self.pipeline.footprint
         self.map_version = 0
         self.map_stamp: float | None = None  # time of the newest data in the map (None: a map that does not age)
+        # why the navigation pose cannot be trusted on this map, from outside (the node's known-map fit check)
+        self.pose_doubt: str | None = None
         self._stale_since: float | None = None  # since when an input is stale or missing (the goal waits)
         self._goal_why = "new goal"  # what the next plan of a pending goal is for
         self._guidance: GoalGuidance | None = None
+        self._uncapped = False  # this goal's guidance ranks by path length (a basin of the capped one was met)
         self.goal: np.ndarray | None = None  # goal in use (moved out of collision if needed)
         self.requested_goal: np.ndarray | None = None  # the goal as asked for
         self._goal_pending = False
@@ -171,10 +181,13 @@ class Replanner:
         self._last_replan = -math.inf
         self._last_window = -math.inf
         self._fail_since: float | None = None
+        self._observe_since: float | None = None  # since when no target makes progress on a map still unseen
+        self._way_unseen = False  # the last `_target_from` found no progress, its way through unseen space
         self._last_retry = -math.inf
         self._new_plan = False
         self.counts = {"plans": 0, "replans_collision": 0, "replans_drift": 0, "replans_horizon": 0,
-                       "windows": 0, "windows_rejected": 0, "brakes": 0, "failed_plans": 0}
+                       "windows": 0, "windows_rejected": 0, "brakes": 0, "failed_plans": 0,
+                       "ranked_by_path_length": 0}
 
     # ---- inputs -------------------------------------------------------------------------------
     @property
@@ -218,8 +231,8 @@ class Replanner:
         self._goal_unchecked = self.edf is None
         self.goal, self.requested_goal, self._goal_pending = goal, requested, True
         self._goal_why = "new goal"
-        self._guidance = None
-        self._fail_since = None
+        self._guidance, self._uncapped = None, False
+        self._fail_since = self._observe_since = None
         self.state, self.reason, self.level = PLANNING, msg, "ok" if "moved" not in msg else "warn"
         return True, msg
 
@@ -278,6 +291,9 @@ class Replanner:
                 waiting.append(f"a trustworthy pose (the navigation pose is uncertain by {robot.sigma:.2f} m, "
                                f"limit {cfg.replanner_pose_sigma_max:g} m)")
                 stale = True
+        if self.pose_doubt:
+            waiting.append(self.pose_doubt)
+            stale = True
         stats["waiting_for"] = " and ".join(waiting)
         return waiting, stale
 
@@ -297,7 +313,7 @@ class Replanner:
             return
         waited, self._stale_since = t - self._stale_since, None
         if self.goal is not None and self.state != REACHED and not self._goal_pending:
-            self._goal_pending, self._fail_since = True, None
+            self._goal_pending, self._fail_since, self._observe_since = True, None, None
             self._goal_why = f"inputs fresh again after {waited:.1f} s"
 
     def _cycle(self, t: float, robot: RobotState, stats: dict) -> None:
@@ -328,8 +344,8 @@ class Replanner:
         return self.state == REACHED
 
     def _retry(self, t: float, robot: RobotState, stats: dict) -> bool:
-        """3. failed: retry every retry_period, give up after retry_time."""
-        if self.state != FAILED:
+        """3. failed (or standing to observe): retry every retry_period, give up after retry_time."""
+        if self.state != FAILED and not (self.state == PLANNING and self._observe_since is not None):
             return False
         cfg = self.cfg
         if self._fail_since is not None and t - self._fail_since > cfg.replanner_retry_time:
@@ -478,7 +494,7 @@ class Replanner:
             prefix = self._prefix(t, t_start)
         target, msg = self._target_from(head[0])
         if target is None:
-            return self._plan_failed(t, msg, brake_on_failure)
+            return self._plan_failed(t, msg, brake_on_failure, observe=self._way_unseen)
         target_note = msg if msg.startswith("goal moved") else ""
         plan, msg = self._plan_to(head, target)
         if plan is None and not target.final and msg.startswith("search failed"):
@@ -507,7 +523,7 @@ class Replanner:
         self._set_plan(t, TimedTrajectory(plan if prefix is None else concat(prefix, plan),
                                           t if prefix is not None else t_start))
         self._new_plan = True
-        self._fail_since = None
+        self._fail_since = self._observe_since = None
         self._last_window = t
         kind = "goal" if target.final else "intermediate target toward the goal"
         self._set(FOLLOWING, f"{why}: planned to the {kind} ({msg}{'; ' + target_note if target_note else ''})",
@@ -534,10 +550,11 @@ class Replanner:
         return None, f"optimizer failed: {plan.optimized.reason}"  # never hand out a reference that fails the check
 
     def _target_from(self, start_pose, horizon: float | None = None) -> tuple[Target | None, str]:
+        self._way_unseen = False
         if self._guidance is None:
             self._guidance = GoalGuidance(self.gridmap, self.edf, self.footprint, self.goal,
                                           self.cfg.replanner_guidance_cell, self.cfg.replanner_detour_factor,
-                                          self.cfg.replanner_passage_slack)
+                                          self.cfg.replanner_passage_slack, cap_detours=not self._uncapped)
         horizon = self.cfg.replanner_horizon if horizon is None else horizon
         tg = self._guidance.target(start_pose, horizon, 1.5 * self.cfg.replanner_horizon, max_candidates=25)
         if tg is None:
@@ -556,8 +573,17 @@ class Replanner:
         here = self._guidance.cost_to_go(np.asarray(start_pose)[:2])
         far = [c for c in tg if np.hypot(*(c.pose[:2] - np.asarray(start_pose)[:2])) >= 2 * self.cfg.replanner_guidance_cell
                and c.cost_to_go < here - self.cfg.replanner_guidance_cell]
+        if not far and not self._uncapped:
+            # a basin of the capped ranking: the goal behind a wall whose way round is longer than the cap
+            # (`frontier` module). Rank by path length for the rest of this goal, so the way round does not
+            # lead back into the basin
+            self._uncapped, self._guidance = True, None
+            self.counts["ranked_by_path_length"] += 1
+            return self._target_from(start_pose, horizon)
         if not far:
-            return None, "no reachable point closer to the goal on the map"
+            self._way_unseen = self._guidance.way_unknown(start_pose)
+            return None, "no reachable point closer to the goal on the map" + (
+                " (the way toward it crosses unobserved space)" if self._way_unseen else "")
         for c in far:
             for dyaw in (0.0, *np.arange(1, 8) * (np.pi / 4)):
                 free = nearest_free_pose(self.edf, self.footprint, c.pose + (0.0, 0.0, dyaw),
@@ -596,12 +622,26 @@ class Replanner:
                                self.cfg.replanner_collision_clearance, self.cfg.replanner_check_dt)
 
     # ---- failure and braking ------------------------------------------------------------------
-    def _plan_failed(self, t: float, msg: str, brake: bool) -> None:
+    def _plan_failed(self, t: float, msg: str, brake: bool, observe: bool = False) -> None:
+        """No plan: follow the previous reference while it is safe, else stop and fail (step 3 retries);
+        with `observe` (no progress, the way through unobserved space) first stand and retry for
+        `replanner_observe_time`, as the map may not show the way yet (a restarted mapping node)."""
         self.counts["failed_plans"] += 1
         moving = self.plan is not None and self.plan.t_end > t
         if moving and not brake and self.state == FOLLOWING and self._first_collision(t) is None:
             self._set(FOLLOWING, f"replan failed, following the previous reference: {msg}", "warn")
             return
+        if observe and self._fail_since is None:
+            self._observe_since = t if self._observe_since is None else self._observe_since
+            waited = t - self._observe_since
+            if waited < self.cfg.replanner_observe_time:
+                self._last_retry = t
+                if moving:
+                    self._brake(t)
+                self._set(PLANNING, f"waiting for the map to show a way toward the goal ({waited:.1f} of "
+                                    f"{self.cfg.replanner_observe_time:g} s): {msg}"
+                          + ("; braking to a stop" if moving else ""), "warn")
+                return
         if self._fail_since is None:
             self._fail_since = t
         self._last_retry = t

@@ -292,3 +292,31 @@ def test_the_published_edf_is_planned_on_with_its_map_and_a_mismatch_is_refused(
         assert rp.map_version == version  # the map in use stays
     d.publish_map(room())
     assert spin_until(executor, lambda: rp.map_version == version + 1, 3.0)
+
+
+def test_a_pose_that_does_not_fit_the_known_map_holds_the_goal(ros_context, executor, tmp_static_map):
+    """With a known map, the mapping node's /map (built at the navigation pose) must show the known walls
+    where the known map has them. Walls seen 0.8 m and 0.3 rad off (a wrong initial pose): the goal waits
+    with an ERROR naming the fit and nothing moves; once the observed walls fit, the goal is planned."""
+    d = Drive(ros_context, executor, {"static_map": tmp_static_map})
+    known = room()
+    occ = known.occupied
+    c, s = math.cos(0.3), math.sin(0.3)
+    i, j = np.nonzero(occ)
+    x, y = (j + 0.5) * RES - 1.0, (i + 0.5) * RES - 3.0  # rotated about the robot's believed (1, 3), then moved
+    xs, ys = 1.0 + c * x - s * y + 0.8, 3.0 + s * x + c * y
+    off = np.zeros_like(occ)
+    keep = (xs >= 0) & (xs < 10) & (ys >= 0) & (ys < 6)
+    off[(ys[keep] / RES).astype(int), (xs[keep] / RES).astype(int)] = True
+    d.map_pub.publish(grid_to_msg(Grid(np.where(off, 100, 0).astype(np.int8), RES, (0.0, 0.0, 0.0)), "map", d.t))
+    d.step(3)
+    d.goal(7.0, 2.0, 0.0)
+    d.step(5)
+    assert d.saw(lambda st: "fits the known map" in st["message"] and st["level"] == b"\x02"
+                 and float(st["known_map_fit"]) < 0.7), d.planner_status()[-1]
+    assert not d.trajs or np.abs(reference_from_msg(d.trajs[-1]).v).max() < 1e-6  # nothing in motion
+    assert np.hypot(*(d.pose[:2] - (1.0, 3.0))) < 1e-6
+    d.map_pub.publish(grid_to_msg(Grid(np.where(occ, 100, 0).astype(np.int8), RES, (0.0, 0.0, 0.0)), "map", d.t))
+    assert d.run_until(lambda: d.state() == "following", 3.0), d.planner_status()[-1]
+    assert float(d.planner_status()[-1]["known_map_fit"]) > 0.95
+    assert d.run_until(lambda: d.state() == "reached", 15.0), d.planner_status()[-1]

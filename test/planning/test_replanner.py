@@ -9,6 +9,7 @@ import pytest
 from agile_nav.planning.feasibility import check_trajectory
 from agile_nav.gridmap import DistanceField, GridMap
 from agile_nav.planning.reference import BrakeTrajectory, TimedTrajectory, as_polynomial, state_at
+from agile_nav.planning.footprint import Footprint
 from agile_nav.planning.replanner import (FAILED, FOLLOWING, IDLE, PLANNING, REACHED, Replanner, ReplannerConfig,
                                           RobotState)
 from agile_nav.planning.trajectory import PiecewisePolynomial, crop
@@ -300,7 +301,8 @@ def test_a_half_seen_door_is_a_frontier_until_it_is_seen():
             unknown[:, int(6.5 / RES):] = True  # and the room beyond, not seen yet
         return GridMap(gm.occupied | unknown, RES, (0.0, 0.0), unknown)
 
-    rp = Replanner(fast_config())
+    # the strip was sized for the 0.5 m, 3-circle footprint (inscribed radius 0.172 m: 6 mm to spare)
+    rp = Replanner(fast_config(), footprint=Footprint.from_rectangle(0.5, 0.3, 3))
     rp.set_map(door_map(False))
     ok, msg = rp.set_goal(9.0, 3.0, 0.0)
     assert ok, msg
