@@ -15,9 +15,15 @@ from agile_nav.gridmap import DistanceField
 
 @dataclass
 class FootprintConfig:
-    footprint_length: float = field(default=0.5, metadata={"help": "robot rectangle length along body x (m)", "gt": 0})
+    # the A1's legs, not only its trunk: standing, the rear knees (thigh geoms) reach 0.33 m behind the base at
+    # 0.14 m to the side; the 0.5 m rectangle's circles left them 4.7 cm outside, so a plan at the 5 cm margin
+    # passed a door frame 3 mm from a knee, and doorway missions hit it (RL_thigh). 0.68 m in 5 circles covers
+    # them by 1 cm, keeps a circle centred on the base (the inscribed circle the precheck and the guidance use)
+    # and is narrower than 3 circles of 0.5 m were (radius 0.165 m against 0.172)
+    footprint_length: float = field(default=0.68, metadata={
+        "help": "robot rectangle length along body x (m), centred on the base; covers the legs", "gt": 0})
     footprint_width: float = field(default=0.3, metadata={"help": "robot rectangle width along body y (m)", "gt": 0})
-    footprint_circles: int = field(default=3, metadata={"help": "circles covering the rectangle", "ge": 1})
+    footprint_circles: int = field(default=5, metadata={"help": "circles covering the rectangle", "ge": 1})
     footprint_margin: float = field(default=0.05, metadata={"help": "safety margin: free when clearance >= this (m)", "ge": 0})
 
 
@@ -45,9 +51,15 @@ class Footprint:
         self._outer_need = self.outer_radius + self.margin
 
     @classmethod
-    def from_rectangle(cls, length: float = 0.5, width: float = 0.3, n_circles: int = 3,
-                       margin: float = 0.05) -> "Footprint":
-        """`n_circles` equal circles along x covering a length x width rectangle centred on the body."""
+    def from_rectangle(cls, length: float | None = None, width: float | None = None, n_circles: int | None = None,
+                       margin: float | None = None) -> "Footprint":
+        """`n_circles` equal circles along x covering a length x width rectangle centred on the body; what is
+        not given is FootprintConfig's default (the robot's footprint)."""
+        d = FootprintConfig()
+        length = d.footprint_length if length is None else length
+        width = d.footprint_width if width is None else width
+        n_circles = d.footprint_circles if n_circles is None else n_circles
+        margin = d.footprint_margin if margin is None else margin
         if length <= 0 or width <= 0 or n_circles < 1:
             raise ValueError("footprint rectangle needs length > 0, width > 0 and at least one circle")
         piece = length / n_circles

@@ -18,7 +18,9 @@ from agile_nav.planning.search import KinodynamicSearch, Reason, SearchConfig, e
 from agile_nav.sim.world import World
 
 RES = 0.05
-FP = Footprint.from_rectangle()
+# the search's own cases (doors sized to its inscribed circle, figures measured on it) keep the 0.5 m,
+# 3-circle footprint they were built for; the robot's footprint (FootprintConfig) grew to cover the legs
+FP = Footprint.from_rectangle(0.5, 0.3, 3)
 
 
 def world_map(name_or_world):

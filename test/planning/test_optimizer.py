@@ -325,7 +325,7 @@ def test_a_start_inside_the_margin_plans_out_and_never_gets_closer():
     occ[:, 100:104] = True  # a wall at x = 5.0 .. 5.2
     occ[50:70, 100:104] = False  # with a 1 m door at y 2.5 .. 3.5
     gm = GridMap(occ, 0.05, (0.0, 0.0))
-    fp = Footprint.from_rectangle()
+    fp = Footprint.from_rectangle(0.5, 0.3, 3)  # the footprint the start poses below were placed for
     edf = DistanceField.from_gridmap(gm)
     start = (4.64, 1.0, 0.0)  # 2 cm from the wall: inside the 0.05 m margin
     c0 = float(fp.clearance(edf, *start)[0])
