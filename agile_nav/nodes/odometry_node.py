@@ -2,7 +2,8 @@
 
 Subscribes  `points_topic` (sensor_msgs/PointCloud2 in `lidar_frame`, sensor-data QoS) and
             `imu_topic` (sensor_msgs/Imu, optional: "" disables): its roll and pitch at each scan level
-            the registered pose against gravity (see LidarOdometry.register).
+            the registered pose against gravity, and while its rates say the robot stands still the pose
+            is held instead of registered (see LidarOdometry.register).
 Publishes   `odom_topic` (nav_msgs/Odometry): `odom_frame` -> `base_frame`, pose with a drift-model
             covariance that also grows with the time without a good registration (`lost_*_sigma_rate`),
             twist in `base_frame`, stamped with the scan time; `/diagnostics` (processing ms per scan,
@@ -42,9 +43,9 @@ from agile_nav.conversions import (OdomState, cloud_in_frame, odometry_to_msg, q
 from agile_nav.geometry import rot_from_quat
 from agile_nav.nodes.common import (ERROR, OK, WARN, DiagnosticsPublisher, LockstepReporter, RateStats, declare_config,
                                     run_node)
-from agile_nav.nodes.common import TfPublisher, scan_end_time, time_restarted, transform_msg
+from agile_nav.nodes.common import TfPublisher, scan_end_time, stamp_ahead, subscribe, time_restarted, transform_msg
 from agile_nav.geometry import pose_matrix
-from agile_nav.perception.odometry import LidarOdometry, OdometryConfig, level_from_imu
+from agile_nav.perception.odometry import ImuWindow, LidarOdometry, OdometryConfig, level_from_imu
 from agile_nav.perception.pose_buffer import PoseBuffer
 from agile_nav.robot import model as robot
 
@@ -87,11 +88,11 @@ class OdometryNode(Node):
             self.cfg = OdometryConfig()
             self.odometry = LidarOdometry(self.cfg)
         self.pub = self.create_publisher(Odometry, self.ncfg.odom_topic, 10)
-        self.sub = self.create_subscription(PointCloud2, self.ncfg.points_topic, self._on_points,
-                                            qos_profile_sensor_data)
+        self.sub = subscribe(self, PointCloud2, self.ncfg.points_topic, self._on_points, qos_profile_sensor_data)
         self.imu = PoseBuffer(horizon=1.0, max_gap=0.1)
+        self.imu_rates = ImuWindow(horizon=1.0)  # rates since the last scan: standing still holds the pose
         if self.ncfg.imu_topic:
-            self.create_subscription(Imu, self.ncfg.imu_topic, self._on_imu, qos_profile_sensor_data)
+            subscribe(self, Imu, self.ncfg.imu_topic, self._on_imu, qos_profile_sensor_data)
         self.unlevelled = 0
         self.imu_missing = False  # the last scan found no IMU sample to level it (an IMU dropout)
         self.srv = self.create_service(Trigger, "~/reset", self._on_reset)
@@ -147,6 +148,8 @@ class OdometryNode(Node):
         return response
 
     def _on_imu(self, msg: Imu) -> None:
+        w, f = msg.angular_velocity, msg.linear_acceleration
+        self.imu_rates.add(stamp_to_sec(msg.header.stamp), (w.x, w.y, w.z), (f.x, f.y, f.z))
         q = quat_msg_to_wxyz(msg.orientation)
         if not (np.all(np.isfinite(q)) and abs(np.linalg.norm(q) - 1.0) < 0.1):
             return  # covariance[0] = -1 or garbage: no orientation to use
@@ -191,8 +194,9 @@ class OdometryNode(Node):
             self._skip(str(e))
             return
         stamp, now = stamp_to_sec(msg.header.stamp), self._now()
-        if now > 0 and stamp > now + self.ncfg.max_stamp_ahead:  # now 0: no clock yet, nothing to judge by
-            self._skip(f"scan stamped {stamp:.3f} s, {stamp - now:.1f} s after the clock")
+        ahead = stamp_ahead(stamp, now, self.ncfg.max_stamp_ahead)
+        if ahead:
+            self._skip(f"scan {ahead}")
             return
         self.scan_done_at = scan_end_time(stamp, cloud.time, now)
         last = self.odometry.last_stamp
@@ -207,7 +211,8 @@ class OdometryNode(Node):
             end = 0.0
             if self.cfg.deskew and cloud.time is not None and len(cloud.time):
                 end = float(np.nanmax(cloud.time)) if np.isfinite(cloud.time).any() else 0.0
-            result = self.odometry.register(cloud.xyz, stamp, cloud.time, self._level_at(stamp + end))
+            result = self.odometry.register(cloud.xyz, stamp, cloud.time, self._level_at(stamp + end),
+                                            self.imu_rates.arrays() if self.ncfg.imu_topic else None)
         except Exception as e:  # a library failure must not take the node down
             self.get_logger().error(f"registration failed: {type(e).__name__}: {e}")
             self.diag.event(ERROR, f"registration failed: {e}")

@@ -10,10 +10,14 @@ the previous scan and the time since the last good one, and a scan that does not
 `lost_*_sigma_rate` times that time, kept until a reset.
 Given the IMU's roll and pitch, the registered pose is levelled against gravity before it enters the
 local map (lidar-only ICP drifted 1-2 deg in roll/pitch and 0.3 m in z over 20 m of corridor).
+Given the IMU's rates, a scan taken while they say the robot stood still since the previous one holds the
+previous pose instead of being registered: KISS-ICP on a standing robot's scans drifts (its threshold never
+adapts without motion), and missions start standing.
 """
 from __future__ import annotations
 
 import time
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -87,6 +91,17 @@ class OdometryConfig:
     lost_yaw_sigma_rate: float = field(default=0.5, metadata={
         "help": "yaw standard deviation gained per second without a good registration (rad/s); kept until a reset",
         "ge": 0})
+    still_gyro_max: float = field(default=0.15, metadata={
+        "help": "the robot stands still between two scans when every IMU angular rate between them stays below this "
+                "(rad/s) and the specific force's std below still_accel_std: the pose is then held, not registered "
+                "(KISS-ICP on a standing robot's scans turned 3 deg in 2 s in a small room and wandered 0.15 m in "
+                "25 s in the doorway). Sim IMU standing: 0.03-0.09, walking even at 1-10 cm/s: 0.17-5. 0 disables",
+        "ge": 0})
+    still_accel_std: float = field(default=0.3, metadata={
+        "help": "specific force std (m/s^2) below which the IMU says standing (with still_gyro_max). Sim IMU "
+                "standing: 0.04-0.09, walking: 0.7-7.8", "ge": 0})
+    still_min_samples: int = field(default=5, metadata={
+        "help": "IMU samples between two scans needed to call the robot still (fewer: registered as usual)", "ge": 1})
 
 
 @dataclass
@@ -148,6 +163,40 @@ def level_from_imu(R_world_imu: np.ndarray, imu_rpy_in_base=(0.0, 0.0, 0.0)) -> 
     return float(roll), float(pitch)
 
 
+def standing_still(gyro: np.ndarray, accel: np.ndarray, cfg: OdometryConfig) -> bool:
+    """Whether IMU samples (K, 3) of angular rate (rad/s) and specific force (m/s^2) over an interval say the
+    robot stood still: the gyro never above still_gyro_max and the specific force's magnitude steady (a
+    walking quadruped's footfalls shake it by metres per s^2)."""
+    gyro, accel = np.asarray(gyro, float).reshape(-1, 3), np.asarray(accel, float).reshape(-1, 3)
+    if cfg.still_gyro_max <= 0 or len(gyro) < cfg.still_min_samples or len(accel) != len(gyro):
+        return False
+    if not (np.all(np.isfinite(gyro)) and np.all(np.isfinite(accel))):
+        return False
+    return bool(np.linalg.norm(gyro, axis=1).max() < cfg.still_gyro_max
+                and np.linalg.norm(accel, axis=1).std() < cfg.still_accel_std)
+
+
+class ImuWindow:
+    """The last `horizon` seconds of IMU angular rates and specific forces, as `LidarOdometry.register`'s
+    `imu` wants them (the odometry node and the bag replay both fill one as samples arrive)."""
+
+    def __init__(self, horizon: float = 1.0):
+        self.horizon = horizon
+        self._samples: deque = deque()
+
+    def add(self, stamp: float, gyro, accel) -> None:
+        self._samples.append((float(stamp), np.asarray(gyro, float).reshape(3), np.asarray(accel, float).reshape(3)))
+        while self._samples and self._samples[0][0] < stamp - self.horizon:
+            self._samples.popleft()
+
+    def arrays(self):
+        """(stamps (K,), angular rates (K, 3), specific forces (K, 3)), or None when empty."""
+        if not self._samples:
+            return None
+        t, w, a = zip(*self._samples)
+        return np.asarray(t), np.asarray(w), np.asarray(a)
+
+
 def kiss_config(cfg: OdometryConfig) -> KISSConfig:
     kc = KISSConfig()
     kc.data.max_range = cfg.max_range
@@ -199,13 +248,17 @@ class LidarOdometry:
         self._lost = False  # the last scans did not overlap their predecessors
         self._interruptions = 0
         self._previous: np.ndarray | None = None  # the last registered scan (downsampled, start frame), for the overlap
+        self.held = 0  # scans whose pose was held (standing still) since reset
 
-    def register(self, points, stamp: float, times=None, level_rp=None) -> ScanResult:
+    def register(self, points, stamp: float, times=None, level_rp=None, imu=None) -> ScanResult:
         """Register one scan (N, 3) in lidar_link taken at `stamp` (s); `times` are per-point offsets (s).
 
         `level_rp` (roll, pitch) of base_link against gravity at the scan (from an IMU), when given,
         replaces the registered roll and pitch: lidar-only ICP drifts 1-2 deg in them over 20 m of
-        corridor, which tilts every point height the mapping's height band relies on."""
+        corridor, which tilts every point height the mapping's height band relies on.
+        `imu` (stamps (K,), angular rates (K, 3), specific forces (K, 3)), recent IMU samples, when given:
+        if those since the previous scan say the robot stood still (`standing_still`), the previous pose is
+        held instead of registering the scan (see still_gyro_max)."""
         t0 = time.perf_counter()
         if not np.isfinite(stamp):
             return ScanResult(False, f"scan stamp {stamp!r} is not a finite time")
@@ -225,6 +278,8 @@ class LidarOdometry:
                                      f"(need {self.cfg.min_points})", dropped_points=dropped)
         pts = np.ascontiguousarray(pts[keep])
         stamps, end_offset = self._timestamps(times, keep)
+        if self._still(stamp, stamp + end_offset, imu):
+            return self._hold(stamp, stamp + end_offset, n_valid, dropped, t0)
 
         frame, source = self._register_frame(pts, stamps, level_rp)
         start_from_base = self._icp.last_pose
@@ -244,6 +299,33 @@ class LidarOdometry:
                                self._twist_covariance(period), n_valid, (time.perf_counter() - t0) * 1e3, tracking)
         self.last_stamp, self.last = stamp, est
         self.scans += 1
+        return ScanResult(True, "", est, dropped)
+
+    def _still(self, stamp: float, stamp_end: float, imu) -> bool:
+        """The IMU says the robot stood still since the previous scan, and that scan was tracked without a gap
+        (after a gap or a loss the robot may have moved unseen: the scan must be registered)."""
+        if imu is None or self.last is None or self._lost or self.last_good is None:
+            return False
+        if stamp - self.last_good > self.cfg.gap_timeout:
+            return False
+        t, gyro, accel = (np.asarray(a, float) for a in imu)
+        sel = (t > self.last.stamp) & (t <= stamp_end)
+        return standing_still(gyro[sel], accel[sel], self.cfg)
+
+    def _hold(self, stamp: float, stamp_end: float, n_valid: int, dropped: int, t0: float) -> ScanResult:
+        """The previous pose at this scan's stamp, at rest; KISS-ICP's constant-velocity model restarts from rest.
+        The scan does not enter the local map: adding standing scans there (at the held pose) was measured
+        worse, 0.87 % mean drift over the seven mission bags against 0.81 % without."""
+        self._icp.last_delta = np.eye(4)
+        period = stamp_end - self.last.stamp
+        tracking = Tracking("tracking", "standing still: pose held", None, 0.0, float(self._lost_sigma[0]),
+                            self._interruptions)
+        est = OdometryEstimate(stamp_end, self.last.pose.copy(), np.zeros(3), np.zeros(3),
+                               self._pose_covariance(tracking), self._twist_covariance(period), n_valid,
+                               (time.perf_counter() - t0) * 1e3, tracking)
+        self.last_stamp, self.last, self.last_good = stamp, est, stamp
+        self.scans += 1
+        self.held += 1
         return ScanResult(True, "", est, dropped)
 
     def _register_frame(self, frame: np.ndarray, timestamps: np.ndarray, level_rp) -> tuple[np.ndarray, np.ndarray]:

@@ -503,3 +503,97 @@ def test_deskew_of_streamed_scans_of_a_turning_robot():
           f"no deskew {off_xy:.3f} m / {off_yaw:.2f} deg")
     assert on_xy < 0.05 and abs(on_yaw) < 0.5 and on_rate == pytest.approx(0.5, abs=0.05)
     assert off_xy > 2 * on_xy
+
+
+# ---------------------------------------------------------------- standing still; replaying a recorded mission
+IMU_RATE = 250.0
+
+
+def imu_samples(t0: float, t1: float, walking: bool, rng) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """IMU rates between t0 and t1 like the sim's: standing, noise only (gyro 0.005 rad/s, accel 0.05 m/s^2);
+    walking, the trot's footfalls (gyro ~0.5 rad/s, specific force swinging by ~3 m/s^2)."""
+    t = np.arange(t0, t1, 1.0 / IMU_RATE)
+    gyro = rng.normal(0.0, 0.005, (len(t), 3))
+    accel = np.tile([0.0, 0.0, 9.81], (len(t), 1)) + rng.normal(0.0, 0.05, (len(t), 3))
+    if walking:
+        gyro += 0.5 * np.sin(2 * np.pi * 2.5 * t)[:, None]
+        accel[:, 2] += 3.0 * np.sin(2 * np.pi * 2.5 * t)
+    return t, gyro, accel
+
+
+def test_standing_still_holds_the_pose_until_the_imu_says_walking_or_after_a_gap():
+    from agile_nav.perception.odometry import standing_still
+    rng = np.random.default_rng(11)
+    cfg = OdometryConfig(initial_pose=[0.0, 0.0, TRUNK_Z, 0.0, 0.0, 0.0])
+    _, gyro, accel = imu_samples(0.0, 0.1, False, rng)
+    assert standing_still(gyro, accel, cfg)
+    assert not standing_still(*imu_samples(0.0, 0.1, True, rng)[1:], cfg)
+    assert not standing_still(gyro[:3], accel[:3], cfg)  # too few samples to tell
+    assert not standing_still(gyro, accel, OdometryConfig(still_gyro_max=0.0))  # disabled
+    odo = LidarOdometry(cfg)
+    T = path_pose(0)
+    poses, t = [], 0.0
+    for k in range(6):  # standing: the first scan is registered, the next ones hold its pose
+        r = odo.register(scan_at(T, odo.base_from_lidar, ROOM, rng, n=5000), t, imu=imu_samples(t - 0.5, t, False, rng))
+        assert r.ok, r.reason
+        poses.append(r.estimate.pose)
+        t += 0.1
+    assert odo.held == 5 and r.estimate.tracking.reason.startswith("standing still")
+    assert all(np.array_equal(p, poses[0]) for p in poses) and np.all(r.estimate.linear_velocity == 0)
+    # walking rates: the scan is registered (and finds the 0.08 m the robot went)
+    r = odo.register(scan_at(path_pose(1), odo.base_from_lidar, ROOM, rng, n=5000), t,
+                     imu=imu_samples(t - 0.1, t, True, rng))
+    assert odo.held == 5 and np.linalg.norm(r.estimate.pose[:2, 3] - path_pose(1)[:2, 3]) < 0.03
+    # after a gap in the scans the robot may have moved unseen: registered, whatever the IMU says now
+    t += 1.0
+    r = odo.register(scan_at(path_pose(3), odo.base_from_lidar, ROOM, rng, n=5000), t,
+                     imu=imu_samples(t - 0.1, t, False, rng))
+    assert odo.held == 5 and np.linalg.norm(r.estimate.pose[:2, 3] - path_pose(3)[:2, 3]) < 0.03
+
+
+def synthetic_bag(rng, standing: int = 8, walking: int = 22):
+    """An OdometryBag of a robot standing `standing` scans, then walking path_pose through ROOM at 10 Hz,
+    its IMU at 250 Hz and ground truth at 500 Hz; /odom is the ground truth shifted by 0.1 m in x."""
+    from agile_nav.eval.perception import OdometryBag
+    base_from_lidar = pose_matrix(OdometryConfig().lidar_extrinsic)
+
+    def truth(t):  # standing at path_pose(0), then 0.1 s per path step
+        return path_pose(max(0.0, t - 0.1 * standing) * 10.0)
+
+    stamps = 0.1 * np.arange(standing + walking)
+    scans = [scan_at(truth(t), base_from_lidar, ROOM, rng, n=5000) for t in stamps]
+    parts = [imu_samples(t - 0.1, t, t > 0.1 * standing, rng) for t in stamps]
+    imu_t, gyro, accel = (np.concatenate([p[i] for p in parts]) for i in range(3))
+    gt_t = np.arange(0.0, stamps[-1] + 0.05, 0.002)
+    gt = np.array([truth(t) for t in gt_t])
+    odom = gt[::50].copy()
+    odom[:, 0, 3] += 0.1
+    recv = lambda t: np.round(np.asarray(t) * 1e9).astype(np.int64)  # noqa: E731  (received as stamped)
+    return OdometryBag("synthetic", stamps, recv(stamps), scans, [None] * len(scans), imu_t, recv(imu_t),
+                       np.tile([1.0, 0.0, 0.0, 0.0], (len(imu_t), 1)), gyro, accel, gt_t, gt, gt_t[::50], odom)
+
+
+def test_replay_of_a_recorded_mission_scored_against_ground_truth():
+    from agile_nav.eval.perception import odometry_errors, replay_odometry, trajectory_gap
+    rng = np.random.default_rng(12)
+    bag = synthetic_bag(rng)
+    start = bag.initial_pose()  # the /odom at the first scan: here the truth + 0.1 m
+    np.testing.assert_allclose(start[:3], [0.1, 0.0, TRUNK_Z], atol=1e-9)
+    r = replay_odometry(bag, OdometryConfig(initial_pose=[0.0, 0.0, TRUNK_Z, 0.0, 0.0, 0.0]))
+    # standing at 0-0.8 s (it leaves after the 0.8 s scan): all but the first of those 9 scans held
+    assert len(r.stamp) == 30 and r.skipped == 0 and r.held == 8
+    e = odometry_errors(bag, r.stamp, r.pose)
+    walked = np.sum(np.linalg.norm(np.diff([path_pose(k)[:2, 3] for k in np.arange(0, 21.01, 0.05)], axis=0), axis=1))
+    assert e["walked"] == pytest.approx(walked, rel=0.02)
+    assert e["max"] < 0.05 and e["drift_pct"] == pytest.approx(100 * e["final"] / e["walked"])
+    assert np.isnan(e["at"][10.0]) and e["at"][1.0] < 0.05  # the walk is 1.7 m long
+    assert np.all(np.diff(e["walked_at"]) >= 0) and e["walked_at"][7] == 0.0  # standing: nothing walked yet
+    # scored against a trajectory 0.1 m off: the error is that offset; the gap to it too
+    off = r.pose.copy()
+    off[:, 1, 3] += 0.1
+    assert odometry_errors(bag, r.stamp, off)["final"] == pytest.approx(np.hypot(0.1, e["final"]), abs=0.05)
+    gap = trajectory_gap(bag.odom_t, bag.odom_pose, bag.gt_t, bag.gt_pose)
+    np.testing.assert_allclose(gap, 0.1, atol=1e-9)
+    # left to itself the replay starts where the node's /odom did
+    r2 = replay_odometry(bag)
+    np.testing.assert_allclose(r2.pose[0][:3, 3], [0.1, 0.0, TRUNK_Z], atol=1e-9)
