@@ -3,6 +3,8 @@
 
     .venv/bin/python scripts/bench_control.py [--quick]
     .venv/bin/python scripts/bench_control.py --compare [--quick]     # convex vs nonlinear MPC, side by side
+    .venv/bin/python scripts/bench_control.py --modes [--quick] [--set mpc_kind=nonlinear]
+                                                   # MPC inline vs in its own thread (mpc_mode), side by side
 
 Prints WBC ms per control step and MPC ms per solve (median / p95, targets < 1 ms and < 10 ms), the
 in-process closed-loop real-time factor (Simulator + Controller, ground-truth state), and the top forward
@@ -43,9 +45,9 @@ def physics_only_ms(steps: int = 2000) -> float:
     return (time.perf_counter() - t0) / steps * 1e3
 
 
-def lockstep_rtf(sim_seconds: float = 3.0) -> tuple[float, int]:
+def lockstep_rtf(sim_seconds: float = 3.0, controller_params: dict | None = None) -> tuple[float, int, dict]:
     """sim node + controller node in lockstep in one process (SingleThreadedExecutor), walking at 0.8 m/s:
-    (sim seconds per wall second, lockstep misses)."""
+    (sim seconds per wall second, lockstep misses, the controller's step timing: step_p50_ms, ...)."""
     import os
 
     import rclpy
@@ -63,7 +65,8 @@ def lockstep_rtf(sim_seconds: float = 3.0) -> tuple[float, int]:
         params = {"world": "open", "lockstep": True, "lockstep_timeout": 0.5, "lidar_rays": 200,
                   "use_world_start": False, "start": [0.0, 0.0, 0.0], "lidar_stream": False}
         sim = SimNode(parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
-        ctl = ControllerNode(parameter_overrides=[Parameter("safety.threshold", value=1.9)])
+        ctl = ControllerNode(parameter_overrides=[Parameter(k, value=v) for k, v in
+                                                  {"safety.threshold": 1.9, **(controller_params or {})}.items()])
         ex = SingleThreadedExecutor()
         ex.add_node(sim)
         ex.add_node(ctl)
@@ -75,10 +78,11 @@ def lockstep_rtf(sim_seconds: float = 3.0) -> tuple[float, int]:
             ex.spin_once(timeout_sec=0.01)
         rtf = (sim.sim.time - t_sim) / (time.perf_counter() - t_wall)
         misses = sim.misses
+        timing = ctl.timing.summary("step")
         ex.shutdown()
         sim.destroy_node()
         ctl.destroy_node()
-        return rtf, misses
+        return rtf, misses, timing
     finally:
         rclpy.shutdown()
 
@@ -118,6 +122,70 @@ class Trace:
         """p99 of |raw - gait-cycle mean|: planar velocity [m/s] / yaw rate [rad/s], after `skip` steps."""
         d = (np.asarray(self.v) - self.gait_mean(window))[skip + window:len(self.v) - window]
         return f"{np.percentile(np.hypot(d[:, 0], d[:, 1]), 99):.3f} / {np.percentile(np.abs(d[:, 2]), 99):.3f}"
+
+
+class StepTimer:
+    """on_step recorder for `run`: the wall time of every `Controller.update` after the first (the wrapper
+    goes in at the first on_step), and the wall time each step waited for a late MPC plan."""
+
+    def __init__(self):
+        self.step_ms: list = []
+        self.ctl = None
+
+    def __call__(self, sim, ctl, _source):
+        if self.ctl is None:
+            self.ctl, update = ctl, ctl.update
+
+            def timed(*args, **kwargs):
+                t0 = time.perf_counter()
+                out = update(*args, **kwargs)
+                self.step_ms.append((time.perf_counter() - t0) * 1e3)
+                return out
+            ctl.update = timed
+
+
+def modes(quick: bool, overrides: dict) -> int:
+    """The MPC inline (in the step it is due in) and in its own thread (`mpc_mode` threaded, `mpc_delay`),
+    on the same runs: controller step, MPC solve and WBC times, late plans, tracking, and the sim node and
+    controller node in lockstep in one process."""
+    base = replace_leaves(load_controller_config(), overrides)
+    dur = 4.0 if quick else 10.0
+    rows: dict[str, dict[str, str]] = {}
+    load0 = os.getloadavg()
+    setups = {"inline": {"mpc_mode": "inline"}, "threaded, thread": {"mpc_mode": "threaded", "mpc_worker": "thread"},
+              "threaded, process": {"mpc_mode": "threaded", "mpc_worker": "process"}}
+    kinds = tuple(setups)
+    for mode, params in setups.items():
+        cfg = replace_leaves(base, params)
+
+        def put(name, value):
+            rows.setdefault(name, {})[mode] = value
+
+        steps = StepTimer()
+        m = run(make_profile("forward_yaw", dur, cfg=cfg), cfg, seed=3, on_step=steps)
+        steps.ctl.close()
+        st = np.asarray(steps.step_ms)
+        put("forward 1 m/s + yaw 1 rad/s, fell", str(m["fell"]))
+        put("  controller step ms: median / p95 / max", f"{np.median(st):.2f} / {np.percentile(st, 95):.2f} / {st.max():.1f}")
+        put("  MPC solve ms wall: median / p95", f"{m['mpc_ms_p50']:.2f} / {m['mpc_ms_p95']:.2f}")
+        put("  WBC ms: median / p95", f"{m['wbc_ms_p50']:.3f} / {m['wbc_ms_p95']:.3f}")
+        put("  late MPC plans (the step waited) / plans", f"{steps.ctl.mpc_late} / {steps.ctl.mpc_plans}")
+        put("  velocity RMSE gait-mean / raw [m/s]", f"{m['rmse_lin']:.3f} / {m['rmse_lin_raw']:.3f}")
+        put("  yaw-rate RMSE gait-mean / raw [rad/s]", f"{m['rmse_wz']:.3f} / {m['rmse_wz_raw']:.3f}")
+        put("  closed loop real-time factor (in-process)", f"{m['real_time_factor']:.2f}")
+        put("  MPC / WBC failures", f"{m['mpc_failures']} / {m['wbc_failures']}")
+        rtf, misses, timing = lockstep_rtf(2.0 if quick else 4.0, {**params, **overrides})
+        put("lockstep (sim + controller node, one process): RTF, misses", f"{rtf:.2f}, {misses}")
+        put("  node step ms: median / p95", f"{timing.get('step_p50_ms', float('nan')):.2f} / "
+            f"{timing.get('step_p95_ms', float('nan')):.2f}")
+    load1 = os.getloadavg()
+    print(f"MPC inline vs threaded ({'quick' if quick else 'full'} runs, overrides {overrides or 'none'}; 1-min load "
+          f"average {load0[0]:.2f} at the start, {load1[0]:.2f} at the end; {os.cpu_count()} CPUs)")
+    width = max(len(k) for k in rows) + 2
+    print(f"{'':{width}}" + "".join(f"{k:>24}" for k in kinds))
+    for name, vals in rows.items():
+        print(f"{name:{width}}" + "".join(f"{vals.get(k, ''):>24}" for k in kinds))
+    return 0
 
 
 def compare(quick: bool) -> int:
@@ -190,9 +258,15 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="shorter runs")
     ap.add_argument("--no-lockstep", action="store_true", help="skip the ROS lockstep figure")
     ap.add_argument("--compare", action="store_true", help="convex vs nonlinear MPC side by side (mpc_kind)")
+    ap.add_argument("--modes", action="store_true", help="MPC inline vs in its own thread side by side (mpc_mode)")
+    ap.add_argument("--set", nargs="*", default=[], metavar="NAME=VALUE",
+                    help="--modes: controller parameters for both runs, e.g. mpc_kind=nonlinear")
     a = ap.parse_args(argv)
     if a.compare:
         return compare(a.quick)
+    if a.modes:
+        import yaml
+        return modes(a.quick, {k: yaml.safe_load(v) for k, v in (x.split("=", 1) for x in a.set)})
     cfg = load_controller_config()
     dur = 4.0 if a.quick else 10.0
 
@@ -209,7 +283,7 @@ def main(argv=None) -> int:
           f"(controller ~{ctrl_ms:.2f} ms per period = {ctrl_ms / phys:.1f}x the physics)")
 
     if not a.no_lockstep:
-        rtf, misses = lockstep_rtf(2.0 if a.quick else 4.0)
+        rtf, misses, _ = lockstep_rtf(2.0 if a.quick else 4.0)
         print(f"  lockstep (sim node + controller node, one process): real-time factor {rtf:.2f}, misses {misses} "
               f"(in-process harness above: {m['real_time_factor']:.2f})")
 

@@ -3,12 +3,27 @@
 `Controller(cfg).update(t, state)` is called once per control period (0.002 s) with the measured
 state and returns a `JointCommand` for the joint driver law tau = tau_ff + kp (q_des - q) + kd (dq_des - dq).
 References arrive through `controller.reference` (`set_cmd_vel`, `set_trajectory`). ROS-free.
+
+Where the MPC runs (`mpc_mode`): inline, inside the step it is due in (that step takes the solve's time);
+threaded, off the WBC's critical path in a worker (`mpc_worker`: a thread, or a process of its own): the
+problem is set up from the state at t in the step (gait, reference, lever arms: cheap), solved by the
+worker, and its plan used from the first step at or after t + `mpc_delay`, whatever the machine's speed,
+so a lockstep run is reproducible; a step that needs a plan still being solved waits for it (counted:
+`mpc_late`); latest, in the worker too, every step using the newest finished plan and never waiting
+(free-running, as on a robot).
 """
 from __future__ import annotations
 
+import json
+import os
+import signal
+import subprocess
+import sys
 import time
 from collections import deque
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, replace
+from multiprocessing.connection import Connection
 
 import numpy as np
 
@@ -31,6 +46,8 @@ from agile_nav.robot import model as robot
 GRAVITY = np.array([0.0, 0.0, -9.81])
 GAIT_MODES = ("auto", "walk", "stand")
 MPC_KINDS = ("convex", "nonlinear")
+MPC_MODES = ("inline", "threaded", "latest")
+MPC_WORKERS = ("thread", "process")
 
 
 @dataclass
@@ -38,9 +55,9 @@ class ControllerConfig:
     """The controller's parameters. The MPC, WBC, reference and safety settings are nested (ROS
     parameters `mpc.horizon`, `wbc.w_force`, `reference.v_max_x`, `safety.threshold`, ...); values that
     several parts use (friction, torque limit) are stated once here and passed to each."""
-    state_source: str = param("ground_truth", "where the state comes from: ground_truth (the sim's), or "
-                              "estimator (leg kinematics + IMU, `estimator.*`: what a robot knows; not yet the "
-                              "default: at 1.4-1.8 m/s it fell in 1 of 2 corridor and 2 of 5 clutter missions)", choices=tuple(STATE_SOURCES))
+    state_source: str = param("estimator", "where the state comes from: estimator (leg kinematics + IMU, "
+                              "`estimator.*`: what a robot knows) or ground_truth (the sim's, for ablations)",
+                              choices=tuple(STATE_SOURCES))
     control_dt: float = param(0.002, "control period [s] (the WBC runs every period)", gt=0)
     mu: float = param(0.6, "friction coefficient used by MPC and WBC (the sim's feet have 0.8)", gt=0)
     torque_limit: float = param(robot.TORQUE_LIMIT, "joint torque limit [N m] of the MPC, WBC and damping "
@@ -65,6 +82,23 @@ class ControllerConfig:
     mpc_kind: str = param("convex", "which SRB MPC: convex (linearised about the reference heading, "
                           "agile_nav/control/srb_mpc.py) or nonlinear (full rotation dynamics, real-time iteration, "
                           "casadi, nmpc.*: agile_nav/control/nmpc.py)", choices=MPC_KINDS)
+    mpc_mode: str = param("inline", "where the MPC runs: inline (in the control step it is due in; the default: on 2 "
+                          "shared cores the thread cost more than it freed, scripts/bench_control.py --modes: in-process "
+                          "RTF 0.89 inline vs 0.81 threaded, lockstep node 0.52 vs 0.47), threaded (in "
+                          "mpc_worker; a plan from the state at t is used from t + mpc_delay on, the step waiting "
+                          "for it only when late, counted as mpc_late: reproducible in lockstep) or latest (in "
+                          "mpc_worker; each step takes the newest finished plan, never waits: free-running, "
+                          "--realtime)", choices=MPC_MODES)
+    mpc_delay: float = param(0.004, "mpc_mode threaded: sim time from the state an MPC plan is computed from to the "
+                             "first step that uses it [s] (0: the same step, as inline; one MPC period, 0.01, let a "
+                             "standing robot's feet slip 14 mm in 10 s against 9 mm inline, 0.004 9.5 mm)", ge=0, le=0.1)
+    mpc_worker: str = param("thread", "mpc_mode threaded/latest: where the MPC is solved: thread (in this process, "
+                            "sharing Python's GIL with the control step) or process (one of its own, started with the "
+                            "controller; problems and plans are pickled over a pipe)", choices=MPC_WORKERS)
+    gil_switch_interval: float = param(0.0005, "mpc_worker thread: Python's thread switch interval [s] "
+                                       "(sys.setswitchinterval, process-wide); the MPC thread holds the GIL in "
+                                       "proxsuite and numpy, and at Python's 5 ms a control step waited for it",
+                                       gt=0, le=0.005)
     mpc: MpcSettings = param(MpcSettings(), "SRB MPC")
     nmpc: NmpcSettings = param(NmpcSettings(), "the nonlinear MPC's own settings (mpc_kind nonlinear; it shares mpc.*)")
     wbc: WbcSettings = param(WbcSettings(), "whole-body QP")
@@ -74,6 +108,129 @@ class ControllerConfig:
                                          "(state_source estimator)")
     alignment: AlignmentSettings = param(AlignmentSettings(), "the planner's frame (its navigation pose) in the "
                                          "controller's own (agile_nav/control/frames.py)")
+
+
+def make_mpcs(cfg: ControllerConfig, mass: float, inertia: np.ndarray):
+    """(walking MPC, standing MPC) of cfg.mpc_kind; standing: 4 feet double the QP, and a short horizon
+    is plenty with all feet down."""
+    def make(horizon: int):
+        args = (mass, inertia, replace(cfg.mpc, horizon=horizon))
+        if cfg.mpc_kind == "convex":
+            return SrbMpc(*args, cfg.mu, cfg.torque_limit, cfg.safety)
+        if cfg.mpc_kind == "nonlinear":
+            return Nmpc(*args, cfg.nmpc, cfg.mu, cfg.torque_limit, cfg.safety)
+        raise ValueError(f"mpc_kind must be one of {', '.join(MPC_KINDS)}, not {cfg.mpc_kind!r}")
+
+    return make(cfg.nmpc.horizon if cfg.mpc_kind == "nonlinear" else cfg.mpc.horizon), make(cfg.mpc.horizon_stand)
+
+
+class MpcThread:
+    """Solves MPC problems in one thread of this process, in submission order (each MPC keeps the previous
+    plan it warm-starts or falls back on, so the order is the inline one)."""
+
+    def __init__(self, mpc, mpc_stand):
+        self._mpcs = (mpc, mpc_stand)
+        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="mpc")
+
+    def submit(self, standing: bool, args):
+        """A concurrent.futures.Future of the MpcResult."""
+        return self._pool.submit(self._mpcs[standing].solve, *args)
+
+    def close(self) -> None:
+        self._pool.shutdown(wait=True)
+
+
+def _mpc_process_main(fd_in: int, fd_out: int) -> None:
+    """MpcProcess's loop: (cfg, mass, inertia) first, then (standing, solve arguments) in and MpcResult
+    out, in order; None or a closed pipe ends it."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # a Ctrl-C to the group stops the controller, which closes this
+    jobs, plans = Connection(fd_in, writable=False), Connection(fd_out, readable=False)
+    cfg, mass, inertia = jobs.recv()
+    if cfg.blas_single_thread:
+        limit_blas_threads(1)
+    mpcs = make_mpcs(cfg, mass, inertia)
+    plans.send("ready")
+    try:
+        while (job := jobs.recv()) is not None:
+            standing, args = job
+            plans.send(mpcs[standing].solve(*args))
+    except EOFError:  # the controller's process ended
+        pass
+
+
+class MpcProcess:
+    """Solves MPC problems in a process of its own (no GIL shared with the control step), in submission
+    order, over two pipes. A fresh interpreter, not a fork (the controller's process may run DDS threads)
+    nor multiprocessing's spawn (it re-runs an unguarded __main__). Its MPCs are its own copies: the
+    controller's `mpc` and `mpc_stand` are not used."""
+
+    def __init__(self, cfg: ControllerConfig, mass: float, inertia: np.ndarray):
+        job_r, job_w = os.pipe()
+        plan_r, plan_w = os.pipe()
+        boot = ("import json, sys; sys.path[:0] = json.loads(sys.argv[3]); "
+                "from agile_nav.control.controller import _mpc_process_main; "
+                "_mpc_process_main(int(sys.argv[1]), int(sys.argv[2]))")
+        self._proc = subprocess.Popen([sys.executable, "-c", boot, str(job_r), str(plan_w), json.dumps(sys.path)],
+                                      pass_fds=(job_r, plan_w))
+        os.close(job_r)
+        os.close(plan_w)
+        self._jobs, self._plans = Connection(job_w, readable=False), Connection(plan_r, writable=False)
+        self._sent = self._received = 0
+        self._results: dict[int, object] = {}
+        self._jobs.send((cfg, mass, np.asarray(inertia)))
+        if self._next() != "ready":
+            raise RuntimeError("the MPC process did not start")
+
+    def submit(self, standing: bool, args) -> "_Ticket":
+        self._jobs.send((bool(standing), args))
+        self._sent += 1
+        return _Ticket(self, self._sent - 1)
+
+    def _next(self):
+        try:
+            return self._plans.recv()
+        except (EOFError, OSError):
+            raise RuntimeError(f"the MPC process ended (exit code {self._proc.poll()})") from None
+
+    def _take(self) -> None:
+        self._results[self._received] = self._next()
+        self._received += 1
+
+    def done(self, n: int) -> bool:
+        while self._received <= n and self._plans.poll():
+            self._take()
+        return self._received > n
+
+    def result(self, n: int):
+        while self._received <= n:
+            self._take()
+        return self._results.pop(n)
+
+    def close(self) -> None:
+        try:
+            self._jobs.send(None)
+        except OSError:
+            pass
+        try:
+            self._proc.wait(timeout=5.0)
+        except subprocess.TimeoutExpired:
+            self._proc.kill()
+            self._proc.wait()
+        self._jobs.close()
+        self._plans.close()
+
+
+class _Ticket:
+    """MpcProcess's future of one plan: done(), result()."""
+
+    def __init__(self, worker: MpcProcess, n: int):
+        self.worker, self.n = worker, n
+
+    def done(self) -> bool:
+        return self.worker.done(self.n)
+
+    def result(self):
+        return self.worker.result(self.n)
 
 
 @dataclass
@@ -89,9 +246,10 @@ class Controller:
         if cfg.blas_single_thread:
             limit_blas_threads(1)
         self.model = RobotModel(cfg.mjcf_path or None)
-        # standing: 4 feet double the QP, and a short horizon is plenty with all feet down
-        self.mpc = self._make_mpc(cfg.nmpc.horizon if cfg.mpc_kind == "nonlinear" else cfg.mpc.horizon)
-        self.mpc_stand = self._make_mpc(cfg.mpc.horizon_stand)
+        for name, value, allowed in (("mpc_mode", cfg.mpc_mode, MPC_MODES), ("mpc_worker", cfg.mpc_worker, MPC_WORKERS)):
+            if value not in allowed:
+                raise ValueError(f"{name} must be one of {', '.join(allowed)}, not {value!r}")
+        self.mpc, self.mpc_stand = make_mpcs(cfg, self.model.mass, self.model.nominal_inertia)
         self.wbc = WholeBodyController(cfg.wbc, self.model.joint_damping, cfg.mu, cfg.torque_limit)
         self.reference = ReferenceManager(cfg.reference, cfg.safety)
         self.gait = GaitScheduler(trot(cfg.gait_period, cfg.gait_duty),
@@ -100,16 +258,22 @@ class Controller:
         self.com_height = cfg.body_height + self._com_offset_z()
         self.mpc_ms: deque = deque(maxlen=20000)
         self.wbc_ms: deque = deque(maxlen=20000)
+        self.mpc_wait_ms: deque = deque(maxlen=20000)  # per plan taken in threaded mode: the step's wait
+        self._pending: deque = deque()  # (time set up, MPC future, h_s then), in submission order
+        self._worker = None
+        if cfg.mpc_mode != "inline":
+            if cfg.mpc_worker == "process":
+                self._worker = MpcProcess(cfg, self.model.mass, self.model.nominal_inertia)
+            else:
+                sys.setswitchinterval(cfg.gil_switch_interval)
+                self._worker = MpcThread(self.mpc, self.mpc_stand)
         self.reset()
 
-    def _make_mpc(self, horizon: int):
-        cfg = self.cfg
-        args = (self.model.mass, self.model.nominal_inertia, replace(cfg.mpc, horizon=horizon))
-        if cfg.mpc_kind == "convex":
-            return SrbMpc(*args, cfg.mu, cfg.torque_limit, cfg.safety)
-        if cfg.mpc_kind == "nonlinear":
-            return Nmpc(*args, cfg.nmpc, cfg.mu, cfg.torque_limit, cfg.safety)
-        raise ValueError(f"mpc_kind must be one of {', '.join(MPC_KINDS)}, not {cfg.mpc_kind!r}")
+    def close(self) -> None:
+        """Stops the MPC thread or process (mpc_mode threaded / latest); the controller is not used after this."""
+        self._drain()
+        if self._worker is not None:
+            self._worker.close()
 
     def _com_offset_z(self) -> float:
         kin = self.model.update(np.zeros(3), np.array([1.0, 0, 0, 0]), np.zeros(3), np.zeros(3),
@@ -123,6 +287,7 @@ class Controller:
         self.gait_mode = mode
 
     def reset(self) -> None:
+        self._drain()
         self.gait_mode = self.cfg.gait_mode
         self.fallen = False
         self.fall_reason = ""
@@ -133,8 +298,15 @@ class Controller:
         self.safety_active = False
         self.mpc_failures = 0
         self.wbc_failures = 0
+        self.mpc_late = 0      # threaded: steps that waited for their plan; latest: solves due while one ran
+        self.mpc_plans = 0     # plans taken
         self.last_h_s = 0.0
         self.gait.reset()
+
+    def _drain(self) -> None:
+        """Waits for the solves in flight and drops them (their problems are of a state now gone)."""
+        while self._pending:
+            self._pending.popleft()[1].result()
 
     def contact_phase(self) -> ContactPhase:
         """The gait's contact schedule for the next `update` (what the state estimator trusts)."""
@@ -156,10 +328,22 @@ class Controller:
             return self._damping(state)
 
         kin = self.model.update(state.pos, state.quat, state.lin_vel, state.ang_vel, state.q, state.dq)
+        mode = self.cfg.mpc_mode
         if t >= self.next_mpc - 1e-9:
-            self._run_mpc(t, state, kin, rpy)
-            period = self.cfg.mpc.period_stand if self.gait.standing else self.cfg.mpc.period
-            self.next_mpc = t + period
+            if mode == "latest" and self._pending:
+                self.mpc_late += 1  # the last solve outlasted its period: this one is skipped, the next step retries
+            else:
+                args = self._set_up_mpc(t, state, kin, rpy)
+                h_s = self.cfg.safety.value(kin.com_vel[:2], state.ang_vel[2])
+                standing = self.gait.standing
+                if mode == "inline":
+                    self._take_plan(t, (self.mpc_stand if standing else self.mpc).solve(*args), h_s)
+                else:
+                    self._pending.append((t, self._worker.submit(standing, args), h_s))
+                period = self.cfg.mpc.period_stand if self.gait.standing else self.cfg.mpc.period
+                self.next_mpc = t + period
+        if mode != "inline":
+            self._collect(t)
 
         t0 = time.perf_counter()
         contacts = self.gait.contact()
@@ -181,7 +365,38 @@ class Controller:
         return self._joint_command(kin, state, contacts, res, sw_pos, sw_vel)
 
     # ---- pieces -------------------------------------------------------------------------------------
-    def _run_mpc(self, t, state, kin, rpy) -> None:
+    def _collect(self, t: float) -> None:
+        """Threaded: takes, in order, every plan due by t (t_set_up + mpc_delay <= t), waiting for a late
+        one; latest: takes the newest finished plan."""
+        if self.cfg.mpc_mode == "threaded":
+            while self._pending and t >= self._pending[0][0] + self.cfg.mpc_delay - 1e-9:
+                t_set, fut, h_s = self._pending.popleft()
+                t0 = time.perf_counter()
+                late = not fut.done()
+                plan = fut.result()
+                self.mpc_wait_ms.append((time.perf_counter() - t0) * 1e3 if late else 0.0)
+                self.mpc_late += late
+                self._take_plan(t_set, plan, h_s)
+            return
+        while self._pending and self._pending[0][1].done():
+            t_set, fut, h_s = self._pending.popleft()
+            self._take_plan(t_set, fut.result(), h_s)
+
+    def _take_plan(self, t_set: float, plan, h_s: float) -> None:
+        """From now on the WBC tracks `plan`, solved from the state at t_set (h_s: its safety value)."""
+        self.plan = plan  # used when cfg.mpc.torque_limits
+        self.plan_time = t_set
+        self.mpc_plans += 1
+        if not plan.ok:
+            self.mpc_failures += 1
+        self.safety_active = plan.safety_active
+        self.last_h_s = h_s
+        self.mpc_ms.append(plan.solve_ms)
+
+    def _set_up_mpc(self, t, state, kin, rpy):
+        """The MPC problem of the state at t (reference, gait request, horizon, lever arms): the arguments of
+        the MPC's solve (of `mpc_stand` when the gait stands after the request), arrays of their own, so a
+        worker may solve it while steps go on."""
         cfg = self.cfg
         ref = self.reference
         ref.update(t, kin.com[0], kin.com[1], rpy[2])
@@ -239,13 +454,7 @@ class Controller:
             feet = future_footholds(contacts, feet_now, com_path, place)
         else:
             feet = feet_now[None, :, :] - com_path[:, None, :]
-        self.plan = mpc.solve(t, x0, x_ref, contacts, feet, legs)  # used when cfg.mpc.torque_limits
-        self.plan_time = t
-        if not self.plan.ok:
-            self.mpc_failures += 1
-        self.safety_active = self.plan.safety_active
-        self.last_h_s = cfg.safety.value(kin.com_vel[:2], state.ang_vel[2])
-        self.mpc_ms.append(self.plan.solve_ms)
+        return t, x0, x_ref, np.array(contacts, dtype=bool), feet, legs
 
     def _far_from_reference(self, t, kin, rpy) -> bool:
         if self.reference.mode != "trajectory":
@@ -315,4 +524,5 @@ class Controller:
             "mpc_ms_p50": pct(self.mpc_ms, 50), "mpc_ms_p95": pct(self.mpc_ms, 95),
             "wbc_ms_p50": pct(self.wbc_ms, 50), "wbc_ms_p95": pct(self.wbc_ms, 95),
             "mpc_failures": self.mpc_failures, "wbc_failures": self.wbc_failures,
+            "mpc_mode": self.cfg.mpc_mode, "mpc_plans": self.mpc_plans, "mpc_late": self.mpc_late,
         }

@@ -8,7 +8,10 @@ Measurements, each step: per foot, foot - base from the forward kinematics of th
 (rotated to the world by the IMU orientation); for stance feet, the base velocity implied by a foot at
 rest (from the joint velocities and the gyro) and the foot height on the ground. How far a stance foot
 is trusted comes from the gait's contact phase: its slip noise and its velocity and height noise grow
-smoothly near touchdown and lift-off (`trust_window`). The foot contact sensor is not used.
+smoothly near touchdown and lift-off (`trust_window`). A scheduled stance foot is dropped for an update
+(no velocity or height row, swing process noise) when its kinematic height is far above the ground
+(`height_gate`) or its base-velocity measurement fails a chi-square gate (`velocity_gate`, a slip); with
+no stance foot left the filter coasts on the IMU (`gate_resync`). The foot contact sensor is not used.
 
 Orientation is the IMU's (an AHRS output) and is not filtered here. The gyro bias is estimated while
 the gait stands (all feet down, mean angular velocity zero): the mean of the gyro then, an
@@ -58,8 +61,14 @@ class EstimatorSettings:
     velocity_gate: float = param(16.3, "chi-square gate (3 dof; 16.3 = 99.9 %) of a stance foot's base-velocity "
                                  "measurement: beyond it the foot is taken as slipping or off the ground for that "
                                  "update; 0: no gate", ge=0)
-    gate_resync: int = param(25, "updates in a row in which every stance foot fails the gate before the filter "
-                             "takes them anyway (the prediction drifted, not the feet); until then it coasts on the IMU", ge=0)
+    gate_resync: int = param(250, "updates in a row in which every stance foot fails a gate before the filter "
+                             "takes them anyway (the prediction drifted, not the feet); until then it coasts on the IMU, "
+                             "which holds over a stumble (0.1-0.2 s) where taking the feet back after 25 updates "
+                             "pulled the estimate 1.3 m/s off", ge=0)
+    height_gate: float = param(10.8, "chi-square gate (1 dof; 10.8 = 99.9 %) of a stance foot's kinematic height "
+                               "above the ground (base height + foot - base): a foot that far above it is in the air "
+                               "(a late touchdown, a bounce) and is taken as swinging for that update; a foot below "
+                               "the ground (a hard touchdown sinking in) is not gated; 0: no gate", ge=0)
 
 
 @dataclass
@@ -130,6 +139,7 @@ class LegImuEstimator:
         self.rejected = 0
         self.gated = 0  # stance-foot velocity measurements dropped by the gate
         self._all_gated = 0  # updates in a row in which every stance foot failed the gate
+        self.lifted = 0  # stance-foot updates taken as swing by the height gate
         self.reset()
 
     def reset(self, start_xy=None) -> None:
@@ -199,7 +209,8 @@ class LegImuEstimator:
         else:
             acc_world = R @ accel + GRAVITY
             self._predict(dt, acc_world, rolling, stance, trust)
-        self._correct(rel, -rel_vel + rolling, stance, trust)
+        contact = self._contacts(rel, -rel_vel + rolling, stance, trust, dt)
+        self._correct(rel, -rel_vel + rolling, contact, trust)
         self.t = t
         self.estimate = Estimate(self.x[0:3].copy(), quat, self.x[3:6].copy(), ang_vel,
                                  self.x[6:].reshape(4, 3).copy(), stance.copy(), self.gyro_bias.copy())
@@ -260,35 +271,50 @@ class LegImuEstimator:
         q[6:] = np.repeat(foot_std ** 2 * dt, 3)
         P[np.diag_indices(N_STATE)] += q
 
-    def _gate_velocities(self, base_vel, stance, inflation) -> np.ndarray:
-        """The stance feet whose base-velocity measurement passes the chi-square gate (a slipping foot, or
-        one the gait thinks down while it is still in the air, is dropped for this update)."""
-        gate = self.s.velocity_gate
-        feet = np.flatnonzero(stance)
-        if gate <= 0 or len(feet) == 0:
-            return stance
-        P_vv = self.P[3:6, 3:6]
-        ok = stance.copy()
-        for i in feet:
-            nu = base_vel[i] - self.x[3:6]
-            S = P_vv + np.eye(3) * (self.s.foot_velocity_noise * inflation[i]) ** 2
-            ok[i] = float(nu @ np.linalg.solve(S, nu)) <= gate
-        if not ok.any():
-            # every stance foot disagrees: feet the gait thinks down while the legs still swing (a gait
-            # switch, a flight phase) agree with each other and are all wrong, so coast on the IMU for a
-            # while; only if it lasts is the prediction what drifted
+    def _contacts(self, rel, base_vel, stance, trust, dt) -> np.ndarray:
+        """The scheduled stance feet the filter treats as resting on the ground this update. Out: a foot the
+        kinematics put well above the ground (a late touchdown, a bounce, a leg still swinging after a
+        stumble: trusted, it would pull the base height down by its height) and one whose base-velocity
+        measurement fails the chi-square gate (slipping). A foot out gets the
+        swing process noise, so that its kinematics no longer drag the base along. When no stance foot is
+        left for `gate_resync` updates in a row the prediction is what drifted: all are taken again."""
+        s = self.s
+        contact = stance.copy()
+        inflation = 1.0 + (1.0 - trust) * s.trust_inflation
+        if s.height_gate > 0 and contact.any():
+            above = self.x[2] + rel[:, 2] - (s.ground_height + s.foot_radius)
+            S = self.P[2, 2] + s.foot_position_noise ** 2 + (s.foot_height_noise * inflation) ** 2
+            in_air = contact & (above > 0) & (above ** 2 > s.height_gate * S)  # sunk in is still down
+            if (contact & ~in_air).any():  # all "in the air" says the base height drifted: keep them
+                self.lifted += int(np.count_nonzero(in_air))
+                contact &= ~in_air
+        if s.velocity_gate > 0 and contact.any():
+            P_vv = self.P[3:6, 3:6]
+            ok = contact.copy()
+            for i in np.flatnonzero(contact):
+                nu = base_vel[i] - self.x[3:6]
+                S = P_vv + np.eye(3) * (s.foot_velocity_noise * inflation[i]) ** 2
+                ok[i] = float(nu @ np.linalg.solve(S, nu)) <= s.velocity_gate
+            self.gated += int(np.count_nonzero(contact & ~ok))
+            # all failing at once is a gait switch or a flight phase (feet held down while still swinging,
+            # agreeing with each other and all wrong), or a stumble: coast on the IMU
+            contact = ok
+        if stance.any() and not contact.any():
             self._all_gated += 1
-            if self._all_gated > self.s.gate_resync:
-                return stance
+            if self._all_gated > s.gate_resync:
+                self._all_gated = 0
+                contact = stance.copy()
         else:
             self._all_gated = 0
-        self.gated += int(np.count_nonzero(stance & ~ok))
-        return ok
+        out = stance & ~contact
+        if out.any() and dt > 0:  # free the foot states: a slipping or lifted foot does not stay put
+            idx = 6 + 3 * np.flatnonzero(out)[:, None] + np.arange(3)
+            self.P[idx.ravel(), idx.ravel()] += s.swing_foot_noise ** 2 * dt
+        return contact
 
     def _correct(self, rel, base_vel, stance, trust) -> None:
         s = self.s
         inflation = 1.0 + (1.0 - trust) * s.trust_inflation
-        stance = self._gate_velocities(base_vel, stance, inflation)
         # rows: foot - base (12), base velocity per stance foot (12), stance foot heights (4)
         rows = np.concatenate([np.ones(12, dtype=bool), np.repeat(stance, 3), stance])
         z = np.concatenate([rel.reshape(-1), base_vel.reshape(-1), np.full(4, s.ground_height + s.foot_radius)])

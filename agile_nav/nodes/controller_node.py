@@ -39,7 +39,7 @@ from agile_nav.control.frames import FrameAlignment
 from agile_nav.control.state import RobotState, make_state_source
 from agile_nav.geometry import rot_from_quat, yaw_from_quat
 from agile_nav.nodes.common import ERROR, OK, WARN, DiagnosticsPublisher, RateStats, Stopwatch, declare_config, run_node
-from agile_nav.nodes.common import TfPublisher, quat_wxyz_to_xyzw, transform_msg
+from agile_nav.nodes.common import TfPublisher, quat_wxyz_to_xyzw, subscribe, transform_msg
 from agile_nav.robot import model as robot
 
 
@@ -124,11 +124,11 @@ class ControllerNode(Node):
                 self.create_subscription(Odometry, "/ground_truth/odom", self._on_odom, 10)
             self.create_subscription(Imu, "/imu", self._on_imu, 10)
         self.create_subscription(Twist, "/cmd_vel", self._on_cmd_vel, 10)
-        self.create_subscription(MultiDOFJointTrajectory, "/trajectory", self._on_trajectory, 10)
+        subscribe(self, MultiDOFJointTrajectory, "/trajectory", self._on_trajectory, 10)
         # the navigation pose; when it is the ground truth this node already reads, from that same reader
         self._nav_from_odom = not self.estimating and self.node_cfg.nav_odom_topic == "/ground_truth/odom"
         if self.node_cfg.nav_odom_topic and not self._nav_from_odom:
-            self.create_subscription(Odometry, self.node_cfg.nav_odom_topic, self._on_nav_odom, 10, raw=True)
+            subscribe(self, Odometry, self.node_cfg.nav_odom_topic, self._on_nav_odom, 10, raw=True)
         self._joints = None   # (t, q, dq)
         self._odom = None     # OdomState
         self._answered = -np.inf
@@ -141,6 +141,9 @@ class ControllerNode(Node):
         self.last_error = ""
         self.timing = RateStats(500, deadline=self.controller.cfg.control_dt)  # a step must fit in its period
         self.mpc_timing = RateStats(500, deadline=self.controller.cfg.mpc.period)
+        # mpc_mode threaded: how long each step that took a plan waited for it; any wait is a missed deadline
+        self.mpc_wait_timing = RateStats(500, deadline=0.0)
+        self._plans_seen = 0
         self.publish_timing = RateStats(500)
         self._mpc_seen = None  # time of the last MPC solve counted
         self._reported_fall = False
@@ -164,6 +167,10 @@ class ControllerNode(Node):
                                  durability=DurabilityPolicy.TRANSIENT_LOCAL)
             self.pub_description = self.create_publisher(String, "/robot_description", latched)
             self.pub_description.publish(String(data=urdf_from_mjcf()))
+
+    def destroy_node(self):
+        self.controller.close()  # the MPC's thread or process (mpc_mode threaded / latest)
+        return super().destroy_node()
 
     @property
     def time(self) -> float:
@@ -239,7 +246,10 @@ class ControllerNode(Node):
                 and np.all(np.isfinite(r.linear_acceleration))):
             self._reject("/imu", ValueError("non-finite value"))
             return
+        waiting = self.imu is None or (self._joints is not None and self._joints[0] - self.imu.t > self.node_cfg.odom_max_age)
         self.imu = r
+        if self.estimating and waiting:  # a joint state left unanswered for want of the IMU: answer it now
+            self._maybe_step()
 
     def _on_imu_bytes(self, data: bytes) -> None:
         try:
@@ -369,6 +379,10 @@ class ControllerNode(Node):
         if c.plan is not None and c.plan_time != self._mpc_seen:  # an MPC solve ran in this step
             self._mpc_seen = c.plan_time
             self.mpc_timing.add(c.plan.solve_ms * 1e-3)
+        if c.cfg.mpc_mode == "threaded":  # the waits of the plans taken in this step
+            for i in range(min(c.mpc_plans - self._plans_seen, len(c.mpc_wait_ms)), 0, -1):
+                self.mpc_wait_timing.add(c.mpc_wait_ms[-i] * 1e-3)
+        self._plans_seen = c.mpc_plans
         self._answered = t
         t_pub = time.perf_counter()
         if self.node_cfg.serialized_io:
@@ -409,6 +423,7 @@ class ControllerNode(Node):
         values = {k: v for k, v in st.items() if k != "reason"}
         values.update(self.timing.summary("step"))
         values.update(self.mpc_timing.summary("mpc"))
+        values.update(self.mpc_wait_timing.summary("mpc_wait"))
         values.update(self.publish_timing.summary("publish"))
         values.update(self.tf_timing.summary("tf"))
         values.update(steps=self.steps, rejected=self.rejected, sim_time=self.time, state_source=self.source.name)

@@ -178,3 +178,43 @@ def test_a_slipping_stance_foot_is_gated_out(model):
     free, _ = run(0.0)
     assert np.linalg.norm(gated.lin_vel) < 0.05 and est.gated > 200
     assert np.linalg.norm(free.lin_vel) > 0.1
+
+
+def test_a_stance_foot_still_in_the_air_does_not_pull_the_base_height_down(model):
+    """FL is in scheduled stance but its leg holds it 8 cm above the ground (a late touchdown after a stumble,
+    as in the doorway fall of issue #16): the height gate takes it as swinging; without it, the foot's
+    height measurement pulls the base estimate down by centimetres."""
+    start = np.array([0.0, 0.0, robot.STANDING_HEIGHT])
+    feet = model.update(start, LEVEL, np.zeros(3), np.zeros(3), robot.STANDING_Q, np.zeros(12)).feet.copy()
+    feet[0, 2] += 0.08
+    q_lifted = _leg_ik(model, start, feet, robot.STANDING_Q)
+    phase = ContactPhase(np.ones(4, dtype=bool), np.full(4, 1.0), np.full(4, 1.0))
+
+    def run(gate):
+        est = LegImuEstimator(EstimatorSettings(height_gate=gate), model)
+        for k in range(400):
+            q = robot.STANDING_Q if k < 100 else q_lifted
+            e = est.update(k * DT, LEVEL, np.zeros(3), AT_REST, q, np.zeros(12), phase)
+        return e, est
+    gated, est = run(10.8)
+    free, _ = run(0.0)
+    assert abs(gated.pos[2] - robot.STANDING_HEIGHT) < 3e-3 and est.lifted >= 290
+    assert robot.STANDING_HEIGHT - free.pos[2] > 0.01
+
+
+def test_when_every_stance_foot_slips_the_filter_coasts_on_the_imu(model):
+    """All four feet report a 2.5 m/s sweep (the doorway stumble's feet) for 0.1 s while the base is at rest (the IMU says so): the filter
+    coasts on the IMU for the whole slip; taking the feet back after 25 updates (the old resync) dragged it."""
+    def run(resync):
+        est = LegImuEstimator(EstimatorSettings(gate_resync=resync), model)
+        dq = np.zeros(12)
+        worst = 0.0
+        for k in range(350):
+            dq[:] = 0.0
+            if 250 <= k < 300:
+                dq[1::3], dq[2::3] = 18.0, -18.0  # every thigh and calf swinging: ~2.5 m/s at each foot
+            e = est.update(k * DT, LEVEL, np.zeros(3), AT_REST, robot.STANDING_Q, dq, ContactPhase.standing())
+            worst = max(worst, float(np.linalg.norm(e.lin_vel)))
+        return worst
+    assert run(250) < 0.05
+    assert run(25) > 0.2

@@ -190,7 +190,8 @@ class ControllerFeed:
         self.executor = executor
         self.node = ControllerNode(context=ctx, parameter_overrides=[
             Parameter("use_sim_time", value=True), Parameter("diagnostics_every", value=10),
-            Parameter("publish_tf", value=False), Parameter("publish_robot_description", value=False)])
+            Parameter("publish_tf", value=False), Parameter("publish_robot_description", value=False),
+            Parameter("state_source", value="ground_truth")])  # it feeds /ground_truth/odom, among the inputs tested
         executor.add_node(self.node)
         io = make_node(ctx, executor, "controller_feeder")
         self.joints = io.create_publisher(JointState, "/joint_states", 10)
