@@ -5,6 +5,8 @@
 #   scripts/demo.sh [--world corridor|doorway|forest|open|rooms|narrow_door|clutter|FILE.yaml] [--goal X Y YAW]
 #                   [--start X Y YAW] [--state-source odometry|ground_truth] [--controller-state estimator|ground_truth]
 #                   [--planner full|search-only|no-yaw] [--known-map] [--realtime] [--timeout SIM_S] [--out DIR]
+#                   [--two-hosts [--netem "delay 5ms loss 1%"]] [--link-faults "topics=/points,/imu drop=0.01 delay=0.005"]
+#                   [--fault-host planning|robot|both]   (two network namespaces joined by a veth pair: README, Two computers)
 set -euo pipefail
 ROOT=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 "$ROOT/scripts/setup.sh"

@@ -2,8 +2,10 @@
 """The paper's experiments through the whole ROS graph: the corridor mission (Table I: v_ref 1.5 m/s,
 w_ref 1.0 rad/s) and the doorway mission (Fig. 6 parameters) for NO-T, KD-T and NOY-T, with one
 comparison table beside the paper's own numbers. The corridor is driven on the mapping node's map (6 m perception, unknown
-space = obstacle); the doorway missions get the world's map (`--known-map`), as Fig. 6 is about
-tracking a planned trajectory through the door. Beside them, on the mapping node's map: `clutter` (a
+space = obstacle), and so are the doorway missions on estimated state; the doorway's ground-truth row
+gets the world's map (`--known-map`), as Fig. 6 is about tracking a planned trajectory through the door
+(a known map needs a localiser to put the /odom pose on it, which agile_nav does not have: KISS-ICP's
+drift by the door, ~0.1 m, is twice the door's clearance). Beside them, on the mapping node's map: `clutter` (a
 30 x 8 m corridor as dense as the paper's, Table I's parameters), `rooms` and `narrow_door` (office
 doors of 0.55-0.8 m, the planner's defaults). The table and figures go into `docs/experiments/`
 and, between the markers `<!-- experiments:begin -->` / `<!-- experiments:end -->`, into README.md.
@@ -11,7 +13,8 @@ and, between the markers `<!-- experiments:begin -->` / `<!-- experiments:end --
     scripts/experiments.py [--only WORLD | --rows WORLD/METHOD ...] [--timeout SIM_S] [--no-readme]
 
 Rows "-id" use the limits `identify` measured on our robot (docs/identify/identified.yaml, issue 18)
-beside the hand-set ones; "-gt" rows balance the controller on the sim's ground truth.
+beside the hand-set ones. Every row navigates on KISS-ICP /odom with the controller on its leg + IMU
+estimate (what a robot knows); "-gt" rows use the sim's ground truth for both, for comparison.
 """
 from __future__ import annotations
 
@@ -46,13 +49,14 @@ PAPER = {
     ("doorway", "no-yaw"): dict(note="falls (paper)"),
 }
 LABEL = {"full": "NO-T (proposed)", "search-only": "KD-T (search only)", "no-yaw": "NOY-T (no yaw)",
-         "full-gt": "NO-T, controller on ground truth",
+         "full-gt": "NO-T, ground truth (navigation and controller; doorway: known map)",
          "full-id": "NO-T, identified limits (docs/identify/identified.yaml)"}
-# the controller balances on its leg + IMU estimate; "-gt" runs are the ablation on the sim's state
+# navigation on /odom, the controller on its leg + IMU estimate; "-gt" runs are the ablation on the sim's state
 # "-id" runs plan and control with the limits `identify` measured (issue 18) instead of the hand-set ones
 RUNS = [("corridor", "full"), ("corridor", "full-id"), ("corridor", "full-gt"), ("clutter", "full"),
         ("clutter", "full-id"), ("clutter", "full-gt"), ("doorway", "full"), ("doorway", "full-id"),
-        ("doorway", "search-only"), ("doorway", "no-yaw"), ("rooms", "full"), ("narrow_door", "full")]
+        ("doorway", "full-gt"), ("doorway", "search-only"), ("doorway", "no-yaw"), ("rooms", "full"),
+        ("rooms", "full-gt"), ("narrow_door", "full"), ("narrow_door", "full-gt")]
 IDENTIFIED = ROOT / "docs" / "identify" / "identified.yaml"
 # on the mapping node's map like the corridor: clutter (Table I's parameters: a corridor as dense as the
 # paper's), rooms and narrow_door (the planner's defaults: office doors of 0.55-0.8 m)
@@ -69,10 +73,12 @@ def run(world: str, planner: str, timeout: float, known_map: bool) -> dict:
     if out.exists():
         shutil.rmtree(out)
     mode = planner.removesuffix("-gt").removesuffix("-id")
-    state = "ground_truth" if planner.endswith("-gt") else "estimator"  # the default of the demo is ground truth
+    # what a robot knows (the demo's default): navigation on KISS-ICP /odom, the controller on its leg + IMU
+    # estimate; "-gt" rows use the sim's ground truth for both
+    nav, state = ("ground_truth", "ground_truth") if planner.endswith("-gt") else ("odometry", "estimator")
     # hand-set rows never pick up a config/identified.yaml a user may have written
     overlay = str(IDENTIFIED) if planner.endswith("-id") else "none"
-    cmd = [str(ROOT / "scripts/demo.sh"), "--world", world, "--planner", mode, "--controller-state", state, "--timeout",
+    cmd = [str(ROOT / "scripts/demo.sh"), "--world", world, "--planner", mode, "--state-source", nav, "--controller-state", state, "--timeout",
            str(timeout), "--out", str(out), "--overlay", overlay]
     if world in ("corridor", "clutter"):
         cmd += ["--planner-param", *CORRIDOR_PARAMS]
@@ -80,7 +86,9 @@ def run(world: str, planner: str, timeout: float, known_map: bool) -> dict:
         pass
     else:
         cmd += ["--planner-param", *DOORWAY_PARAMS]
-        if known_map:  # Fig. 6 is about tracking a planned trajectory through the door: a known map
+        # Fig. 6 is about tracking a planned trajectory through the door: a known map, where the pose is
+        # the map's (ground truth); on /odom, the mapping node's map, which moves with the odometry's drift
+        if known_map and nav == "ground_truth":
             cmd += ["--known-map"]
     print("$", " ".join(cmd), flush=True)
     r = subprocess.run(cmd)
@@ -169,7 +177,7 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--only", choices=sorted({w for w, _ in RUNS}))
     p.add_argument("--unknown-doorway", action="store_true",
-                   help="doorway missions on the mapping node's map too (no --known-map)")
+                   help="the doorway's ground-truth row on the mapping node's map too (no --known-map)")
     p.add_argument("--timeout", type=float, default=150.0)
     p.add_argument("--no-readme", action="store_true")
     p.add_argument("--rows", nargs="*", default=[], choices=[f"{w}/{m}" for w, m in RUNS], metavar="WORLD/METHOD",

@@ -4,8 +4,8 @@
 after the goal, stays dead for a while, and is started again with the same command (a supervisor's
 respawn); for the planner the goal is sent again, as an operator would, since a new planner has none.
 
-    scripts/fault_missions.py [--node planner|mapping] [--kill-at SIM_S] [--down WALL_S] [--out DIR]
-                              [mission options, e.g. --world doorway --known-map --timeout 40]
+    scripts/fault_missions.py [--node planner|mapping] [--kill-at SIM_S] [--down WALL_S] [--min-down-sim SIM_S]
+                              [--out DIR] [mission options, e.g. --world doorway --known-map --timeout 40]
 
 Asserts the safe outcome and prints its figures as one JSON line: while the node is gone the robot
 stops (how far it moved from the kill to the restart, and in the last second of the outage), no fall,
@@ -32,11 +32,14 @@ STOPPED_SPEED = 0.05  # m/s over the outage's last second: the robot stands
 
 
 class KillRestartMission(mission.Mission):
-    """The mission, with `node` SIGKILLed at `kill_at` sim s after the goal and restarted `down` wall s later."""
+    """The mission, with `node` SIGKILLed at `kill_at` sim s after the goal and restarted `down` wall s later,
+    and no sooner than `min_down_sim` sim s later: on a loaded machine the sim may run at a twentieth of
+    real time, and an outage shorter than the stale-input timeout plus a stop would judge a robot still
+    braking."""
 
-    def __init__(self, a, node: str, kill_at: float, down: float):
+    def __init__(self, a, node: str, kill_at: float, down: float, min_down_sim: float = 0.0):
         super().__init__(a)
-        self.node, self.kill_at, self.down = node, kill_at, down
+        self.node, self.kill_at, self.down, self.min_down_sim = node, kill_at, down, min_down_sim
         self.t_goal: float | None = None
         self.killed_wall: float | None = None
         self.restarted = False
@@ -66,7 +69,8 @@ class KillRestartMission(mission.Mission):
         elif self.killed_wall is not None and not self.restarted:
             if st.pose:
                 self.trace.append((time.monotonic(), st.sim_time, tuple(st.pose)))
-            if time.monotonic() - self.killed_wall >= self.down:
+            if time.monotonic() - self.killed_wall >= self.down and \
+                    st.sim_time - self.figures["killed_at_sim"] >= self.min_down_sim:
                 self._restart()
 
     def _restart(self):
@@ -104,16 +108,21 @@ def main(argv=None) -> int:
     p.add_argument("--node", choices=["planner", "mapping"], default="planner")
     p.add_argument("--kill-at", type=float, default=3.0, help="sim seconds after the goal (default 3)")
     p.add_argument("--down", type=float, default=8.0, help="wall seconds the node stays dead (default 8)")
+    p.add_argument("--min-down-sim", type=float, default=5.0,
+                   help="sim seconds the node stays dead at least (default 5: the planner's 2 s stale-map "
+                        "timeout, a stop, and the last second over which the robot must stand)")
     a, rest = p.parse_known_args(sys.argv[1:] if argv is None else argv)
     rest = rest or ["--world", "doorway", "--known-map", "--timeout", "40"]
     ma = mission.parse_args(rest)
-    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    os.environ.setdefault("ROS_DOMAIN_ID", str(1 + os.getpid() % 100))
-    m = KillRestartMission(ma, a.node, a.kill_at, a.down)
+    release_domain = mission.claim_domain()  # a free domain: never one a mission running beside uses
     try:
-        outcome, reached = m.run()
+        m = KillRestartMission(ma, a.node, a.kill_at, a.down, a.min_down_sim)
+        try:
+            outcome, reached = m.run()
+        finally:
+            m.stop_nodes()
     finally:
-        m.stop_nodes()
+        release_domain()
     st = m.status
     f = dict(m.figures, outcome=outcome, reached=reached, fallen=st.fallen, collisions=st.collisions,
              restarted=m.restarted)

@@ -2,7 +2,8 @@
 reports on /diagnostics, send the goal, watch, stop cleanly, record, report.
 
     python -m agile_nav.eval.mission [--world corridor] [--goal X Y YAW]
-        [--state-source ground_truth|odometry] [--planner full|search-only|no-yaw]
+        [--state-source ground_truth|odometry] [--controller-state ground_truth|estimator]
+        [--planner full|search-only|no-yaw]
         [--timeout SIM_SECONDS] [--wall-timeout SECONDS] [--out DIR] [--known-map] [--realtime]
 
 Stops on: goal reached, fall, collision, planner failure, timeout. The recorder is stopped with
@@ -132,6 +133,80 @@ def node_commands(a, world, out: Path) -> dict[str, list[str]]:
             for name, p in params.items()}
 
 
+# ------------------------------------------------------------ --two-hosts, --netem, --link-faults
+def add_two_hosts_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--two-hosts", action="store_true",
+                   help="the paper's two computers: sim, controller, recorder (and this harness's monitor and "
+                        "goal) in a 'robot' network namespace, odometry, mapping, planner in a 'planning' one, "
+                        "joined by a veth pair; DDS discovers across it (needs root and iproute2)")
+    p.add_argument("--netem", metavar="SPEC",
+                   help="with --two-hosts: `tc qdisc add dev <veth> root netem SPEC` on the link into "
+                        "--fault-host, e.g. 'delay 5ms 2ms loss 1%%' (where the kernel has netem)")
+    p.add_argument("--link-faults", metavar="SPEC",
+                   help="drop and delay messages inside the receiving nodes of --fault-host (test-only node "
+                        "parameters; works without netem), e.g. 'topics=/points,/imu drop=0.01 delay=0.005'")
+    p.add_argument("--fault-host", choices=["planning", "robot", "both"], default="planning",
+                   help="whose inputs --netem and --link-faults impair (default: the planning host's)")
+
+
+def check_two_hosts_arguments(p: argparse.ArgumentParser, a) -> None:
+    from agile_nav.eval import two_hosts
+    if a.netem and not a.two_hosts:
+        p.error("--netem needs --two-hosts (it shapes the link between the two hosts)")
+    why = two_hosts.can_make_namespaces() if a.two_hosts else ""
+    if why:
+        p.error(f"--two-hosts: {why}")
+    try:
+        a.link_fault_params = two_hosts.parse_link_faults(a.link_faults) if a.link_faults else {}
+    except ValueError as e:
+        p.error(str(e))
+
+
+def two_hosts_up(a):
+    """--two-hosts: the two namespaces made (--netem applied), the environment set for discovery across
+    them, their removal registered for any exit; None without --two-hosts."""
+    if not getattr(a, "two_hosts", False):
+        return None
+    import atexit
+    from agile_nav.eval import two_hosts
+    hosts = two_hosts.TwoHosts(str(os.getpid()))  # one mission, one pair of namespaces
+    hosts.up()
+    atexit.register(hosts.down)  # also when the harness dies of an exception or a signal
+    if a.netem:
+        try:
+            hosts.netem(a.netem, two_hosts.fault_hosts(a.fault_host))
+        except two_hosts.TwoHostsError:
+            hosts.down()
+            raise
+    os.environ.update(two_hosts.env())
+    print(f"[mission] two hosts: robot {hosts.ns('robot')} ({hosts.address('robot')}: sim, controller, recorder, "
+          f"monitor) <-> planning {hosts.ns('planning')} ({hosts.address('planning')}: odometry, mapping, planner)"
+          + (f"; netem '{a.netem}' into {a.fault_host}" if a.netem else ""), flush=True)
+    return hosts
+
+
+def on_host(a, hosts, name: str, cmd: list[str]) -> list[str]:
+    """Node `name`'s command run on its host (unchanged without --two-hosts), with the --link-faults
+    parameters when it receives on the faulted host."""
+    from agile_nav.eval import two_hosts
+    host = two_hosts.HOST_OF[name]
+    faults = getattr(a, "link_fault_params", {})
+    if faults and name in two_hosts.FAULTABLE and host in two_hosts.fault_hosts(a.fault_host):
+        cmd = cmd + ([] if "--ros-args" in cmd else ["--ros-args"]) + [
+            x for k, v in faults.items() for x in ("-p", f"{k}:={v}")]
+    return hosts.wrap(host, cmd) if hosts is not None else cmd
+
+
+def two_hosts_down(hosts) -> None:
+    """What crossed the link, then the namespaces removed."""
+    if hosts is None:
+        return
+    rx = hosts.link_bytes()
+    print(f"[mission] link: robot host received {rx['robot'] / 1e6:.1f} MB, planning host "
+          f"{rx['planning'] / 1e6:.1f} MB", flush=True)
+    hosts.down()
+
+
 class Mission:
     def __init__(self, a):
         from agile_nav.sim.world import World
@@ -145,11 +220,13 @@ class Mission:
         self.procs: dict[str, subprocess.Popen] = {}
         self.status = Status()
         self._lock = threading.Lock()
+        self.hosts = two_hosts_up(a)  # last: nothing after it can fail and leave the namespaces
 
     # ------------------------------------------------------------ processes
     def start_nodes(self):
         (self.out / "logs").mkdir(parents=True, exist_ok=True)
         for name, cmd in node_commands(self.a, self.world, self.out).items():
+            cmd = on_host(self.a, self.hosts, name, cmd)
             log = open(self.out / "logs" / f"{name}.log", "w")
             log.write(" ".join(cmd) + "\n")
             log.flush()
@@ -177,6 +254,8 @@ class Mission:
             except subprocess.TimeoutExpired:
                 os.killpg(p.pid, signal.SIGKILL)
                 p.wait()
+        two_hosts_down(self.hosts)
+        self.hosts = None
 
     def dead_nodes(self) -> list[str]:
         return [n for n, p in self.procs.items() if p.poll() is not None]
@@ -185,7 +264,8 @@ class Mission:
     def attach(self):
         """Start the `monitor` node; a thread folds its JSON status lines into self.status."""
         log = open(self.out / "logs" / "monitor.log", "w")
-        self.monitor = subprocess.Popen(ros2run_cmd("monitor", "--period", "0.1"), stdout=subprocess.PIPE,
+        self.monitor = subprocess.Popen(on_host(self.a, self.hosts, "monitor", ros2run_cmd("monitor", "--period", "0.1")),
+                                        stdout=subprocess.PIPE,
                                         stderr=log, text=True, start_new_session=True)
         self.procs["monitor"] = self.monitor
         threading.Thread(target=self._read_monitor, daemon=True).start()
@@ -241,8 +321,9 @@ class Mission:
             return f"node(s) not ready within {a.ready_timeout:g} s: {', '.join(pending)}", False
         print(f"[mission] all nodes ready; goal {self.goal} in world '{self.world.name}'", flush=True)
         gx, gy, gyaw = self.goal
-        r = subprocess.run([str(ROOT / "scripts/ros2run"), "agile_nav", "send_goal", f"{gx}", f"{gy}",
-                            f"{gyaw}", "--timeout", "30", "--wait-for", "planner,recorder"],
+        r = subprocess.run(on_host(a, self.hosts, "send_goal", [
+                               str(ROOT / "scripts/ros2run"), "agile_nav", "send_goal", f"{gx}", f"{gy}",
+                               f"{gyaw}", "--timeout", "30", "--wait-for", "planner,recorder"]),
                            capture_output=True, text=True)
         if r.returncode != 0:
             return f"send_goal failed: {r.stderr.strip()}", False
@@ -300,10 +381,13 @@ def parse_args(argv):
     p.add_argument("--start", nargs=3, type=float, metavar=("X", "Y", "YAW"),
                    help="start pose of the robot, given to the sim, the odometry and the controller's estimator "
                         "together (default: the world's start)")
-    p.add_argument("--state-source", choices=["ground_truth", "odometry"], default="ground_truth",
-                   help="pose that mapping and planning navigate on: the sim's ground truth or /odom")
+    # the defaults stay on the sim's state until the estimated one is as safe (README, Known limitations)
+    p.add_argument("--state-source", choices=["odometry", "ground_truth"], default="ground_truth",
+                   help="pose that mapping and planning navigate on: KISS-ICP's /odom (what a robot knows) or the "
+                        "sim's ground truth (default, standing in for a perfect localiser)")
     p.add_argument("--controller-state", choices=["estimator", "ground_truth"], default="ground_truth",
-                   help="state the controller balances on: the leg + IMU estimator or the sim's ground truth")
+                   help="state the controller balances on: the leg + IMU estimator (what a robot knows) or the "
+                        "sim's ground truth (default)")
     p.add_argument("--planner", choices=list(PLANNER_MODES), default="full",
                    help="full (NO-T), search-only (KD-T) or no-yaw (NOY-T)")
     p.add_argument("--timeout", type=float, default=120.0, help="sim seconds from the goal (default 120)")
@@ -324,7 +408,9 @@ def parse_args(argv):
     p.add_argument("--overlay", default="auto", metavar="FILE|auto|none",
                    help="parameter overlay on top of config/<node>.yaml, e.g. what `identify --out` wrote; "
                         "auto (default): config/identified.yaml when it exists")
+    add_two_hosts_arguments(p)
     a = p.parse_args(argv)
+    check_two_hosts_arguments(p, a)
     try:
         a.overlay_file = resolve_overlay(a.overlay)
         if a.overlay_file:
@@ -350,21 +436,30 @@ def recover_killed_bag(bag: Path) -> str | None:
     return f"bag reindexed after the recorder was killed: {r.messages} messages"
 
 
+def claim_domain():
+    """Unless ROS_DOMAIN_ID is set: take a free domain (domain_coordinator's lock, held until `release`
+    is called), so missions running at the same time on one machine never share one. Returns `release`."""
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    if "ROS_DOMAIN_ID" in os.environ:
+        return lambda: None
+    try:
+        from domain_coordinator import domain_id
+        cm = domain_id()
+        os.environ["ROS_DOMAIN_ID"] = str(cm.__enter__())
+        return lambda: cm.__exit__(None, None, None)
+    except Exception:
+        os.environ["ROS_DOMAIN_ID"] = str(1 + os.getpid() % 100)
+        return lambda: None
+
+
 def main(argv=None) -> int:
     a = parse_args(sys.argv[1:] if argv is None else argv)
-    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    domain_cm = None
-    if "ROS_DOMAIN_ID" not in os.environ:  # a free domain, so two demos on one machine do not mix
-        try:
-            from domain_coordinator import domain_id
-            domain_cm = domain_id()
-            os.environ["ROS_DOMAIN_ID"] = str(domain_cm.__enter__())
-        except Exception:
-            os.environ["ROS_DOMAIN_ID"] = str(1 + os.getpid() % 100)
+    release_domain = claim_domain()
     try:
         m = Mission(a)
     except Exception as e:
         print(f"[mission] {e}", file=sys.stderr)
+        release_domain()
         return 2
     print(f"[mission] world {m.world.name}, planner {a.planner}, state from {a.state_source}; "
           f"output in {m.out} (ROS_DOMAIN_ID={os.environ['ROS_DOMAIN_ID']})", flush=True)
@@ -377,6 +472,9 @@ def main(argv=None) -> int:
         raise KeyboardInterrupt
 
     signal.signal(signal.SIGTERM, on_signal)
+    # Ctrl-C stops the mission cleanly even when started from a shell's background job, which inherits
+    # SIGINT ignored (Python then installs no KeyboardInterrupt handler of its own)
+    signal.signal(signal.SIGINT, on_signal)
     outcome, ok = "not started", False
     try:
         outcome, ok = m.run()
@@ -387,8 +485,7 @@ def main(argv=None) -> int:
     finally:
         print(f"[mission] stopping: {outcome}", flush=True)
         m.stop_nodes()
-        if domain_cm is not None:
-            domain_cm.__exit__(None, None, None)
+        release_domain()
     bag = m.out / "bag"
     note = recover_killed_bag(bag)
     if note:
