@@ -100,7 +100,8 @@ def graph_parameters(world, *, start=None, state_source="ground_truth", controll
     return {
         # lockstep: sim time waits for the controller's command and the followers (reproducible);
         # realtime: the sim runs on the wall clock and every node must keep up, as on a robot
-        "sim": {"world": world_arg or world.name, "lockstep": not realtime, **({"real_time_factor": 1.0} if realtime else {}),
+        "sim": {"world": world_arg or world.name, "lockstep": not realtime,
+                **({"real_time_factor": 1.0, "wait_for_controller": True} if realtime else {}),
                 **({"use_world_start": False, "start": [sx, sy, syaw]} if start else {})},
         # the controller balances on controller_state: the sim's ground truth or the leg + IMU estimate;
         # state_source chooses what mapping and planning navigate on

@@ -76,6 +76,10 @@ class SimNodeConfig:
     lockstep_start_timeout: float = field(default=60.0, metadata={
         "help": "lockstep: wall seconds to hold sim time at its start until a controller publishes "
                 "/joint_commands (then it runs free); the robot must not collapse before control starts", "ge": 0})
+    wait_for_controller: bool = field(default=False, metadata={
+        "help": "free-running (lockstep false): hold sim time at its start, re-sending the state every 0.1 s, until "
+                "the first joint command arrives (at most lockstep_start_timeout wall s), as a robot is switched on "
+                "standing; without it a --realtime robot collapsed before the controller had started (0.48 s)"})
     real_time_factor: float = field(default=1.0, metadata={"help": "target sim/wall speed when not in lockstep; <= 0 = flat out"})
     imu_rate: float = field(default=250.0, metadata={"help": "IMU messages per sim second", "ge": 0})
     odom_rate: float = field(default=500.0, metadata={"help": "ground-truth odometry messages per sim second", "ge": 0})
@@ -172,6 +176,7 @@ class SimNode(Node):
         self._reported_fall = False
         self._rate_window: deque = deque()  # (wall, sim) samples of the last RATE_WINDOW wall seconds
         self._anchor = (time.monotonic(), self.sim.time)
+        self._holding = False  # holding sim time at its start for a controller (lockstep, wait_for_controller)
         self._created = time.monotonic()
         self._next_hold_publish = 0.0
         # serialized_io: the 500 Hz messages written in place into one buffer each
@@ -257,8 +262,12 @@ class SimNode(Node):
         if self.cfg.lockstep and now >= self._next_presence_check:
             self._controller_present = self.count_publishers("/joint_commands") > 0
             self._next_presence_check = now + 0.5
-        starting = (self.cfg.lockstep and not self._controller_present and self.steps == 0
-                    and now - self._created < self.cfg.lockstep_start_timeout)
+        waiting = (not self._controller_present) if self.cfg.lockstep else (self.cfg.wait_for_controller
+                                                                           and self.commands == 0)
+        starting = waiting and self.steps == 0 and now - self._created < self.cfg.lockstep_start_timeout
+        if self._holding and not starting:  # the hold is over: pace from now, not from start-up
+            self._holding, self._anchor = False, (now, self.sim.time)
+        self._holding = self._holding or starting
         self._set_tick_period(max(PACE_PERIOD, LOCKSTEP_TICK_FRACTION * self.cfg.lockstep_timeout)
                               if self.cfg.lockstep and (self._controller_present or starting) else PACE_PERIOD)
         if starting:

@@ -260,3 +260,23 @@ def test_collisions_are_reported_with_geoms_and_sim_time(ros_context, executor, 
                 if kv.key == "last_collision"]
     assert spin_until(executor, lambda: bool(collision_diag()), 5.0)
     assert "obstacle_0" in collision_diag()[-1] and "sim time" in collision_diag()[-1]
+
+
+def test_free_running_with_wait_for_controller_holds_time_until_the_first_command(ros_context, executor):
+    """`--realtime` missions: the sim paced by the wall clock would let the robot collapse before the
+    controller has started; with wait_for_controller it holds sim time at 0, re-sending the state, until
+    the first command comes, then runs paced from that moment (no burst to catch up)."""
+    import time as _time
+    sim = start_sim(ros_context, executor, wait_for_controller=True, lidar_rays=500)
+    node = make_node(ros_context, executor, "controller")
+    states = collect(node, JointState, "/joint_states", DEEP)
+    t_end = _time.monotonic() + 1.5
+    spin_until(executor, lambda: _time.monotonic() > t_end, 3.0)
+    assert sim.sim.time == 0.0 and sim.steps == 0  # held for 1.5 s of wall time
+    assert len(states) >= 5 and all(conv.stamp_to_sec(s.header.stamp) == 0.0 for s in states)  # re-sent
+    StandController(node)
+    assert spin_until(executor, lambda: sim.sim.time >= 1.0, 30.0), f"sim time {sim.sim.time}"
+    t0, s0 = _time.monotonic(), sim.sim.time
+    spin_until(executor, lambda: _time.monotonic() - t0 > 1.0, 3.0)
+    assert sim.sim.time - s0 <= 1.0 + 0.1  # paced: never ahead of the wall clock after the hold
+    assert not sim.sim.fallen
