@@ -7,13 +7,12 @@ period (the sim's physics step, its publishing, the wait for the command: two tr
 controller's step and publish; and the whole period), and each node's latency median and p95 against
 its period, with how many periods missed it (from the nodes' own /diagnostics in the bag).
 
-    scripts/bench_graph.py [--world doorway] [--known-map] [--realtime] [--out DIR]
-                           [--controller-param NAME:=VALUE ...] [mission options]
+    scripts/bench_graph.py [--world doorway] [--known-map] [--realtime] [--out DIR] [mission options]
 
 Any further option goes to the mission (`python -m agile_nav.eval.mission --help`). `--realtime` runs
 the graph free (no lockstep, the sim paced to the wall clock) as a robot's computer would.
-`--controller-param` sets controller parameters through a mission overlay written to the output
-directory, e.g. `mpc_mode:=inline` against `mpc_mode:=threaded` (not together with --overlay).
+The mission's `--controller-param` compares controller settings, e.g. `mpc_mode:=inline` against
+`mpc_mode:=threaded`.
 """
 from __future__ import annotations
 
@@ -77,24 +76,9 @@ def main(argv=None) -> int:
     ap.add_argument("--world", default="doorway")
     ap.add_argument("--out", default=None, help="mission output directory (default runs/bench_graph_<world>_<time>)")
     ap.add_argument("--json", default=None, help="also write the figures to this JSON file")
-    ap.add_argument("--controller-param", nargs="*", default=[], metavar="NAME:=VALUE",
-                    help="controller parameters (a parameter overlay for the mission), e.g. mpc_mode:=threaded")
     a, rest = ap.parse_known_args(argv)
     out = Path(a.out or ROOT / "runs" / f"bench_graph_{a.world}_{time.strftime('%Y%m%d_%H%M%S')}")
-    if a.controller_param:
-        import yaml
-        if "--overlay" in rest:
-            ap.error("--controller-param writes the mission's overlay: not together with --overlay")
-        params = {}
-        for item in a.controller_param:
-            name, sep, value = item.partition(":=")
-            if not sep or not name:
-                ap.error(f"--controller-param {item!r}: expected NAME:=VALUE")
-            params[name] = yaml.safe_load(value)
-        out.mkdir(parents=True, exist_ok=True)
-        overlay = out / "controller_overlay.yaml"
-        overlay.write_text(yaml.safe_dump({"controller": {"ros__parameters": params}}))
-        rest += ["--overlay", str(overlay)]
+    controller_params = mission.parse_args(["--world", a.world, *rest]).controller_param  # for the heading
     mission.Mission = MeasuredMission
     t0 = time.monotonic()
     code = mission.main(["--world", a.world, "--out", str(out), *rest])
@@ -104,11 +88,11 @@ def main(argv=None) -> int:
     rep = json.loads(rep_path.read_text()) if rep_path.exists() else {}
     moving = [x for x in s if x[1] > 0]
     figures: dict = {"world": a.world, "mission_exit": code, "mission_wall_s": wall, "success": rep.get("success"),
-                     "realtime": "--realtime" in rest, "controller_params": a.controller_param,
+                     "realtime": "--realtime" in rest, "controller_params": controller_params,
                      "load_average": os.getloadavg()}
     print(f"\n== bench_graph: {a.world} ({'free-running, --realtime' if figures['realtime'] else 'lockstep'}), "
           f"mission {'succeeded' if rep.get('success') else 'FAILED'}, {wall:.0f} s wall, controller "
-          f"{' '.join(a.controller_param) or 'defaults'}, 1-min load average at the end "
+          f"{' '.join(controller_params) or 'defaults'}, 1-min load average at the end "
           f"{figures['load_average'][0]:.2f} ==")
     if len(moving) >= 2:
         (w0, s0, c0), (w1, s1, c1) = moving[0], moving[-1]

@@ -126,7 +126,8 @@ def node_commands(a, world, out: Path) -> dict[str, list[str]]:
         world, start=a.start, state_source=a.state_source, controller_state=a.controller_state,
         planner=a.planner, realtime=a.realtime, bag=str(out / "bag"), world_arg=a.world,
         static_map=str(world.write_nav2_map(out / "known_map.yaml")) if a.known_map else None)
-    extra = {"sim": a.sim_param, "planner": a.planner_param}  # the user's NAME:=VALUE, last, so they win
+    # the user's NAME:=VALUE, last, so they win
+    extra = {"sim": a.sim_param, "planner": a.planner_param, "controller": a.controller_param}
     overlay = getattr(a, "overlay_file", None)
     overlaid = overlay_nodes(overlay) if overlay else []
     return {name: ros2run_cmd(name, param_file=config_file(name), overlays=[overlay] if name in overlaid else [],
@@ -406,6 +407,8 @@ def parse_args(argv):
                         "are counted on /diagnostics and in the report)")
     p.add_argument("--sim-param", nargs="*", default=[], metavar="NAME:=VALUE",
                    help="extra sim parameters, e.g. lidar_rays:=20000")
+    p.add_argument("--controller-param", nargs="*", default=[], metavar="NAME:=VALUE",
+                   help="extra controller parameters, e.g. mpc_mode:=threaded")
     p.add_argument("--overlay", default="auto", metavar="FILE|auto|none",
                    help="parameter overlay on top of config/<node>.yaml, e.g. what `identify --out` wrote; "
                         "auto (default): config/identified.yaml when it exists")
