@@ -255,6 +255,9 @@ def main(argv=None) -> int:
     ap.add_argument("--no-ompl", action="store_true")
     ap.add_argument("--anytime", action="store_true", help="also run RRT* and PRM* for --ompl-time each")
     ap.add_argument("--only", default="", help="only problems whose name contains this")
+    ap.add_argument("--also-footprint", nargs=3, type=float, metavar=("LENGTH", "WIDTH", "CIRCLES"),
+                    help="also run our search with this footprint rectangle on every problem, in the same run "
+                         "(e.g. 0.5 0.3 3, the footprint before it covered the legs)")
     args = ap.parse_args(argv)
 
     planners = [] if args.no_ompl else [("RRTConnect", False), ("RRTConnect+simplify", True)]
@@ -280,6 +283,14 @@ def main(argv=None) -> int:
         results.setdefault(group, {}).setdefault("LazyPRM* (ours)", []).append(row)
         print(f"{name:<20} {'LazyPRM* (ours)':<20} {int(ok):>3} {ms:>8.1f} {cpu:>8.1f} {dur:>7.2f}   "
               f"first {first_ms:.1f} ms ({first_cpu:.1f} cpu), {res.reason}, {ours_label(res)}")
+        if args.also_footprint:
+            length, width, circles = args.also_footprint
+            alt = Footprint.from_rectangle(length, width, int(circles))
+            a_ok, a_ms, a_dur, a_cpu, a_res = run_ours(KinodynamicSearch(edf, alt, gm.bounds, SearchConfig()), world,
+                                                       args.repeats)
+            alt_name = f"ours, {length:g} x {width:g}/{int(circles)}"
+            results[group].setdefault(alt_name, []).append((a_ok, a_ms, a_dur, a_cpu))
+            print(f"{'':<20} {alt_name:<20} {int(a_ok):>3} {a_ms:>8.1f} {a_cpu:>8.1f} {a_dur:>7.2f}   {a_res.reason}")
         rrtc = None
         for i, (pname, simplify) in enumerate(planners):
             base = "RRTConnect" if pname.startswith("RRTConnect") else pname
