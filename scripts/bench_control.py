@@ -220,6 +220,9 @@ def compare(quick: bool) -> int:
         wz = tr.gait_mean(window)[skip:-window, 2]
         put("yaw 1.75 rad/s in place: peak yaw rate gait-mean / raw", f"{wz.max():.3f} / "
             f"{np.asarray(tr.v)[skip:, 2].max():.3f}{fell(m)}")
+        m, _ = trial(Profile("sideways_turn_055", 8.0, lambda t: (0.0, 0.55, 1.5)))
+        put("sideways 0.55 m/s turning at 1.5 rad/s: gait-mean speed sideways / forward [m/s]",
+            f"{m['mean_v'][1]:.3f} / {m['mean_v'][0]:.3f}{fell(m)}")
         m, tr = trial(arc_profile("arc_175"))
         wz = tr.gait_mean(window)[window:-window, 2]
         put("arc, 1.04 m/s sideways at 1.75 rad/s: peak yaw rate gait-mean / raw",
@@ -239,7 +242,8 @@ def compare(quick: bool) -> int:
                              settle=1e9), top)
         put("top forward speed, 2 s mean (ramp 0.25 m/s^2 to 3.5)", f"{r['max_forward_speed_2s']:.2f}"
             + (f" FELL {r['fall_time']:.1f} s" if r["fell"] else " no fall"))
-        put("MPC solve ms, all runs: wall median / p95", f"{np.median(wall):.2f} / {np.percentile(wall, 95):.2f}")
+        put("MPC solve ms, all runs: wall median / p95 (NMPC target: p95 <= 3)",
+            f"{np.median(wall):.2f} / {np.percentile(wall, 95):.2f}")
         put("MPC solve ms, all runs: CPU median / p95 / p99",
             f"{np.median(cpu):.2f} / {np.percentile(cpu, 95):.2f} / {np.percentile(cpu, 99):.2f}")
         put("MPC / WBC failures, all runs", f"{failures[0]} / {failures[1]}")

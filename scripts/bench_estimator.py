@@ -2,6 +2,7 @@
 """Leg-kinematics + IMU estimator benchmark (not a test): its error against the sim's ground truth.
 
     .venv/bin/python scripts/bench_estimator.py [--duration 12] [--seed 0] [--no-closed-loop]
+        [--imu-timing fresh|node] [--param estimator.NAME=VALUE ...]
 
 Runs the in-process harness (sim IMU noise and biases on, the defaults of SimConfig) trotting at
 1.5 m/s forward, 0.6 m/s sideways and 1.5 rad/s yaw. "shadow": the controller balances on ground truth
@@ -9,6 +10,10 @@ and the estimator runs beside it on the IMU, joint encoders and the gait's conta
 the controller balances on the estimate. Prints body-velocity RMSE (targets <= 0.05 m/s), roll/pitch
 error (<= 1 deg), height error (<= 1 cm) and leg-odometry drift as % of the distance walked (<= 3 %;
 turning in place "walked" is only the trunk's sway). "bias x": mean body-x velocity error.
+`--imu-timing node` feeds the shadow estimator the IMU as the controller node gets it in a mission: 250 Hz
+against 500 Hz joint states, the sample of a period arriving after that period's joint state (so 2 or
+4 ms old), with its stamp; `fresh` (the default, and always in "closed") reads the sim's IMU at each step.
+`--param` overrides controller settings (e.g. estimator.gyro_extrapolation=0) for an A/B run.
 Baseline in the same run: the raw leg-kinematics velocity (mean over stance feet, no filter) and the
 IMU's roll/pitch.
 """
@@ -18,7 +23,10 @@ import argparse
 import sys
 from pathlib import Path
 
+from types import SimpleNamespace
+
 import numpy as np
+import yaml
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a source checkout
 
@@ -33,15 +41,27 @@ CASES = {"forward 1.5 m/s": (1.5, 0.0, 0.0), "sideways 0.6 m/s": (0.0, 0.6, 0.0)
 class Recorder:
     """Per step: the estimate next to the sim's truth (read after the step, for the next control step)."""
 
-    def __init__(self, shadow: EstimatorSource | None):
+    def __init__(self, shadow: EstimatorSource | None, imu_timing: str = "fresh"):
         self.shadow = shadow
+        self.imu_timing = imu_timing
         self.rows = []
         self._truth = None  # closed loop: the truth at the time the controller's estimate was made
+        self._steps = 0
+        self._arrived = None  # node timing: the newest IMU sample the node has, stamped
 
     def __call__(self, sim, ctl, source):
         pos, quat, v, _ = sim.base_state()
         truth = np.concatenate([[sim.time], pos, quat, v])
-        if self.shadow is not None:
+        if self.shadow is not None and self.imu_timing == "node":
+            q, dq, _ = sim.joint_state()
+            sample = sim.imu()
+            if self._arrived is None:
+                self._arrived = _stamped(sample, sim.time)
+            src, est = self.shadow, self.shadow.update(sim.time, self._arrived, q, dq, ctl.contact_phase())
+            if self._steps % 2 == 0:  # 250 Hz, sent after this period's joint state: there for the next one
+                self._arrived = _stamped(sample, sim.time)
+            self._steps += 1
+        elif self.shadow is not None:
             src, est = self.shadow, self.shadow.from_simulator(sim, ctl.contact_phase())
         else:  # the source's state was made from the sensors before this step
             src, est, truth, self._truth = source, source.state(), self._truth, truth
@@ -83,12 +103,30 @@ class Recorder:
         }
 
 
-def run_case(cmd, duration, seed, closed: bool):
-    overrides = {"state_source": "estimator"} if closed else {}
+def _stamped(sample, t):
+    """An IMU sample as the node holds it: the sim's reading plus its stamp."""
+    return SimpleNamespace(t=t, orientation=sample.orientation, angular_velocity=sample.angular_velocity,
+                           linear_acceleration=sample.linear_acceleration)
+
+
+def _parse_params(items):
+    out = {}
+    for item in items:
+        name, eq, value = item.partition("=")
+        if not eq:
+            raise SystemExit(f"--param {item!r}: expected NAME=VALUE")
+        out[name] = yaml.safe_load(value)
+    return out
+
+
+def run_case(cmd, duration, seed, closed: bool, imu_timing="fresh", params=None):
+    overrides = dict(params or {})
+    if closed:
+        overrides["state_source"] = "estimator"
     cfg = replace_leaves(load_controller_config(), overrides) if overrides else load_controller_config()
     profile = Profile("bench_estimator", duration, lambda t: cmd, settle=2.0)
     shadow = None if closed else EstimatorSource(cfg.estimator, start=profile.start)
-    rec = Recorder(shadow)
+    rec = Recorder(shadow, imu_timing)
     metrics = run(profile, cfg, seed=seed, on_step=rec)
     return rec.figures(), metrics
 
@@ -98,9 +136,15 @@ def main(argv=None) -> int:
     ap.add_argument("--duration", type=float, default=12.0)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--no-closed-loop", action="store_true")
+    ap.add_argument("--imu-timing", choices=["fresh", "node"], default="fresh",
+                    help="shadow runs: the sim's IMU at each step, or as the controller node gets it (see above)")
+    ap.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                    help="controller setting override, dotted (estimator.trust_window=0.03); repeatable")
     a = ap.parse_args(argv)
+    params = _parse_params(a.param)
     modes = ["shadow"] + ([] if a.no_closed_loop else ["closed"])
-    print(f"{a.duration:.0f} s per run, seed {a.seed}, sim IMU noise and biases on; figures from t = 0.5 s")
+    print(f"{a.duration:.0f} s per run, seed {a.seed}, sim IMU noise and biases on; figures from t = 0.5 s; "
+          f"shadow IMU timing {a.imu_timing}" + (f"; overrides {params}" if params else ""))
     head = (f"{'case':18s} {'mode':6s} {'v RMSE':>7s} {'(x, y, z)':>20s} {'bias x':>7s} {'raw legs':>8s} "
             f"{'roll/pitch':>13s} {'height':>12s} {'drift':>14s} {'fell':>4s} {'track':>6s}")
     print(head)
@@ -109,7 +153,7 @@ def main(argv=None) -> int:
     worst = {"v_rmse": 0.0, "rp_max": 0.0, "z_max": 0.0, "drift_pct": 0.0}
     for name, cmd in CASES.items():
         for mode in modes:
-            f, m = run_case(cmd, a.duration, a.seed, mode == "closed")
+            f, m = run_case(cmd, a.duration, a.seed, mode == "closed", a.imu_timing, params)
             for k in worst:
                 worst[k] = max(worst[k], f[k])
             xyz = ", ".join(f"{x:.3f}" for x in f["v_rmse_xyz"])

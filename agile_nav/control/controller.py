@@ -48,6 +48,7 @@ GAIT_MODES = ("auto", "walk", "stand")
 MPC_KINDS = ("convex", "nonlinear")
 MPC_MODES = ("inline", "threaded", "latest")
 MPC_WORKERS = ("thread", "process")
+MAX_GAIT_CATCH_UP = 0.1  # s: a longer gap is a stall, not skipped periods; the gait then resumes where it was
 
 
 @dataclass
@@ -103,7 +104,8 @@ class ControllerConfig:
     nmpc: NmpcSettings = param(NmpcSettings(), "the nonlinear MPC's own settings (mpc_kind nonlinear; it shares mpc.*)")
     wbc: WbcSettings = param(WbcSettings(), "whole-body QP")
     reference: ReferenceSettings = param(ReferenceSettings(), "cmd_vel / trajectory reference")
-    safety: SafetySettings = param(SafetySettings(), "velocity safety constraint h_s (MPC and cmd_vel clamp)")
+    safety: SafetySettings = param(SafetySettings(), "velocity safety constraint h_s (MPC constraint and cmd_vel "
+                                   "clamp, each with its own switch)")
     estimator: EstimatorSettings = param(EstimatorSettings(), "leg-kinematics + IMU state estimator "
                                          "(state_source estimator)")
     alignment: AlignmentSettings = param(AlignmentSettings(), "the planner's frame (its navigation pose) in the "
@@ -140,9 +142,25 @@ class MpcThread:
         self._pool.shutdown(wait=True)
 
 
+def _below_the_control_step() -> None:
+    """Under a real-time policy (a controller started with chrt, `--rt-priority`), every thread of this MPC
+    process moves one priority below the control step's, as a robot's WBC loop outranks its MPC: at one
+    SCHED_FIFO priority a 4 ms solve held a core the 250 Hz step was waiting for."""
+    try:
+        policy = os.sched_getscheduler(0)
+        prio = os.sched_getparam(0).sched_priority
+        if policy not in (os.SCHED_FIFO, os.SCHED_RR) or prio <= 1:
+            return
+        for tid in os.listdir("/proc/self/task"):
+            os.sched_setscheduler(int(tid), policy, os.sched_param(prio - 1))
+    except (OSError, AttributeError):  # not Linux, or not allowed: stay as started
+        pass
+
+
 def _mpc_process_main(fd_in: int, fd_out: int) -> None:
     """MpcProcess's loop: (cfg, mass, inertia) first, then (standing, solve arguments) in and MpcResult
     out, in order; None or a closed pipe ends it."""
+    _below_the_control_step()
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # a Ctrl-C to the group stops the controller, which closes this
     jobs, plans = Connection(fd_in, writable=False), Connection(fd_out, readable=False)
     cfg, mass, inertia = jobs.recv()
@@ -294,8 +312,14 @@ class Controller:
         self.plan = None
         self.plan_time = -np.inf
         self.next_mpc = -np.inf
+        self._last_update_t = np.inf  # no catch-up at the first step
+        self.skipped_periods = 0  # control periods with no step (their state skipped), caught up by the gait
         self.still_since = None
-        self.safety_active = False
+        self.safety_active = False   # the plan in use: h_s bound (or its slack was used) in its solve
+        self.safety_active_steps = 0  # control steps run on such a plan
+        self.safety_active_solves = 0  # MPC plans taken with h_s active
+        self.control_steps = 0        # control steps run (not fallen)
+        self.h_s_max = -np.inf        # largest h_s of the measured state at a solve
         self.mpc_failures = 0
         self.wbc_failures = 0
         self.mpc_late = 0      # threaded: steps that waited for their plan; latest: solves due while one ran
@@ -327,6 +351,13 @@ class Controller:
             self._fall(f"height {state.pos[2]:.3f} m, roll {rpy[0]:.2f}, pitch {rpy[1]:.2f} rad")
             return self._damping(state)
 
+        # the gait keeps to time: after skipped periods (a controller running free behind the world) its
+        # phase catches up, else the feet run slow against the MPC and the reference, which go by t
+        gap = t - self._last_update_t
+        if self.cfg.control_dt * 1.5 < gap < MAX_GAIT_CATCH_UP:
+            self.gait.advance(gap - self.cfg.control_dt)
+            self.skipped_periods += int(round(gap / self.cfg.control_dt)) - 1
+        self._last_update_t = t
         kin = self.model.update(state.pos, state.quat, state.lin_vel, state.ang_vel, state.q, state.dq)
         mode = self.cfg.mpc_mode
         if t >= self.next_mpc - 1e-9:
@@ -344,6 +375,8 @@ class Controller:
                 self.next_mpc = t + period
         if mode != "inline":
             self._collect(t)
+        self.control_steps += 1
+        self.safety_active_steps += self.safety_active
 
         t0 = time.perf_counter()
         contacts = self.gait.contact()
@@ -390,7 +423,9 @@ class Controller:
         if not plan.ok:
             self.mpc_failures += 1
         self.safety_active = plan.safety_active
+        self.safety_active_solves += plan.safety_active
         self.last_h_s = h_s
+        self.h_s_max = max(self.h_s_max, h_s)
         self.mpc_ms.append(plan.solve_ms)
 
     def _set_up_mpc(self, t, state, kin, rpy):
@@ -518,11 +553,20 @@ class Controller:
             "reason": self.fall_reason if self.fallen else self.reference.reason,
             "gait": self.gait.gait.name,
             "fallen": self.fallen,
-            "safety_enabled": self.cfg.safety.enabled,
+            "safety_mpc_constraint": self.cfg.safety.constrains_mpc,
+            "safety_clamp_cmd_vel": self.cfg.safety.clamps_cmd_vel,
             "safety_active": self.safety_active,
+            "safety_active_steps": self.safety_active_steps,
+            "safety_active_solves": self.safety_active_solves,
+            "control_steps": self.control_steps,
             "h_s": self.last_h_s,
+            "h_s_max": self.h_s_max,
+            # h_s's weights, so a report can compute h_s of the recorded motion too
+            "h_s_l1": self.cfg.safety.l1, "h_s_ltheta": self.cfg.safety.ltheta,
+            "h_s_threshold": self.cfg.safety.threshold,
             "mpc_ms_p50": pct(self.mpc_ms, 50), "mpc_ms_p95": pct(self.mpc_ms, 95),
             "wbc_ms_p50": pct(self.wbc_ms, 50), "wbc_ms_p95": pct(self.wbc_ms, 95),
             "mpc_failures": self.mpc_failures, "wbc_failures": self.wbc_failures,
             "mpc_mode": self.cfg.mpc_mode, "mpc_plans": self.mpc_plans, "mpc_late": self.mpc_late,
+            "skipped_periods": self.skipped_periods,
         }

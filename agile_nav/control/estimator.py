@@ -13,6 +13,10 @@ smoothly near touchdown and lift-off (`trust_window`). A scheduled stance foot i
 (`height_gate`) or its base-velocity measurement fails a chi-square gate (`velocity_gate`, a slip); with
 no stance foot left the filter coasts on the IMU (`gate_resync`). The foot contact sensor is not used.
 
+IMU timing: given the sample's stamp (`imu_time`, older than the joint state's t: the node's /imu
+comes at half the joint rate, after the joint state of its period), the gyro is extrapolated to t along
+its last slope and the orientation turned on to t (`imu_extrapolation`, `gyro_extrapolation`).
+
 Orientation is the IMU's (an AHRS output) and is not filtered here. The gyro bias is estimated while
 the gait stands (all feet down, mean angular velocity zero): the mean of the gyro then, an
 exponential average after `gyro_bias_time_constant`; an
@@ -65,6 +69,19 @@ class EstimatorSettings:
                              "takes them anyway (the prediction drifted, not the feet); until then it coasts on the IMU, "
                              "which holds over a stumble (0.1-0.2 s) where taking the feet back after 25 updates "
                              "pulled the estimate 1.3 m/s off", ge=0)
+    imu_extrapolation: bool = param(True, "turn the IMU orientation on from the sample's stamp to the update's "
+                                    "time at the mean of the sample's and the extrapolated de-biased rate (the "
+                                    "controller node steps on a joint state before that period's /imu arrives, so "
+                                    "the sample is 2-4 ms old; needs `imu_time` in `update`)")
+    gyro_extrapolation: float = param(1.0, "with `imu_time`: the gyro is extrapolated to the update's time along "
+                                      "the slope of its last two samples, times this gain (0: held; 1: linear). The "
+                                      "stance-foot velocity is -(omega x r + J dq), and a gyro held over a "
+                                      "touchdown's pitch-rate jump biased it forward: scripts/bench_estimator.py "
+                                      "--no-closed-loop --imu-timing node, 1.5 m/s forward: velocity RMSE 0.067 "
+                                      "held, 0.044 linear (0.041 on the sim's IMU read at each step)", ge=0, le=1)
+    accel_extrapolation: float = param(0.0, "with `imu_time`: the same for the specific force (0: held; 1: linear; "
+                                       "no gain in velocity in a 1.2 m/s harness run: 0.030 with or without it, "
+                                       "so off)", ge=0, le=1)
     height_gate: float = param(10.8, "chi-square gate (1 dof; 10.8 = 99.9 %) of a stance foot's kinematic height "
                                "above the ground (base height + foot - base): a foot that far above it is in the air "
                                "(a late touchdown, a bounce) and is taken as swinging for that update; a foot below "
@@ -118,6 +135,18 @@ def stance_trust(phase: ContactPhase, window: float) -> np.ndarray:
                     * _smoothstep(phase.until_liftoff / window), 0.0)
 
 
+def _rotate_body(quat, rotation_vector):
+    """quat (w, x, y, z) turned by a body-frame rotation vector: q * exp(v / 2)."""
+    angle = float(np.linalg.norm(rotation_vector))
+    if angle < 1e-12:
+        return quat
+    half = 0.5 * angle
+    dw, dv = np.cos(half), np.sin(half) * np.asarray(rotation_vector) / angle
+    w, v = quat[0], quat[1:]
+    out = np.concatenate([[w * dw - v @ dv], w * dv + dw * v + np.cross(v, dv)])
+    return out / np.linalg.norm(out)
+
+
 def _finite(name, value, size):
     a = np.asarray(value, dtype=float).reshape(-1)
     if a.size != size:
@@ -151,6 +180,8 @@ class LegImuEstimator:
         self.gyro_bias = np.zeros(3)
         self._bias_samples = 0
         self._gyro_filtered = None
+        self._imu_last = None  # (stamp, gyro, accel) of the newest IMU sample seen, and the one before it
+        self._imu_before = None
         self._stance_since = np.zeros(4)
         self._was_stance = np.ones(4, dtype=bool)
         self.estimate: Estimate | None = None
@@ -173,10 +204,11 @@ class LegImuEstimator:
         return rel, vel, omega
 
     # ---- the filter ---------------------------------------------------------------------------------
-    def update(self, t, quat, gyro, accel, q, dq, phase: ContactPhase) -> Estimate:
+    def update(self, t, quat, gyro, accel, q, dq, phase: ContactPhase, imu_time=None) -> Estimate:
         """One sample: IMU orientation (w, x, y, z), gyro (body, rad/s), specific force (body, m/s^2),
-        joint q, dq, and the gait's contact phase. Raises ValueError on a malformed or non-finite
-        input or a time going backwards; the filter is then left as it was."""
+        joint q, dq, and the gait's contact phase; `imu_time`: the IMU sample's stamp when it is older than t
+        (None: taken at t). Raises ValueError on a malformed or non-finite input or a time going backwards;
+        the filter is then left as it was."""
         try:
             t = float(_finite("t", t, 1)[0])
             quat = _finite("orientation", quat, 4)
@@ -192,14 +224,21 @@ class LegImuEstimator:
                 raise ValueError(f"estimator input orientation is not a unit quaternion (norm {norm:.3g})")
             if self.t is not None and t < self.t:
                 raise ValueError(f"estimator input time {t} is before the last sample's {self.t}")
+            imu_age = 0.0 if imu_time is None else t - float(_finite("imu_time", imu_time, 1)[0])
         except ValueError:
             self.rejected += 1
             raise
         quat = quat / norm
-        R = rot_from_quat(*quat)
+        gyro_at_sample = gyro
+        if imu_time is not None:
+            gyro, accel = self._extrapolate_imu(float(imu_time), imu_age, gyro, accel)
         dt = 0.0 if self.t is None else min(t - self.t, self.s.max_dt)
         phase = self._own_touchdowns(t, stance, phase)
         ang_vel = self._angular_velocity(gyro, dt, stance, phase)
+        if self.s.imu_extrapolation and imu_age > 0:  # the mean rate over the gap: exact for a linear one
+            mean_rate = 0.5 * (gyro_at_sample - self.gyro_bias + ang_vel)
+            quat = _rotate_body(quat, mean_rate * min(imu_age, self.s.max_dt))
+        R = rot_from_quat(*quat)
         rel, rel_vel, foot_omega = self.foot_kinematics(quat, ang_vel, q, dq)
         # a stance sphere rolls: its centre moves at omega x (r up) while the contact point rests
         rolling = np.cross(foot_omega, np.array([0.0, 0.0, self.s.foot_radius]))
@@ -215,6 +254,21 @@ class LegImuEstimator:
         self.estimate = Estimate(self.x[0:3].copy(), quat, self.x[3:6].copy(), ang_vel,
                                  self.x[6:].reshape(4, 3).copy(), stance.copy(), self.gyro_bias.copy())
         return self.estimate
+
+    def _extrapolate_imu(self, stamp, age, gyro, accel):
+        """Gyro and specific force carried from the sample's stamp to the update's time along the slope of the
+        last two distinct samples (scaled by the extrapolation gains)."""
+        if self._imu_last is None or stamp != self._imu_last[0]:
+            self._imu_before, self._imu_last = self._imu_last, (stamp, gyro.copy(), accel.copy())
+        s = self.s
+        if self._imu_before is None or age <= 0 or (s.gyro_extrapolation <= 0 and s.accel_extrapolation <= 0):
+            return gyro, accel
+        h = stamp - self._imu_before[0]
+        if not 0 < h <= s.max_dt:
+            return gyro, accel
+        k = min(age, h) / h  # never more than one sample period ahead
+        return (gyro + s.gyro_extrapolation * k * (gyro - self._imu_before[1]),
+                accel + s.accel_extrapolation * k * (accel - self._imu_before[2]))
 
     def _own_touchdowns(self, t, stance, phase: ContactPhase) -> ContactPhase:
         # the gait reports a stand as "long in stance"; a foot that just came down is not trusted yet

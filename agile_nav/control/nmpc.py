@@ -6,12 +6,14 @@ world)], the 4 foot forces in the world, `MpcResult`), but the model is not line
     d p   = v
     d w   = R I_B^-1 (R^T tau - w_B x I_B w_B),  w_B = R^T w      Euler's equations, body frame, nominal I_B
     d v   = sum_i f_i / m + g,               tau = sum_i r_i x f_i
-integrated by RK4 over each step with the forces held. The lever arms r_i are the convex MPC's, foot
-minus the reference CoM path (a foot's later stance in the horizon on its next foothold: the controller's
-`future_footholds`). Taken from the predicted CoM instead (exact for a standing foot) they let the plan
-buy moments with a CoM shift: in a 1 m/s, 1 rad/s turn it cut inside and ran 8% slow (gait-mean velocity
-RMSE 0.08 vs 0.016 m/s), 3% slow walking straight. The gait's contact schedule drops the swing feet's
-forces; stance feet keep the convex MPC's friction pyramid, normal-force bounds and joint torque rows.
+integrated by RK4 over each step with the forces held. The lever arms r_i are foot minus the reference
+CoM path at the middle of each step, held over it (`future_footholds`; the convex MPC takes the path at
+the step's start, v dt / 2 behind, which made this MPC run a sideways turn 11% fast), a foot's later
+stance in the horizon on its next foothold (the controller's `place`). Taken from the predicted CoM
+instead (exact for a standing foot) they let the plan buy moments with a CoM shift: in a 1 m/s, 1 rad/s
+turn it cut inside and ran 8% slow (gait-mean velocity RMSE 0.08 vs 0.016 m/s), 3% slow walking straight.
+The gait's contact schedule drops the swing feet's forces; stance feet keep the convex MPC's friction
+pyramid, normal-force bounds and joint torque rows.
 
 The velocity safety constraint (Eq. 13) acts on the predicted body-frame velocities, v_B = R^T v and
 w_Bz = (R^T w)_z, as h_s(x_k) <= s_k, s_k >= 0 with the exact L1 penalty rho s_k (rho =
@@ -245,11 +247,24 @@ class _Evaluator:
         return self.outs
 
 
+def step_midpoints(com_path, n_steps: int) -> np.ndarray:
+    """(n_steps, 3) the CoM path at the middle of each step: com_path holds it at the steps' starts (n_steps
+    rows, the last step's end extrapolated linearly, or n_steps + 1 rows)."""
+    path = np.asarray(com_path, dtype=float)
+    if len(path) == n_steps:
+        end = 2.0 * path[-1] - path[-2] if n_steps > 1 else path[-1]
+        path = np.vstack([path, end])
+    return 0.5 * (path[:n_steps] + path[1:n_steps + 1])
+
+
 def future_footholds(contacts, feet_now, com_path, place) -> np.ndarray:
-    """Lever arms (N, 4, 3) per step from the reference CoM com_path (N, 3). A foot's first stance in the
-    horizon is where it stands (or, swinging now, its foothold) as given in feet_now (4, 3, world); a
-    later stance, after another swing, is on `place(i, k)`: foot i's foothold (world) for a touch-down at
-    step k."""
+    """Lever arms (N, 4, 3) per step from the reference CoM com_path (N or N + 1, 3: at the steps' starts)
+    at the middle of the step: the model holds a lever arm over the step, and foot minus the CoM at the
+    step's start is v dt / 2 off its mean (1.1 cm at 0.55 m/s), which ran a 0.55 m/s, 1.5 rad/s sideways
+    turn at 0.61 m/s (0.544 from the midpoint; but random commands' gait-mean vy RMSE rose 0.033 -> 0.055
+    and the top speed fell 3.02 -> 2.42 m/s with it: issue 17, not settled). A foot's first stance in the
+    horizon is where it stands (or, swinging now, its foothold) as given in feet_now (4, 3, world); a later
+    stance, after another swing, is on `place(i, k)`: foot i's foothold (world) for a touch-down at step k."""
     contacts = np.asarray(contacts, dtype=bool)
     feet = np.repeat(np.asarray(feet_now, dtype=float)[None], len(contacts), axis=0)
     for i in range(4):
@@ -258,7 +273,7 @@ def future_footholds(contacts, feet_now, com_path, place) -> np.ndarray:
         for j, k in enumerate(touch):
             if j > 0 or col[0]:                                   # not the current swing's landing
                 feet[k:, i] = place(i, k)
-    return feet - np.asarray(com_path)[:, None, :]
+    return feet - step_midpoints(com_path, len(contacts))[:, None, :]
 
 
 # ---------------------------------------------------------------------------------------------- solver
@@ -309,7 +324,7 @@ class Nmpc:
         N = s.horizon
         contacts = np.asarray(contacts[:N], dtype=bool)
         feet = np.asarray(feet[:N], dtype=float)
-        use_safety = h is not None and h.enabled
+        use_safety = h is not None and h.constrains_mpc
         c = np.array([h.l1, h.ltheta, h.threshold]) if use_safety else np.zeros(3)
         forces, Xbar, lam = self._guess(t, x_ref, contacts)
         ok, status, active, h_lin = True, "PROXQP_SOLVED", False, np.zeros(N)

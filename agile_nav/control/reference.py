@@ -2,8 +2,8 @@
 
 `ReferenceManager.sample(t, times)` gives world-frame [x, y, yaw] and [vx, vy, wz] at future times.
 cmd_vel is a body-frame twist limited to the velocity ellipse v_x^2/v_mx^2 + v_y^2/v_my^2 <= 1
-(`agile_nav.ellipse.VelocityEllipse`, radially), to |w| <= w_max and, with the controller's velocity
-safety constraint on, to its safe set (`agile_nav.control.safety`); then rate-limited and integrated
+(`agile_nav.ellipse.VelocityEllipse`, radially), to |w| <= w_max and, with the velocity safety
+constraint's clamp on (`safety.clamp_cmd_vel`), to its safe set (`agile_nav.control.safety`); then rate-limited and integrated
 into a reference pose (a "carrot") kept within a short leash of the measured pose, so tracking has
 position feedback but a push never winds it up.
 A stale or NaN input makes the robot slow to a stand; `reason` says why.
@@ -73,7 +73,7 @@ class Trajectory:
 
 class ReferenceManager:
     """safety: cmd_vel is also clamped onto the safe set of this velocity safety constraint (the MPC's),
-    when given and enabled."""
+    when given and its `clamps_cmd_vel` (independent of whether the MPC imposes it)."""
 
     def __init__(self, settings: ReferenceSettings, safety: SafetySettings | None = None):
         self.s = settings
@@ -102,7 +102,7 @@ class ReferenceManager:
             return self.reason
         vx, vy = self._ellipse.limit(v[0], v[1])
         wz = float(np.clip(v[2], -self.s.w_max, self.s.w_max))
-        if self.safety is not None and self.safety.enabled:
+        if self.safety is not None and self.safety.clamps_cmd_vel:
             h = self.safety
             vx, vy, wz = clamp_to_safe_set(vx, vy, wz, h.l1, h.ltheta, h.threshold)
         self.cmd = np.array([vx, vy, wz])

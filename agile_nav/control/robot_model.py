@@ -48,6 +48,7 @@ class RobotModel:
         self.mass = float(pin.computeTotalMass(self.model))
         self.nominal_inertia = self._standing_inertia()
         self.torque_limit = np.full(12, robot.TORQUE_LIMIT)
+        self._lower = np.tril_indices(self.model.nv, -1)  # strictly lower triangle of M
 
     def _mujoco(self, mjcf_path):
         import mujoco
@@ -83,7 +84,8 @@ class RobotModel:
         v = np.concatenate([R.T @ lin_vel_world, ang_vel_body, dq])
         pin.computeAllTerms(model, data, q_pin, v)  # M (upper), nle, Jacobians, CoM, kinematics
         pin.updateFramePlacements(model, data)
-        M = np.triu(data.M) + np.triu(data.M, 1).T
+        M = np.array(data.M)  # Pinocchio fills the upper triangle: mirror it (by index: 4x cheaper than triu)
+        M[self._lower] = M.T[self._lower]
         n = len(self.foot_frames)
         J = np.zeros((3 * n, model.nv))
         dJdq = np.zeros(3 * n)

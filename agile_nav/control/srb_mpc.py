@@ -74,7 +74,7 @@ def rotz(a):
 class SrbMpc:
     """Condensed SRB MPC. `solve(...)` builds and solves a fresh QP (warm starts misbehaved here).
     mu: friction coefficient; torque_limit: joint torque limit [N m]; safety: the velocity safety
-    constraint (None or not enabled: none)."""
+    constraint (None, or not `constrains_mpc`: none)."""
 
     def __init__(self, mass: float, inertia_body: np.ndarray, settings: MpcSettings, mu: float,
                  torque_limit: float, safety: SafetySettings | None = None):
@@ -136,7 +136,7 @@ class SrbMpc:
         # decision variables: stance-foot forces only, scaled f = force_scale * u
         cols = np.flatnonzero(np.repeat(contacts[:N].reshape(-1), 3))
         n_f = len(cols)
-        use_safety = self.safety is not None and self.safety.enabled
+        use_safety = self.safety is not None and self.safety.constrains_mpc
         n_sl = N if use_safety else 0
         n = n_f + n_sl
         sc = s.force_scale

@@ -59,7 +59,8 @@ class GroundTruthSource:
 
 class EstimatorSource:
     """State from the leg-kinematics + IMU estimator. `update` takes one IMU sample (anything with
-    `orientation`, `angular_velocity`, `linear_acceleration`, as `agile_nav.sim.imu.ImuSample`), the
+    `orientation`, `angular_velocity`, `linear_acceleration`, as `agile_nav.sim.imu.ImuSample`, and
+    optionally its stamp `t`), the
     joint state and the gait's contact phase; a malformed or non-finite input raises ValueError and
     leaves the last state in place."""
 
@@ -76,7 +77,10 @@ class EstimatorSource:
 
     def update(self, t: float, imu, q, dq, contact_phase: ContactPhase | None) -> RobotState:
         phase = contact_phase if contact_phase is not None else ContactPhase.standing()
-        e = self.estimator.update(t, imu.orientation, imu.angular_velocity, imu.linear_acceleration, q, dq, phase)
+        # an IMU sample with a stamp (the node's: it arrives after the joint state of its period, so it is
+        # 2-4 ms old) is carried to t by the estimator; one without (the simulator's, read at t) is taken as of t
+        e = self.estimator.update(t, imu.orientation, imu.angular_velocity, imu.linear_acceleration, q, dq, phase,
+                                  imu_time=getattr(imu, "t", None))
         self._state = RobotState(e.pos, e.quat, e.lin_vel, e.ang_vel, np.array(q, dtype=float),
                                  np.array(dq, dtype=float), e.contacts)
         return self._state

@@ -54,53 +54,71 @@ def friction_pyramid(n_feet: int, n_vars: int, first: int, mu: float, fz_max: fl
 
 class WholeBodyController:
     """mu: friction coefficient and torque_limit: joint torque limit [N m], both the controller's (shared
-    with the MPC)."""
+    with the MPC).
+
+    Only the stance feet's forces are variables: a swing foot's force is zero, so leaving it out gives the
+    same solution from a smaller QP (24 variables in a trot, not 30), and the matrices are filled into
+    arrays kept per stance count instead of stacked anew, into one QP object per size."""
 
     def __init__(self, settings: WbcSettings, joint_damping: np.ndarray, mu: float, torque_limit: float):
         self.s = settings
         self.damping = np.asarray(joint_damping)
         self.mu, self.torque_limit = mu, torque_limit
-        self._Cf, self._lf, self._uf = friction_pyramid(4, 30, 18, mu, settings.fz_max)
-        self._H0 = settings.w_reg * np.eye(30)
-        self._H0[18:, 18:] += settings.w_force * np.eye(12)
+        self._by_stance = {k: self._templates(k) for k in range(5)}
+
+    def _templates(self, k: int):
+        """Per stance-foot count k: H's constant part, the friction rows and their bounds."""
+        nv, s = 18, self.s
+        n = nv + 3 * k
+        H0 = s.w_reg * np.eye(n)
+        H0[nv:, nv:] += s.w_force * np.eye(3 * k)
+        Cf, lf, uf = friction_pyramid(k, n, nv, self.mu, s.fz_max)
+        # one QP object per size, initialised anew each step (init, not update: no warm start, the same
+        # solution as a fresh QP, without its allocation)
+        qp = proxsuite.proxqp.dense.QP(n, 6 + 3 * k, 5 * k + 12)
+        qp.settings.eps_abs = s.eps_abs
+        qp.settings.verbose = False
+        return H0, Cf, lf, uf, qp
 
     def solve(self, kin: Kinematics, contacts, f_des, base_acc_des, swing_pos, swing_vel, swing_acc) -> WbcResult:
         """contacts (4,) bool; f_des (4, 3); base_acc_des (6,) world [linear; angular];
         swing_* (4, 3) world targets (used for swing feet only)."""
         s = self.s
         nv = 18
-        n = nv + 12
         M, h, J = kin.M, kin.h, kin.J_feet
         contacts = np.asarray(contacts, dtype=bool)
+        stance, swing = np.flatnonzero(contacts), np.flatnonzero(~contacts)
+        k = len(stance)
+        nf = 3 * k
+        n = nv + nf
+        rows = (3 * stance[:, None] + np.arange(3)).ravel()  # the stance feet's rows of J
+        Js = J[rows]
+        H0, Cf, lf, uf, qp = self._by_stance[k]
 
-        # equality constraints
-        A_rows = [np.hstack([M[:6], -J[:, :6].T])]
-        b_rows = [-h[:6]]
-        for i in range(4):
-            r = slice(3 * i, 3 * i + 3)
-            row = np.zeros((3, n))
-            if contacts[i]:
-                row[:, :nv] = J[r]
-                b_rows.append(-kin.dJdq_feet[r])
-            else:
-                row[:, nv + 3 * i:nv + 3 * i + 3] = np.eye(3)
-                b_rows.append(np.zeros(3))
-            A_rows.append(row)
-        A = np.vstack(A_rows)
-        b = np.concatenate(b_rows)
+        # equalities: the floating base's 6 rows of M qdd + h = J^T f; stance feet do not accelerate
+        A = np.empty((6 + nf, n))
+        A[:6, :nv] = M[:6]
+        A[:6, nv:] = -Js[:, :6].T
+        A[6:, :nv] = Js
+        A[6:, nv:] = 0.0
+        b = np.empty(6 + nf)
+        b[:6] = -h[:6]
+        b[6:] = -kin.dJdq_feet[rows]
 
-        # inequalities: friction pyramid + normal bounds (4 feet), torque limits
-        Cf, lf, uf = self._Cf, self._lf, self._uf
+        # inequalities: friction pyramid + normal bounds (stance feet), torque limits
         tau_bias = h[6:] + self.damping * kin.v[6:]
-        Ct = np.hstack([M[6:], -J[:, 6:].T])
-        C = np.vstack([Cf, Ct])
+        C = np.empty((5 * k + 12, n))
+        C[:5 * k] = Cf
+        C[5 * k:, :nv] = M[6:]
+        C[5 * k:, nv:] = -Js[:, 6:].T
         lo = np.concatenate([lf, -self.torque_limit - tau_bias])
         hi = np.concatenate([uf, self.torque_limit - tau_bias])
 
         # tasks, as weighted least squares
-        H = self._H0.copy()          # regularisation + force tracking |f - f_des|^2
+        H = H0.copy()  # regularisation + force tracking |f - f_des|^2
         g = np.zeros(n)
-        g[nv:] = -s.w_force * np.asarray(f_des).reshape(12)
+        f_stance = np.asarray(f_des)[stance].reshape(nf)
+        g[nv:] = -s.w_force * f_stance
 
         if s.w_base > 0 and base_acc_des is not None:
             # base: world linear acc = R (vdot_b + w_b x v_b), world angular acc = R wdot_b
@@ -108,21 +126,18 @@ class WholeBodyController:
             v_b, w_b = kin.v[:3], kin.v[3:6]
             bb = np.asarray(base_acc_des, dtype=float).copy()
             bb[:3] -= R @ np.cross(w_b, v_b)
-            H[:3, :3] += s.w_base * np.eye(3)
-            H[3:6, 3:6] += s.w_base * np.eye(3)
+            H[:6, :6] += s.w_base * np.eye(6)
             g[:3] -= s.w_base * R.T @ bb[:3]
             g[3:6] -= s.w_base * R.T @ bb[3:]
 
-        for i in np.flatnonzero(~contacts):
-            Ji = J[3 * i:3 * i + 3]
-            a_cmd = (swing_acc[i] + s.swing_kp * (swing_pos[i] - kin.feet[i])
-                     + s.swing_kd * (swing_vel[i] - kin.feet_vel[i]))
-            H[:nv, :nv] += s.w_swing * Ji.T @ Ji
-            g[:nv] -= s.w_swing * Ji.T @ (a_cmd - kin.dJdq_feet[3 * i:3 * i + 3])
+        if len(swing):  # swing feet on their curves: stiff PD on top of the curve's acceleration
+            sw_rows = (3 * swing[:, None] + np.arange(3)).ravel()
+            Jw = J[sw_rows]
+            a_cmd = (np.asarray(swing_acc)[swing] + s.swing_kp * (np.asarray(swing_pos)[swing] - kin.feet[swing])
+                     + s.swing_kd * (np.asarray(swing_vel)[swing] - kin.feet_vel[swing])).reshape(-1)
+            H[:nv, :nv] += s.w_swing * (Jw.T @ Jw)
+            g[:nv] -= s.w_swing * (Jw.T @ (a_cmd - kin.dJdq_feet[sw_rows]))
 
-        qp = proxsuite.proxqp.dense.QP(n, A.shape[0], C.shape[0])
-        qp.settings.eps_abs = s.eps_abs
-        qp.settings.verbose = False
         qp.init(H, g, A, b, C, lo, hi)
         qp.solve()
         z = qp.results.x
@@ -130,8 +145,9 @@ class WholeBodyController:
         if not ok:
             # keep the robot up: gravity/Coriolis plus J^T of the desired forces
             z = np.zeros(n)
-            f = np.asarray(f_des).reshape(12) * np.repeat(contacts, 3)
-            z[nv:] = f
-        qdd, f = z[:nv], z[nv:]
-        tau = Ct @ z + tau_bias
-        return WbcResult(qdd=qdd, forces=f.reshape(4, 3), tau=np.clip(tau, -self.torque_limit, self.torque_limit), ok=ok)
+            z[nv:] = f_stance
+        qdd = z[:nv]
+        forces = np.zeros((4, 3))
+        forces[stance] = z[nv:].reshape(k, 3)
+        tau = C[5 * k:] @ z + tau_bias
+        return WbcResult(qdd=qdd, forces=forces, tau=np.clip(tau, -self.torque_limit, self.torque_limit), ok=ok)

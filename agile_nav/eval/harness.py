@@ -1,7 +1,7 @@
 """ROS-free closed loop: `Simulator` + `Controller`, driven by a command profile, writing metrics.
 
     python -m agile_nav.eval.harness --profile forward --out metrics.json [--duration 15] [--seed 0]
-        [--set safety.enabled=false reference.v_max_x=2.0 ...]
+        [--set safety.mpc_constraint=false safety.clamp_cmd_vel=false reference.v_max_x=2.0 ...]
 
 Metrics: velocity tracking RMSE after settling (of the gait-cycle mean of the body twist, which is what a
 velocity command asks for, and of the raw twist), falls, foot slip of feet in contact, MPC/WBC solve
@@ -253,7 +253,11 @@ def run(profile: Profile, cfg: ControllerConfig | None = None, seed: int = 0,
         "wbc_ms_p50": status["wbc_ms_p50"], "wbc_ms_p95": status["wbc_ms_p95"],
         "mpc_failures": status["mpc_failures"], "wbc_failures": status["wbc_failures"],
         "real_time_factor": float((log_t[-1] + cfg.control_dt) / wall),
-        "safety_enabled": cfg.safety.enabled,
+        "safety_mpc_constraint": cfg.safety.constrains_mpc, "safety_clamp_cmd_vel": cfg.safety.clamps_cmd_vel,
+        # control steps run on a plan whose h_s bound (or slack was used), of all steps run
+        "safety_active_steps": status["safety_active_steps"],
+        "safety_active_fraction": status["safety_active_steps"] / max(status["control_steps"], 1),
+        "safety_active_solves": status["safety_active_solves"], "mpc_plans": status["mpc_plans"],
         "collisions": len(sim.collisions),
     }
     if profile.trajectory is not None and ctl.reference.trajectory is not None:

@@ -206,22 +206,30 @@ def mission_metrics(d: MissionData, goal=None, ellipse: VelocityEllipse | None =
     return out
 
 
-def estimator_accuracy(d: MissionData) -> dict:
+ESTIMATOR_SETTLE_S = 0.5  # the sim drops the robot from its spawn height; the estimator starts on a falling trunk
+
+
+def estimator_accuracy(d: MissionData, settle_s: float = ESTIMATOR_SETTLE_S) -> dict:
     """The controller's leg + IMU estimate (/odometry/legged) against ground truth at its stamps: body
     velocity RMSE, roll/pitch and height errors, position drift over the distance walked (its frame
-    starts at the world's start pose, so the drift is the final position error)."""
-    t = d.legged_t
+    starts at the world's start pose, so the drift is the final position error). Scored from `settle_s`
+    after the first estimate (the spawn drop, as the in-process bench skips it) and only within the ground
+    truth's time span (np.interp would hold its first value for an estimate recorded before it)."""
+    keep = (d.legged_t >= d.legged_t[0] + settle_s) & (d.legged_t >= d.t[0]) & (d.legged_t <= d.t[-1])
+    if not keep.any():
+        return {}
+    t, est = d.legged_t[keep], d.legged[keep]
     gt = lambda col: np.interp(t, d.t, col)  # noqa: E731
-    dv = np.column_stack([d.legged[:, 6] - gt(d.twist[:, 0]), d.legged[:, 7] - gt(d.twist[:, 1]),
-                          d.legged[:, 8] - gt(d.vz)])
-    e_rp = np.degrees(np.abs(np.column_stack([d.legged[:, 3] - gt(d.rp[:, 0]), d.legged[:, 4] - gt(d.rp[:, 1])])))
-    e_z = np.abs(d.legged[:, 2] - gt(d.z))
-    e_xy = np.hypot(d.legged[:, 0] - gt(d.pose[:, 0]), d.legged[:, 1] - gt(d.pose[:, 1]))
+    dv = np.column_stack([est[:, 6] - gt(d.twist[:, 0]), est[:, 7] - gt(d.twist[:, 1]), est[:, 8] - gt(d.vz)])
+    e_rp = np.degrees(np.abs(np.column_stack([est[:, 3] - gt(d.rp[:, 0]), est[:, 4] - gt(d.rp[:, 1])])))
+    e_z = np.abs(est[:, 2] - gt(d.z))
+    e_xy = np.hypot(est[:, 0] - gt(d.pose[:, 0]), est[:, 1] - gt(d.pose[:, 1]))
     walked = float(np.sum(np.hypot(np.diff(d.pose[:, 0]), np.diff(d.pose[:, 1]))))
     return {"velocity_rmse_mps": float(np.sqrt(np.mean(np.sum(dv ** 2, axis=1)))),
             "roll_pitch_max_deg": float(e_rp.max()), "roll_pitch_rms_deg": float(np.sqrt(np.mean(e_rp ** 2))),
             "height_max_error_m": float(e_z.max()), "position_error_final_m": float(e_xy[-1]),
-            "drift_percent_of_distance": float(100.0 * e_xy[-1] / walked) if walked > 0 else float("nan")}
+            "drift_percent_of_distance": float(100.0 * e_xy[-1] / walked) if walked > 0 else float("nan"),
+            "scored_from_s": float(t[0])}
 
 
 TIMED_NODES = ("sim", "controller", "mapping", "planner", "odometry")

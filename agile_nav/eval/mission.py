@@ -16,6 +16,7 @@ import argparse
 import json
 import math
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -101,7 +102,9 @@ def graph_parameters(world, *, start=None, state_source="ground_truth", controll
         # lockstep: sim time waits for the controller's command and the followers (reproducible);
         # realtime: the sim runs on the wall clock and every node must keep up, as on a robot
         "sim": {"world": world_arg or world.name, "lockstep": not realtime,
-                **({"real_time_factor": 1.0, "wait_for_controller": True} if realtime else {}),
+                # the controller starts after the other nodes are up: hold time for it as long as they may take
+                **({"real_time_factor": 1.0, "wait_for_controller": True, "lockstep_start_timeout": 600.0}
+                   if realtime else {}),
                 **({"use_world_start": False, "start": [sx, sy, syaw]} if start else {})},
         # the controller balances on controller_state: the sim's ground truth or the leg + IMU estimate;
         # state_source chooses what mapping and planning navigate on
@@ -121,6 +124,25 @@ def _ros_value(v) -> str:
                                                       if isinstance(v, (list, tuple)) else str(v))
 
 
+RT_NODES = {"controller": 0, "sim": 1}  # --rt-priority: node -> offset above PRIO (the sim paces the world)
+
+
+def rt_priority_unavailable(prio: int) -> str:
+    """Why SCHED_FIFO at prio .. prio + 1 cannot be used here ('' when it can)."""
+    top = max(RT_NODES.values())
+    if not 2 <= prio <= os.sched_get_priority_max(os.SCHED_FIFO) - top:
+        return f"needs 2..{os.sched_get_priority_max(os.SCHED_FIFO) - top} (1 is the other nodes')"
+    if shutil.which("chrt") is None:
+        return "chrt (util-linux) not found"
+    r = subprocess.run(["chrt", "-f", str(prio + top), "true"], capture_output=True, text=True)
+    return "" if r.returncode == 0 else f"SCHED_FIFO refused ({r.stderr.strip() or r.returncode}): needs root or CAP_SYS_NICE"
+
+
+def rt_policy(name: str, prio: int) -> tuple[str, int]:
+    """chrt's policy flag and the priority of node `name` under --rt-priority PRIO."""
+    return ("-f", prio + RT_NODES[name]) if name in RT_NODES else ("-r", 1)
+
+
 def node_commands(a, world, out: Path) -> dict[str, list[str]]:
     params = graph_parameters(
         world, start=a.start, state_source=a.state_source, controller_state=a.controller_state,
@@ -128,6 +150,8 @@ def node_commands(a, world, out: Path) -> dict[str, list[str]]:
         static_map=str(world.write_nav2_map(out / "known_map.yaml")) if a.known_map else None)
     # the user's NAME:=VALUE, last, so they win
     extra = {"sim": a.sim_param, "planner": a.planner_param, "controller": a.controller_param}
+    if getattr(a, "control_dt", None):  # one period for both ends of the loop (before the user's NAME:=VALUE)
+        extra = {**extra, **{n: [f"control_dt:={a.control_dt}"] + list(extra[n]) for n in ("sim", "controller")}}
     overlay = getattr(a, "overlay_file", None)
     overlaid = overlay_nodes(overlay) if overlay else []
     return {name: ros2run_cmd(name, param_file=config_file(name), overlays=[overlay] if name in overlaid else [],
@@ -225,9 +249,14 @@ class Mission:
         self.hosts = two_hosts_up(a)  # last: nothing after it can fail and leave the namespaces
 
     # ------------------------------------------------------------ processes
-    def start_nodes(self):
+    def start_nodes(self, names=None):
+        """Start the graph's nodes (`names`: only those)."""
         (self.out / "logs").mkdir(parents=True, exist_ok=True)
         for name, cmd in node_commands(self.a, self.world, self.out).items():
+            if names is not None and name not in names:
+                continue
+            if name in RT_NODES and getattr(self.a, "rt_priority", 0):
+                cmd = ["chrt", *map(str, rt_policy(name, self.a.rt_priority))] + cmd
             cmd = on_host(self.a, self.hosts, name, cmd)
             log = open(self.out / "logs" / f"{name}.log", "w")
             log.write(" ".join(cmd) + "\n")
@@ -288,13 +317,25 @@ class Mission:
     def spin(self, seconds: float):
         time.sleep(seconds)
 
-    def wait_ready(self, timeout: float) -> list[str]:
-        """Nodes that have not said anything but 'starting' (STALE) on /diagnostics by the timeout."""
+    def raise_priorities(self, prio: int) -> None:
+        """--rt-priority for the nodes running now: every thread of every process of each node's group."""
+        for name, proc in self.procs.items():
+            pids = subprocess.run(["pgrep", "-g", str(proc.pid)], capture_output=True, text=True).stdout.split()
+            for pid in pids:
+                policy, level = rt_policy(name, prio)
+                r = subprocess.run(["chrt", "-a", policy, "-p", str(level), pid], capture_output=True, text=True)
+                if r.returncode != 0 and Path(f"/proc/{pid}").exists():
+                    print(f"[mission] --rt-priority: {name} (pid {pid}): {r.stderr.strip()}", flush=True)
+        print(f"[mission] real-time priorities: sim FIFO {prio + RT_NODES['sim']}, controller FIFO "
+              f"{prio + RT_NODES['controller']}, the other nodes RR 1", flush=True)
+
+    def wait_ready(self, timeout: float, names=NODES) -> list[str]:
+        """Nodes (of `names`) that have not said anything but 'starting' (STALE) on /diagnostics by the timeout."""
         end = time.monotonic() + timeout
-        pending = [n for n in NODES]
+        pending = list(names)
         while time.monotonic() < end and pending:
             self.spin(0.2)
-            pending = [n for n in NODES if self.status.seen.get(n, 3) == 3]
+            pending = [n for n in names if self.status.seen.get(n, 3) == 3]
             if self.dead_nodes():
                 return pending
         return pending
@@ -313,9 +354,21 @@ class Mission:
     def run(self) -> tuple[str, bool]:
         a = self.a
         tty = sys.stdout.isatty()
-        self.start_nodes()
+        # --realtime: the controller starts once the others are up, as a robot's control is switched on
+        # when its computers are; the sim holds time until its first command, so nothing falls meanwhile
+        # (a robot standing under real-time control while the other nodes start starved them of the cores)
+        first = [n for n in NODES if not (a.realtime and n == "controller")]
+        self.start_nodes(first)
         self.attach()
-        pending = self.wait_ready(a.ready_timeout)
+        # (the planner reports on its sim-time cycle, which waits for sim time to run: judged with the controller)
+        pending = self.wait_ready(a.ready_timeout, [n for n in first if len(first) == len(NODES) or n != "planner"])
+        if not pending and len(first) < len(NODES):
+            if a.rt_priority:  # the controller itself starts under SCHED_FIFO (start_nodes)
+                self.raise_priorities(a.rt_priority)
+            self.start_nodes(["controller"])
+            pending = self.wait_ready(a.ready_timeout)
+        elif not pending and a.rt_priority:
+            self.raise_priorities(a.rt_priority)
         dead = self.dead_nodes()
         if dead:
             return f"node(s) exited during start-up: {', '.join(dead)} (see {self.out / 'logs'})", False
@@ -405,6 +458,16 @@ def parse_args(argv):
     p.add_argument("--realtime", action="store_true",
                    help="no lockstep: the sim runs at real time and no node is waited for (missed deadlines "
                         "are counted on /diagnostics and in the report)")
+    p.add_argument("--control-dt", type=float, default=None, metavar="SECONDS",
+                   help="control period of the sim's state/command loop and of the controller together (their "
+                        "control_dt; default theirs, 0.002 s = 500 Hz); --realtime on 2 cores needs 0.004 (250 Hz), "
+                        "as a 500 Hz step does not fit there (README, Known limitations)")
+    p.add_argument("--rt-priority", type=int, default=0, metavar="PRIO",
+                   help="once every node is up, run the controller (PRIO) and the sim (PRIO + 1) under "
+                        "SCHED_FIFO, as a robot runs its control loop, and the other nodes under SCHED_RR at "
+                        "priority 1, below them but above every other job on this machine, as on a robot's own "
+                        "computer (2-98; 0: off; needs root or CAP_SYS_NICE). All nodes at one real-time priority would be worse than none: a "
+                        "KISS-ICP scan then runs a whole time slice before the controller gets the core back")
     p.add_argument("--sim-param", nargs="*", default=[], metavar="NAME:=VALUE",
                    help="extra sim parameters, e.g. lidar_rays:=20000")
     p.add_argument("--controller-param", nargs="*", default=[], metavar="NAME:=VALUE",
@@ -421,6 +484,12 @@ def parse_args(argv):
             overlay_nodes(a.overlay_file)
     except (OSError, ValueError) as e:
         p.error(str(e))
+    if a.control_dt is not None and not (0 < a.control_dt <= 0.02 and abs(a.control_dt * 1e3 - round(a.control_dt * 1e3)) < 1e-9):
+        p.error(f"--control-dt {a.control_dt}: needs a whole number of the sim's 1 ms physics steps, at most 0.02 s")
+    if a.rt_priority:
+        why = rt_priority_unavailable(a.rt_priority)
+        if why:
+            p.error(f"--rt-priority {a.rt_priority}: {why}")
     for name in ("goal", "start"):
         if getattr(a, name) and not all(math.isfinite(v) for v in getattr(a, name)):
             p.error(f"--{name} needs finite numbers")

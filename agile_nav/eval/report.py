@@ -3,7 +3,8 @@ figures from a recorded mission.
 
 Writes `report.json`, `report.md` and PNGs (`path.png`: map, driven path, references and yaw arrows;
 `velocities.png`: speed and yaw rate over time; `ellipse.png`: body-frame velocity against the
-ellipse). The ellipse is the planner's, from its /diagnostics in the bag (`ellipse_v_mx`, `ellipse_v_my`),
+ellipse; `safety.png`: the velocity safety constraint h_s over time and the share of control steps it
+was active in, from the controller's /diagnostics, `controller_safety`). The ellipse is the planner's, from its /diagnostics in the bag (`ellipse_v_mx`, `ellipse_v_my`),
 or the planner's defaults when the bag has none; the report says which. A bag that lacks a topic gives
 a clear message and whatever can still be computed.
 Exit 0 with a report, 2 on bad input (no such bag).
@@ -19,6 +20,96 @@ import numpy as np
 
 from agile_nav.ellipse import VelocityEllipse
 from agile_nav.eval.metrics import TIMED_NODES, MissionData, mission_metrics
+
+SAFETY_KEYS = ("h_s", "safety_active_steps", "control_steps")  # what a controller diagnostic needs for h_s
+
+
+def _num(v, default=float("nan")) -> float:
+    try:
+        return float(v)
+    except (TypeError, ValueError):
+        return default
+
+
+def _flag(v) -> bool | None:
+    """A boolean as /diagnostics spells it (str(True)), else None."""
+    return {"true": True, "false": False}.get(str(v).lower())
+
+
+def _accumulate(counts: np.ndarray) -> np.ndarray:
+    """A counter reported over time, summed across restarts (a value below the last one: counting anew)."""
+    steps = np.diff(counts, prepend=0.0)
+    return np.cumsum(np.where(steps >= 0, steps, counts))
+
+
+def controller_safety(d: MissionData) -> dict | None:
+    """The velocity safety constraint over the mission, from the controller's /diagnostics (h_s of the
+    measured state at its last MPC solve, the control steps and solves run on a plan with h_s active):
+    {"t", "h_s", "active_fraction" (per reporting interval), the cumulative "active_steps",
+    "control_steps"} as arrays, and a summary; with the weights reported, also h_s of the recorded
+    ground-truth twist ("driven_t", "driven_h_s"). None when the controller reported no h_s."""
+    rows = [s for s in d.diagnostics_of("controller") if all(k in s.values for k in SAFETY_KEYS)]
+    if not rows:
+        return None
+    t = np.array([s.t for s in rows])
+    h = np.array([_num(s.values["h_s"]) for s in rows])
+    active = _accumulate(np.array([_num(s.values["safety_active_steps"], 0.0) for s in rows]))
+    steps = _accumulate(np.array([_num(s.values["control_steps"], 0.0) for s in rows]))
+    solves = _accumulate(np.array([_num(s.values.get("safety_active_solves"), 0.0) for s in rows]))
+    plans = _accumulate(np.array([_num(s.values.get("mpc_plans"), 0.0) for s in rows]))
+    d_steps, d_active = np.diff(steps, prepend=0.0), np.diff(active, prepend=0.0)
+    fresh = d_steps > 0  # the 1 Hz timer repeats a report when no step ran since
+    fraction = np.where(fresh, d_active / np.maximum(d_steps, 1.0), np.nan)
+    last = rows[-1].values
+    out = {"t": t, "h_s": h, "active_fraction": fraction, "active_steps": active, "control_steps": steps,
+           "summary": {
+               "mpc_constraint": _flag(last.get("safety_mpc_constraint")),
+               "clamp_cmd_vel": _flag(last.get("safety_clamp_cmd_vel")),
+               "active_steps": int(active[-1]), "control_steps": int(steps[-1]),
+               "active_fraction": float(active[-1] / steps[-1]) if steps[-1] > 0 else None,
+               "active_solves": int(solves[-1]), "mpc_plans": int(plans[-1]),
+               "first_active_s": float(t[np.argmax(d_active > 0)]) if np.any(d_active > 0) else None,
+               "max_h_s_at_solves": max(_num(s.values.get("h_s_max"), -np.inf) for s in rows),
+           }}
+    weights = [_num(last.get(k)) for k in ("h_s_l1", "h_s_ltheta", "h_s_threshold")]
+    if np.all(np.isfinite(weights)) and len(d.t):
+        l1, lth, th = weights
+        out["driven_t"] = d.t
+        out["driven_h_s"] = l1 * (d.twist[:, 0] ** 2 + d.twist[:, 1] ** 2) + lth * d.twist[:, 2] ** 2 - th
+        out["summary"]["max_h_s_driven"] = float(np.max(out["driven_h_s"]))
+        out["summary"]["driven_unsafe_fraction"] = float(np.mean(out["driven_h_s"] > 0))
+    if not np.isfinite(out["summary"]["max_h_s_at_solves"]):
+        out["summary"]["max_h_s_at_solves"] = None
+    return out
+
+
+def safety_figure(sf: dict, out: Path) -> Path:
+    """h_s over time (the controller's at its solves, and of the recorded twist) above the share of
+    control steps with h_s active in each reporting interval."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, (ax, ax2) = plt.subplots(2, 1, figsize=(10, 5), sharex=True)
+    if "driven_t" in sf:
+        ax.plot(sf["driven_t"], sf["driven_h_s"], lw=0.6, alpha=0.6, label="of the driven twist (ground truth, raw)")
+    ax.plot(sf["t"], sf["h_s"], "o-", ms=3, lw=1, label="controller, measured state at its MPC solve")
+    ax.axhline(0.0, color="k", lw=0.6)
+    ax.set_ylabel("h_s (> 0: unsafe)")
+    ax.legend(fontsize=8, loc="upper right")
+    ax.grid(alpha=0.3)
+    sm = sf["summary"]
+    ax.set_title(f"velocity safety constraint: MPC constraint {sm['mpc_constraint']}, cmd_vel clamp "
+                 f"{sm['clamp_cmd_vel']}; active in {sm['active_steps']} of {sm['control_steps']} control steps")
+    ax2.step(sf["t"], np.nan_to_num(sf["active_fraction"]), where="pre", color="tab:red")
+    ax2.set_ylim(-0.05, 1.05)
+    ax2.set_ylabel("h_s active\n(share of steps)")
+    ax2.set_xlabel("time [s]")
+    ax2.grid(alpha=0.3)
+    fig.tight_layout()
+    path = out / "safety.png"
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
 
 TABLE_COLUMNS = [("time_s", "time [s]"), ("v_ave_mps", "v_ave [m/s]"), ("w_ave_radps", "w_ave [rad/s]"),
                  ("v_max_mps", "v_max [m/s]"), ("w_max_radps", "w_max [rad/s]")]
@@ -64,6 +155,15 @@ def markdown(m: dict, bag: str) -> str:
     for k in ("beyond_fraction", "p99_ratio", "max_ratio"):
         if k in env:
             rows.append((f"driven speed / measured safe speed: {k}", env[k]))
+    sm = m.get("safety_constraint")
+    if sm:
+        share = f" ({100 * sm['active_fraction']:.1f} %)" if sm.get("active_fraction") is not None else ""
+        rows += [("h_s switches: MPC constraint / cmd_vel clamp", f"{sm['mpc_constraint']} / {sm['clamp_cmd_vel']}"),
+                 ("h_s active: control steps", f"{sm['active_steps']} of {sm['control_steps']}{share}"),
+                 ("h_s active: MPC solves", f"{sm['active_solves']} of {sm['mpc_plans']}"),
+                 ("h_s first active at [s]", sm.get("first_active_s")),
+                 ("max h_s, measured state at the MPC solves", sm.get("max_h_s_at_solves")),
+                 ("max h_s of the driven twist (raw)", sm.get("max_h_s_driven"))]
     for group in TIMED_NODES:
         for k, v in sorted((m.get(group) or {}).items()):
             rows.append((f"{group} {k}", v))
@@ -179,6 +279,10 @@ def make_report(bag: Path, out: Path, world: str | None = None, goal=None, envel
     m["world"] = world
     ellipse = VelocityEllipse(m["ellipse"]["v_mx"], m["ellipse"]["v_my"])
     m["figures"] = [str(p) for p in figures(d, m, out, ellipse, w, edf)]
+    sf = controller_safety(d)
+    if sf is not None:
+        m["safety_constraint"] = sf["summary"]
+        m["figures"].append(str(safety_figure(sf, out)))
     if envelope is not None:
         fig = envelope_figure(d, m, out, envelope)
         m["figures"] += [str(fig)] if fig else []

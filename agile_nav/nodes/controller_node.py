@@ -4,7 +4,9 @@ Subscribes /joint_states (sensor_msgs/JointState), /ground_truth/odom (nav_msgs/
 `state_source: ground_truth`), /imu (kept for the estimator to come), /cmd_vel (geometry_msgs/Twist,
 body frame) and /trajectory (trajectory_msgs/MultiDOFJointTrajectory, world frame). Publishes
 /joint_commands (sensor_msgs/JointState: position = q_des, velocity = dq_des, effort = feed-forward
-torque; empty position/velocity after a fall = pure damping torque) and /diagnostics. With
+torque; empty position/velocity after a fall = pure damping torque) and /diagnostics (the controller's
+`status()`, among it the velocity safety constraint: `h_s` now, `h_s_max`, `safety_active_steps` of
+`control_steps` and `safety_active_solves` of `mpc_plans`, which `report` plots over time). With
 `serialized_io` (default) /joint_states, /imu and /ground_truth/odom are read as raw CDR bytes and
 /joint_commands is built as bytes (agile_nav/cdr.py): the same wire format, without rclpy's message
 classes; `self.imu` is then a cdr.ImuData (quaternion x, y, z, w) instead of a sensor_msgs/Imu.
@@ -112,17 +114,21 @@ class ControllerNode(Node):
         self._legged_every = max(1, int(round(1.0 / (max(self.node_cfg.legged_odom_rate, 1e-3)
                                                       * self.cfg.control_dt))))
         self.pub_cmd = self.create_publisher(JointState, "/joint_commands", 10)
+        # the state inputs keep only their latest message: a step answers the newest state, and a controller
+        # that falls behind (running free) skips states instead of answering ever older queued ones (with a
+        # queue of 10 every command came 10 periods late); in lockstep one state is in flight at a time
+        latest = 1
         if self.node_cfg.serialized_io:  # the 500 Hz topics as CDR bytes (agile_nav.cdr)
             self._joint_decoder = cdr.JointStateDecoder()
-            self.create_subscription(JointState, "/joint_states", self._on_joints_bytes, 10, raw=True)
+            self.create_subscription(JointState, "/joint_states", self._on_joints_bytes, latest, raw=True)
             if not self.estimating:
-                self.create_subscription(Odometry, "/ground_truth/odom", self._on_odom_bytes, 10, raw=True)
-            self.create_subscription(Imu, "/imu", self._on_imu_bytes, 10, raw=True)
+                self.create_subscription(Odometry, "/ground_truth/odom", self._on_odom_bytes, latest, raw=True)
+            self.create_subscription(Imu, "/imu", self._on_imu_bytes, latest, raw=True)
         else:
-            self.create_subscription(JointState, "/joint_states", self._on_joints, 10)
+            self.create_subscription(JointState, "/joint_states", self._on_joints, latest)
             if not self.estimating:
-                self.create_subscription(Odometry, "/ground_truth/odom", self._on_odom, 10)
-            self.create_subscription(Imu, "/imu", self._on_imu, 10)
+                self.create_subscription(Odometry, "/ground_truth/odom", self._on_odom, latest)
+            self.create_subscription(Imu, "/imu", self._on_imu, latest)
         self.create_subscription(Twist, "/cmd_vel", self._on_cmd_vel, 10)
         subscribe(self, MultiDOFJointTrajectory, "/trajectory", self._on_trajectory, 10)
         # the navigation pose; when it is the ground truth this node already reads, from that same reader

@@ -11,9 +11,11 @@ With `serialized_io` (default) the 500 Hz topics go out as CDR bytes built by ag
 
 Time. `lockstep: false`: the sim paces itself to `real_time_factor` (<= 0: as fast as it can).
 `lockstep: true`, while some node publishes /joint_commands: after publishing the state of time t
-(/clock, /joint_states stamped t) the sim waits for a command with header.stamp >= t, applies it and
-steps one control period; with no such command within `lockstep_timeout` (wall s) it steps with the
-last command and counts a miss. Until a first controller appears, sim time is held at its start
+(/clock, /joint_states stamped t) the sim waits for a command with header.stamp >= t - command_lag
+periods, and steps one control period with the command answering the state of t - command_lag periods
+(default 1: the controller computes its answer to t while the sim steps from t to t + dt, as on a robot
+whose loop applies a command a period late); with no such command within `lockstep_timeout` (wall s)
+it steps with the last command and counts a miss. Until a first controller appears, sim time is held at its start
 (for at most `lockstep_start_timeout` wall seconds); with nobody publishing commands after that it runs
 as if not in lockstep. Besides the controller, the nodes in `lockstep_followers` ('node:lag') bound
 how far sim time runs ahead of them: once a follower has reported on /lockstep/done (std_msgs/Header,
@@ -54,6 +56,7 @@ PACE_PERIOD = 0.002  # wall s between ticks while the sim paces itself (or runs 
 # follower holds, so it runs at this fraction of lockstep_timeout (a miss is declared up to that much
 # late); ticking every 2 ms woke the node 2-5 times per period, ~70 us of CPU each on 2 loaded cores
 LOCKSTEP_TICK_FRACTION = 0.25
+LOCKSTEP_TICK_MAX = 0.1  # wall s: the held start re-sends its state this often, and a miss is declared this late at most
 
 
 def follower_entry_ok(entry: str) -> bool:
@@ -72,7 +75,16 @@ class SimNodeConfig:
     use_world_start: bool = field(default=True, metadata={"help": "start at the world's start pose (else `start`)"})
     start: list = field(default_factory=lambda: [0.0, 0.0, 0.0], metadata={"help": "[x, y, yaw] start pose", "len": 3})
     lockstep: bool = field(default=False, metadata={"help": "step only once the controller's command for the period arrived"})
-    lockstep_timeout: float = field(default=0.1, metadata={"help": "wall seconds to wait for a command in lockstep", "gt": 0})
+    command_lag: int = field(default=1, metadata={
+        "help": "control periods between a state and the step its command drives (0 or 1). 1: the answer to "
+                "the previous period's state, as a robot's loop applies a command a period late, so in lockstep "
+                "the sim steps while the controller computes (RTF 0.53-0.54 against 0.39-0.44 with 0 on the "
+                "doorway); 0: each period steps with the answer to its own state, the sim and the controller "
+                "taking turns. Also the deadline of the missed-period count when running free", "ge": 0, "le": 1})
+    lockstep_timeout: float = field(default=2.0, metadata={
+        "help": "wall seconds to wait for a command in lockstep before stepping without it (a miss): long "
+                "enough that only a stopped controller misses, not a busy machine (at 0.1 s a corridor mission "
+                "missed 266 of 1939 periods at a load of 19-48 on 2 cores, and fell)", "gt": 0})
     lockstep_start_timeout: float = field(default=60.0, metadata={
         "help": "lockstep: wall seconds to hold sim time at its start until a controller publishes "
                 "/joint_commands (then it runs free); the robot must not collapse before control starts", "ge": 0})
@@ -166,6 +178,7 @@ class SimNode(Node):
         self.state_out_ms = RateStats(1000)  # from the period's start to its joint states sent
         self._last_advance: float | None = None
         self._command_stamp = -np.inf  # stamp of the latest command taken
+        self._lagged: list = []  # command_lag: (stamp, q_des, dq_des, tau_ff) taken, not yet due
         self.control_periods = 0  # periods stepped while a controller commands
         self.control_missed = 0  # of those, periods whose state got no command before the step
         self._last_reject = ""
@@ -268,7 +281,7 @@ class SimNode(Node):
         if self._holding and not starting:  # the hold is over: pace from now, not from start-up
             self._holding, self._anchor = False, (now, self.sim.time)
         self._holding = self._holding or starting
-        self._set_tick_period(max(PACE_PERIOD, LOCKSTEP_TICK_FRACTION * self.cfg.lockstep_timeout)
+        self._set_tick_period(max(PACE_PERIOD, min(LOCKSTEP_TICK_MAX, LOCKSTEP_TICK_FRACTION * self.cfg.lockstep_timeout))
                               if self.cfg.lockstep and (self._controller_present or starting) else PACE_PERIOD)
         if starting:
             if now >= self._next_hold_publish:  # hold time still; repeat the state for late joiners
@@ -282,6 +295,8 @@ class SimNode(Node):
                 return
             if self._waiting_since is None:  # the state of this time is out: wait for its command
                 self._waiting_since = now
+            elif self._command_stamp >= self._stamp_needed():  # command_lag 1: the answer came before the state
+                self._advance()
             elif now - self._waiting_since > self.cfg.lockstep_timeout:
                 self.misses += 1
                 self._advance()
@@ -303,8 +318,10 @@ class SimNode(Node):
         t0 = time.perf_counter()
         if self.commands:
             self.control_periods += 1
-            if self._command_stamp < self.sim.time - 1e-6:
+            if self._command_stamp < self._stamp_needed():
                 self.control_missed += 1
+        if self.cfg.command_lag:
+            self._apply_due_command()
         self.sim.step(lidar=False)
         t1 = time.perf_counter()
         self.steps += 1
@@ -329,6 +346,20 @@ class SimNode(Node):
         while now - self._rate_window[0][0] > RATE_WINDOW:
             self._rate_window.popleft()
         self._check_events()
+
+    def _apply_due_command(self) -> None:
+        """command_lag: the newest command answering a state at least command_lag periods old drives this
+        period, whenever it arrived (a faster controller's newer answers wait their turn): the same
+        commands in the same periods on any machine."""
+        bound = self._stamp_needed() + 2e-6
+        due = [c for c in self._lagged if c[0] <= bound]
+        if due:
+            self._lagged = [c for c in self._lagged if c[0] > bound]
+            self.sim.set_command(*max(due, key=lambda c: c[0])[1:])
+
+    def _stamp_needed(self) -> float:
+        """The oldest command stamp that may drive the coming period (command_lag periods back)."""
+        return self.sim.time - self.cfg.command_lag * self.sim.cfg.control_dt - 1e-6
 
     def _publish_state(self) -> None:
         stamp = cdr.stamp_from_sec(self.sim.time)
@@ -426,14 +457,17 @@ class SimNode(Node):
                 q_des, dq_des, tau_ff = (a if a.size else None for a in arrays)
             else:
                 q_des, dq_des, tau_ff = conv.joint_state_from_msg(msg, robot.JOINT_NAMES)
-            self.sim.set_command(q_des, dq_des, tau_ff)
+            if self.cfg.command_lag:  # checked now, applied at the step it is due in (_apply_due_command)
+                self._lagged.append((stamp, *self.sim.check_command(q_des, dq_des, tau_ff)))
+            else:
+                self.sim.set_command(q_des, dq_des, tau_ff)
         except ValueError as e:
             self._reject_command(str(e))
             return
         self.commands += 1
         self._command_stamp = max(self._command_stamp, stamp)
         if self.cfg.lockstep and self._waiting_since is not None:
-            if stamp >= self.sim.time - 1e-6:
+            if stamp >= self._stamp_needed():
                 self.wait_ms.add(time.monotonic() - self._waiting_since)
                 self._controller_present = True
                 if self._held_by() is None:
@@ -450,6 +484,7 @@ class SimNode(Node):
 
     def _on_reset(self, request, response):
         self.sim.reset(self.start, keep_time=True)
+        self._lagged = []  # commands for the robot before the reset
         self._waiting_since = None
         self._command_ready = False
         self._reported_collisions = 0

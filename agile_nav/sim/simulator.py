@@ -202,13 +202,19 @@ class Simulator:
         self._stream_index = 0
         self._lidar.scan_index = 0
 
-    def set_command(self, q_des=None, dq_des=None, tau_ff=None, kp=None, kd=None) -> None:
-        """Joint targets in JOINT_NAMES order (12 each); raises ValueError on a wrong size or NaN/inf."""
+    @staticmethod
+    def check_command(q_des=None, dq_des=None, tau_ff=None, kp=None, kd=None) -> list:
+        """The command's arrays (None where not given), checked: ValueError on a wrong size or NaN/inf."""
         arrays = [None if v is None else np.asarray(v, float).reshape(-1) for v in (q_des, dq_des, tau_ff, kp, kd)]
         for name, v in zip(("q_des", "dq_des", "tau_ff", "kp", "kd"), arrays):
             if v is not None and (v.size != 12 or not np.all(np.isfinite(v))):
                 raise ValueError(f"{name} must be 12 finite values, got {v.size} values"
                                  + ("" if v.size != 12 else " with NaN/inf"))
+        return arrays
+
+    def set_command(self, q_des=None, dq_des=None, tau_ff=None, kp=None, kd=None) -> None:
+        """Joint targets in JOINT_NAMES order (12 each); raises ValueError on a wrong size or NaN/inf."""
+        arrays = self.check_command(q_des, dq_des, tau_ff, kp, kd)
         self._q_des, self._dq_des = arrays[0], arrays[1]
         self._tau_ff = arrays[2] if arrays[2] is not None else np.zeros(12)
         self._kp = arrays[3] if arrays[3] is not None else self.kp

@@ -2,7 +2,8 @@
 
 The closed-loop runs are the expensive part (0.8-2 s of wall time per simulated second on this shared
 machine, depending on its load); their durations are in CLOSED_LOOP below, shortened where the issue's
-would not fit this file's ~4 min budget.
+would not fit this file's ~4 min budget. CLOSED_LOOP_NONLINEAR runs some of them again with the nonlinear
+MPC.
 """
 from __future__ import annotations
 
@@ -370,10 +371,27 @@ CLOSED_LOOP = {
 }
 
 
+# The same runs and checks with the nonlinear MPC (mpc_kind nonlinear). Not all of CLOSED_LOOP fits the
+# suite's budget (~15 min on 2 cores) twice: dropped here are trot_in_place, forward, lateral and yaw (each
+# a part of forward_yaw, random or sideways_turn), the ground-truth ablation and plan_doorway (the planner's
+# trajectory; sideways_turn is a harder corner than any it plans).
+CLOSED_LOOP_NONLINEAR = ("stand", "forward_yaw", "push", "random", "sideways_turn")
+
+
 @pytest.mark.parametrize("name", list(CLOSED_LOOP))
 def test_closed_loop(name):
-    """On the leg + IMU estimate, as on a robot; one ablation on ground truth."""
-    cfg = replace(load_controller_config(), state_source="estimator")
+    """With the convex MPC, on the leg + IMU estimate, as on a robot; one ablation on ground truth."""
+    check_closed_loop(name, "convex")
+
+
+@pytest.mark.parametrize("name", CLOSED_LOOP_NONLINEAR)
+def test_closed_loop_nonlinear(name):
+    """test_closed_loop's runs and bounds with the nonlinear MPC."""
+    check_closed_loop(name, "nonlinear")
+
+
+def check_closed_loop(name, mpc_kind):
+    cfg = replace(load_controller_config(), state_source="estimator", mpc_kind=mpc_kind)
     if name.endswith("_ground_truth"):
         name, cfg = name[: -len("_ground_truth")], replace(cfg, state_source="ground_truth")
     profile = make_profile(name, CLOSED_LOOP[name][0], seed=3, cfg=cfg)

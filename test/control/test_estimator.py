@@ -1,6 +1,8 @@
 """Leg-kinematics + IMU estimator: unit tests on synthetic inputs, and the controller balancing on it."""
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 
@@ -127,6 +129,37 @@ def test_a_nan_input_is_rejected_with_a_clear_error_and_the_filter_keeps_going(m
     assert after.is_finite() and np.allclose(after.pos, st.pos, atol=1e-3) and np.linalg.norm(after.lin_vel) < 1e-3
 
 
+def _about_x(angle):
+    return np.array([np.cos(angle / 2), np.sin(angle / 2), 0.0, 0.0])
+
+
+def test_an_imu_sample_older_than_the_joints_is_carried_to_their_time(model):
+    """The node steps on a joint state before that period's /imu arrives (250 Hz against 500 Hz: the sample is
+    4 ms old at even steps, 2 ms at odd ones). A body rolling with a constant angular acceleration: with the
+    sample's stamp the estimate's roll rate and roll are those of the joint state's time, without it they lag."""
+    alpha = 5.0  # rad/s^2 about x: roll rate alpha t, roll alpha t^2 / 2
+    walking = ContactPhase(np.ones(4, dtype=bool), np.full(4, 1.0), np.full(4, 1.0))  # no gyro-bias learning
+    results = {}
+    for name, settings in (("stamped", EstimatorSettings()),
+                           ("held", EstimatorSettings(imu_extrapolation=False, gyro_extrapolation=0.0))):
+        source = EstimatorSource(settings, model)
+        rate_err, roll_err = [], []
+        for k in range(2, 100):
+            t = k * DT
+            t_imu = (k - 2 if k % 2 == 0 else k - 1) * DT  # the newest sample that has arrived
+            imu = SimpleNamespace(t=t_imu, orientation=_about_x(alpha * t_imu ** 2 / 2),
+                                  angular_velocity=np.array([alpha * t_imu, 0.0, 0.0]), linear_acceleration=AT_REST)
+            st = source.update(t, imu, robot.STANDING_Q, np.zeros(12), walking)
+            if k > 4:  # two distinct samples give the gyro's slope
+                rate_err.append(abs(st.ang_vel[0] - alpha * t))
+                roll_err.append(abs(2 * np.arctan2(st.quat[1], st.quat[0]) - alpha * t * t / 2))
+        results[name] = (max(rate_err), max(roll_err))
+    stamped, held = results["stamped"], results["held"]
+    assert stamped[0] < 1e-9  # a linear ramp is extrapolated exactly
+    assert held[0] == pytest.approx(alpha * 2 * DT, rel=1e-6)  # 4 ms (two periods) behind at the even steps
+    assert stamped[1] < 1e-5 < 0.5 * held[1]
+
+
 # ------------------------------------------------------------------------------- closed loop (MuJoCo)
 from agile_nav.eval.harness import Profile, load_controller_config, run  # noqa: E402
 from agile_nav.params import replace_leaves  # noqa: E402
@@ -218,3 +251,28 @@ def test_when_every_stance_foot_slips_the_filter_coasts_on_the_imu(model):
         return worst
     assert run(250) < 0.05
     assert run(25) > 0.2
+
+
+def test_the_mission_metric_skips_the_spawn_drop_and_estimates_outside_ground_truth():
+    """`estimator_accuracy` (the mission report's figures): a 0.3 s spawn-drop transient (2 cm, 0.3 m/s off) and
+    an estimate stamped before the first ground truth are not scored; the steady errors after them are."""
+    from agile_nav.eval.metrics import MissionData, estimator_accuracy
+    d = MissionData()
+    d.t = np.arange(0.05, 5.0, 0.002)
+    n = len(d.t)
+    d.pose = np.column_stack([1.0 + np.maximum(d.t - 1.0, 0.0), np.zeros(n), np.zeros(n)])  # 1 m/s from t = 1 s
+    d.twist = np.column_stack([(d.t > 1.0).astype(float), np.zeros(n), np.zeros(n)])
+    d.z, d.rp, d.vz = np.full(n, 0.28), np.zeros((n, 2)), np.zeros(n)
+    d.legged_t = np.arange(0.0, 5.0, 0.01)
+    gx = np.interp(d.legged_t, d.t, d.pose[:, 0])
+    drop = d.legged_t < 0.3
+    d.legged = np.column_stack([gx, np.zeros_like(gx), 0.284 + 0.02 * drop, np.radians(np.full_like(gx, 0.3)),
+                                np.zeros_like(gx), np.zeros_like(gx),
+                                np.interp(d.legged_t, d.t, d.twist[:, 0]) + 0.03, np.zeros_like(gx), 0.3 * drop])
+    e = estimator_accuracy(d)
+    assert e["scored_from_s"] == pytest.approx(0.5)
+    assert e["velocity_rmse_mps"] == pytest.approx(0.03, abs=1e-9)
+    assert e["height_max_error_m"] == pytest.approx(0.004, abs=1e-9)
+    assert e["roll_pitch_max_deg"] == pytest.approx(0.3, abs=1e-9)
+    whole = estimator_accuracy(d, settle_s=0.0)  # the transient scored: what the report printed before
+    assert whole["height_max_error_m"] == pytest.approx(0.024, abs=1e-9) and whole["velocity_rmse_mps"] > 0.05

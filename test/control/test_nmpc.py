@@ -1,6 +1,6 @@
-"""The nonlinear SRB MPC (agile_nav/control/nmpc.py): its model, its QP, real-time iteration, the
-controller's choice of MPC, and the closed loop with it (the closed-loop tests of test_control.py, run
-with mpc_kind nonlinear on shorter profiles)."""
+"""The nonlinear SRB MPC (agile_nav/control/nmpc.py): its model, its QP, real-time iteration, its lever
+arms and the controller's choice of MPC. The closed loop with it is in test_control.py
+(test_closed_loop_nonlinear)."""
 from __future__ import annotations
 
 from dataclasses import replace
@@ -296,29 +296,33 @@ def test_future_footholds_replace_a_foot_for_its_next_stance():
     contacts = _trot(10)                      # feet 0, 3 stand for steps 0-4, then swing; 1, 2 the reverse
     feet_now = np.arange(12.0).reshape(4, 3)
     com = np.column_stack([0.1 * np.arange(10), np.zeros(10), np.full(10, 0.3)])
+    mid = com + [0.05, 0.0, 0.0]              # the path at the steps' middles (it moves 0.1 a step)
     arms = future_footholds(contacts, feet_now, com, lambda i, k: np.array([i, k, -1.0]))
-    np.testing.assert_allclose(arms[:, 0], feet_now[0] - com)        # one stance only: where it stands
-    np.testing.assert_allclose(arms[:, 1], feet_now[1] - com)        # swinging now: lands on its foothold
+    np.testing.assert_allclose(arms[:, 0], feet_now[0] - mid)        # one stance only: where it stands
+    np.testing.assert_allclose(arms[:, 1], feet_now[1] - mid)        # swinging now: lands on its foothold
     contacts[8:, [0, 3]] = True                                       # feet 0, 3 land again at step 8
     arms = future_footholds(contacts, feet_now, com, lambda i, k: np.array([i, k, -1.0]))
-    np.testing.assert_allclose(arms[:5, 0], feet_now[0] - com[:5])
-    np.testing.assert_allclose(arms[8:, 0], [0, 8, -1.0] - com[8:])   # there it stands, the body moving on
-    np.testing.assert_allclose(arms[8:, 3], [3, 8, -1.0] - com[8:])
+    np.testing.assert_allclose(arms[:5, 0], feet_now[0] - mid[:5])
+    np.testing.assert_allclose(arms[8:, 0], [0, 8, -1.0] - mid[8:])   # there it stands, the body moving on
+    np.testing.assert_allclose(arms[8:, 3], [3, 8, -1.0] - mid[8:])
 
 
-# ------------------------------------------------------------------------------------ closed loop (MuJoCo)
-# test_control.py's closed-loop checks with the nonlinear MPC, on shorter runs (s): ~90 s wall in all here
-NONLINEAR_CLOSED_LOOP = {"stand": 3.0, "forward": 6.0, "yaw": 5.0, "push": 6.0}
+def test_lever_arms_are_each_steps_mean():
+    """The model holds a lever arm over a step: it is the step's mean of foot minus the CoM (on a sideways
+    arc, 0.55 m/s at 1.5 rad/s), not its value at the step's start, v dt / 2 = 11 mm off."""
+    dt, N, v, w = 0.04, 10, 0.55, 1.5
+    radius = v / w
 
+    def com(t):
+        return np.column_stack([-radius * (1 - np.cos(w * t)), radius * np.sin(w * t), np.full(len(t), 0.3)])
 
-@pytest.mark.parametrize("name", list(NONLINEAR_CLOSED_LOOP))
-def test_closed_loop_nonlinear(name, monkeypatch):
-    import test_control as tc
-
-    load, real_run, kinds = tc.load_controller_config, tc.run, []
-    monkeypatch.setattr(tc, "load_controller_config",
-                        lambda *a, **k: replace(load(*a, **k), mpc_kind="nonlinear"))
-    monkeypatch.setattr(tc, "run", lambda profile, cfg, **k: kinds.append(cfg.mpc_kind) or real_run(profile, cfg, **k))
-    monkeypatch.setitem(tc.CLOSED_LOOP, name, (NONLINEAR_CLOSED_LOOP[name], None))
-    tc.test_closed_loop(name)
-    assert kinds == ["nonlinear"]
+    foot = np.array([0.2, 0.1, 0.02])
+    contacts = np.ones((N, 4), dtype=bool)
+    starts = com(dt * np.arange(N + 1))
+    fine = [com(dt * (k + np.linspace(0.0, 1.0, 201))) for k in range(N)]
+    exact = np.array([foot - c.mean(axis=0) for c in fine])
+    never = lambda i, k: pytest.fail("no foot lands again")               # noqa: E731
+    for path in (starts, starts[:N]):                                       # with the last step's end, without
+        arms = future_footholds(contacts, np.tile(foot, (4, 1)), path, never)
+        np.testing.assert_allclose(arms[:, 2], exact, atol=1e-3)
+    assert np.abs((foot - starts[:N]) - exact).max() > 0.01                # the step's start is well off

@@ -81,3 +81,34 @@ def test_no_overlay_unless_asked_or_present(tmp_path, monkeypatch):
         _mission_args("--overlay", str(bad))
     with pytest.raises(SystemExit):
         _mission_args("--overlay", str(tmp_path / "missing.yaml"))
+
+
+# ---- --control-dt, --rt-priority, the realtime start order (issue 15) -------------------------------
+def test_control_dt_sets_both_ends_of_the_loop_and_the_user_still_wins(tmp_path):
+    from agile_nav.eval import mission
+    cmds = mission.node_commands(_mission_args("--control-dt", "0.004", "--overlay", "none"), World.load("doorway"),
+                                 tmp_path)
+    for name in ("sim", "controller"):
+        assert "control_dt:=0.004" in cmds[name], cmds[name]
+    assert not any("control_dt" in x for x in cmds["planner"])
+    cmds = mission.node_commands(_mission_args("--control-dt", "0.004", "--overlay", "none",
+                                               "--sim-param", "control_dt:=0.002"), World.load("doorway"), tmp_path)
+    sim = [x for x in cmds["sim"] if x.startswith("control_dt:=")]
+    assert sim == ["control_dt:=0.004", "control_dt:=0.002"]  # the last one given is the one ROS takes
+    for bad in ("0.0045", "0", "-0.004", "0.05", "nan"):
+        with pytest.raises(SystemExit):
+            _mission_args("--control-dt", bad)
+
+
+def test_rt_priority_orders_the_nodes_and_refuses_what_cannot_be_had(monkeypatch):
+    from agile_nav.eval import mission
+    assert mission.rt_policy("sim", 50) == ("-f", 51)  # the sim paces the world: above the controller
+    assert mission.rt_policy("controller", 50) == ("-f", 50)
+    for name in ("odometry", "mapping", "planner", "recorder", "monitor"):
+        assert mission.rt_policy(name, 50) == ("-r", 1)  # below both, above every non-real-time job
+    with pytest.raises(SystemExit):
+        _mission_args("--rt-priority", "1")  # 1 is the other nodes'
+    with pytest.raises(SystemExit):
+        _mission_args("--rt-priority", "99")
+    monkeypatch.setattr(mission.shutil, "which", lambda _: None)
+    assert "chrt" in mission.rt_priority_unavailable(50)

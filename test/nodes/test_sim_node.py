@@ -208,6 +208,79 @@ def test_lockstep_steps_on_after_the_timeout_and_counts_misses(ros_context, exec
     assert steps >= 10 and abs(steps - (sim.misses - misses0)) <= 1  # one miss per period stepped
 
 
+class OnePeriodLateController:
+    """Answers the state of time t only once the state after it has come: a controller one period behind."""
+
+    def __init__(self, node):
+        self.pub = node.create_publisher(JointState, "/joint_commands", 10)
+        self.previous: float | None = None
+        node.create_subscription(JointState, "/joint_states", self._on_state, 10)
+
+    def _on_state(self, msg):
+        t = conv.stamp_to_sec(msg.header.stamp)
+        if self.previous is not None and t > self.previous:
+            self.pub.publish(conv.joint_state_to_msg(rm.JOINT_NAMES, self.previous, rm.STANDING_Q, np.zeros(12),
+                                                     np.zeros(12)))
+        self.previous = t
+
+
+@pytest.mark.parametrize("lag", [0, 1])
+def test_command_lag_1_steps_on_the_answer_to_the_previous_state(ros_context, executor, lag):
+    # command_lag 1: the sim publishes the next state before it needs the answer to the last one, so a
+    # controller computing while the sim steps keeps lockstep; with 0 the same controller misses every period
+    sim = start_sim(ros_context, executor, lockstep=True, lockstep_timeout=0.05, odom_rate=50.0, imu_rate=50.0,
+                    lidar_rays=500, command_lag=lag)
+    OnePeriodLateController(make_node(ros_context, executor, "late_controller"))
+    # the first state has no successor while the sim holds it, so it goes unanswered: start after it
+    assert spin_until(executor, lambda: sim.sim.time >= 0.02, 30.0), sim.sim.time
+    t0, misses0, commands0 = sim.sim.time, sim.misses, sim.commands
+    assert spin_until(executor, lambda: sim.sim.time >= t0 + 0.3, 30.0), sim.sim.time
+    periods = round((sim.sim.time - t0) / sim.sim.cfg.control_dt)
+    if lag == 1:
+        assert sim.misses == misses0 and sim.control_missed == 0, (sim.misses - misses0, sim.control_missed)
+        assert sim.commands - commands0 >= periods - 1  # one answer per state
+    else:
+        assert sim.misses - misses0 >= periods - 1, (sim.misses - misses0, periods)  # each waits out the timeout
+    assert not sim.sim.fallen
+
+
+class StampEchoController:
+    """Answers each state at once with a command whose feed-forward torque is the state's stamp (ms)."""
+
+    def __init__(self, node):
+        self.pub = node.create_publisher(JointState, "/joint_commands", 10)
+        node.create_subscription(JointState, "/joint_states", self._on_state, 10)
+
+    def _on_state(self, msg):
+        t = conv.stamp_to_sec(msg.header.stamp)
+        self.pub.publish(conv.joint_state_to_msg(rm.JOINT_NAMES, t, rm.STANDING_Q, np.zeros(12),
+                                                 np.full(12, 1e3 * t)))
+
+
+def test_command_lag_1_drives_each_period_with_the_previous_states_answer_however_fast_it_came(
+        ros_context, executor):
+    # reproducible: a controller faster than the sim's step must not get its answer applied a period early
+    sim = start_sim(ros_context, executor, lockstep=True, lockstep_timeout=0.5, odom_rate=50.0, imu_rate=50.0,
+                    lidar_rays=500, command_lag=1)
+    applied: list[tuple[float, float]] = []  # (sim time of the period's start, stamp of the command driving it)
+    set_command = sim.sim.set_command
+
+    def recording(q_des=None, dq_des=None, tau_ff=None, kp=None, kd=None):
+        applied.append((sim.sim.time, float(tau_ff[0]) * 1e-3))
+        set_command(q_des, dq_des, tau_ff, kp, kd)
+
+    sim.sim.set_command = recording
+    StampEchoController(make_node(ros_context, executor, "fast_controller"))
+    assert spin_until(executor, lambda: sim.sim.time >= 0.02, 30.0), sim.sim.time
+    misses0 = sim.misses  # (the start, while the controller is being discovered)
+    assert spin_until(executor, lambda: sim.sim.time >= 0.2, 30.0), sim.sim.time
+    dt = sim.sim.cfg.control_dt
+    assert len(applied) >= 0.2 / dt - 2
+    for t, stamp in applied:
+        assert stamp == pytest.approx(t - dt, abs=1e-6), (t, stamp)
+    assert sim.misses == misses0
+
+
 def test_lockstep_followers_bound_how_far_sim_time_runs_ahead(ros_context, executor):
     sim = start_sim(ros_context, executor, lockstep=True, lockstep_timeout=0.5, odom_rate=50.0, imu_rate=50.0,
                     lidar_rays=500, lockstep_followers=["slow_planner:0.15"], lockstep_follower_timeout=3.0)

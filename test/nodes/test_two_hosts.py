@@ -210,21 +210,29 @@ def test_the_mission_puts_nodes_on_their_hosts_and_removes_the_namespaces_when_i
                              "--link-faults", "topics=/points drop=0.5"], cwd=ROOT, text=True,
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True)
     mine = two_hosts.TwoHosts(str(proc.pid))
-    end = time.monotonic() + 60
-    while time.monotonic() < end and not (tmp_path / "m/logs/monitor.log").exists():  # every node started
-        time.sleep(0.2)
-    assert mine.exists(), namespaces()
-    for name, host in two_hosts.HOST_OF.items():  # the command line each node was started with
-        log = tmp_path / "m/logs" / f"{name}.log"
-        if name in ("monitor", "send_goal"):  # their commands are not logged
-            continue
-        cmd = log.read_text().splitlines()[0]
-        assert cmd.startswith(f"ip netns exec {mine.ns(host)} "), (name, cmd)
-        faulted = host == "planning"  # --fault-host's default
-        assert ("link_fault_topics:=/points" in cmd) == faulted and ("link_fault_drop:=0.5" in cmd) == faulted, cmd
-    time.sleep(2.0)  # the nodes are starting in the namespaces
-    os.kill(proc.pid, signal.SIGINT)  # Ctrl-C to the harness alone
-    out, _ = proc.communicate(timeout=90)
-    assert proc.returncode != 0
-    assert "stopping: interrupted" in out, out[-2000:]
-    assert not mine.exists(), namespaces()
+    try:
+        end = time.monotonic() + 60
+        while time.monotonic() < end and not (tmp_path / "m/logs/monitor.log").exists():  # every node started
+            time.sleep(0.2)
+        assert mine.exists(), namespaces()
+        for name, host in two_hosts.HOST_OF.items():  # the command line each node was started with
+            log = tmp_path / "m/logs" / f"{name}.log"
+            if name in ("monitor", "send_goal"):  # their commands are not logged
+                continue
+            cmd = log.read_text().splitlines()[0]
+            assert cmd.startswith(f"ip netns exec {mine.ns(host)} "), (name, cmd)
+            faulted = host == "planning"  # --fault-host's default
+            assert ("link_fault_topics:=/points" in cmd) == faulted and ("link_fault_drop:=0.5" in cmd) == faulted, cmd
+        time.sleep(2.0)  # the nodes are starting in the namespaces
+        os.kill(proc.pid, signal.SIGINT)  # Ctrl-C to the harness alone
+        out, _ = proc.communicate(timeout=90)
+        assert proc.returncode != 0
+        assert "stopping: interrupted" in out, out[-2000:]
+        assert not mine.exists(), namespaces()
+    finally:  # a failed check must not leave the harness and its nodes running: Ctrl-C stops them all
+        if proc.poll() is None:
+            os.kill(proc.pid, signal.SIGINT)
+            try:
+                proc.communicate(timeout=90)  # (reading its output: a full pipe would block it)
+            except subprocess.TimeoutExpired:
+                os.killpg(proc.pid, signal.SIGKILL)
