@@ -109,7 +109,9 @@ def graph_parameters(world, *, start=None, state_source="ground_truth", controll
         # the controller balances on controller_state: the sim's ground truth or the leg + IMU estimate;
         # state_source chooses what mapping and planning navigate on
         # its own frame is the planner's when both are the sim's: no alignment (and no second 500 Hz reader)
+        # running free, a step answers the newest state (a queue would hand it ever older ones)
         "controller": {"state_source": controller_state, "initial_pose": [sx, sy, syaw],
+                       **({"state_queue_depth": 1} if realtime else {}),
                        **({} if controller_state == state_source == "ground_truth" else {"nav_odom_topic": odom_topic})},
         "odometry": {"initial_pose": [sx, sy, STANDING_HEIGHT, 0.0, 0.0, syaw]},
         "mapping": {"odom_topic": odom_topic, "bounds": [xmin - 1.0, ymin - 1.0, xmax + 1.0, ymax + 1.0]},

@@ -51,6 +51,11 @@ class ControllerNodeConfig:
         "help": "run a step only when odometry of the joint state's stamp is in (else use the latest odometry)"})
     odom_max_age: float = field(default=0.05, metadata={
         "help": "odometry older than this (sim s) than the joint state: no step, a warning", "gt": 0})
+    state_queue_depth: int = field(default=10, metadata={
+        "help": "queue depth of the state inputs (/joint_states, /ground_truth/odom, /imu). In lockstep every "
+                "state must be answered (with the sim's command_lag 1 two can be waiting), so 10; running free, "
+                "1: a step answers the newest state, and a controller that falls behind skips states instead of "
+                "answering ones up to 10 periods old (the --realtime mission sets it)", "ge": 1})
     diagnostics_every: int = field(default=250, metadata={"help": "control steps between diagnostics updates", "ge": 1})
     initial_pose: list = field(default_factory=lambda: [0.0, 0.0, 0.0], metadata={
         "help": "state_source estimator: the base's start [x, y, yaw] in the odom frame (the estimator's origin; "
@@ -114,21 +119,18 @@ class ControllerNode(Node):
         self._legged_every = max(1, int(round(1.0 / (max(self.node_cfg.legged_odom_rate, 1e-3)
                                                       * self.cfg.control_dt))))
         self.pub_cmd = self.create_publisher(JointState, "/joint_commands", 10)
-        # the state inputs keep only their latest message: a step answers the newest state, and a controller
-        # that falls behind (running free) skips states instead of answering ever older queued ones (with a
-        # queue of 10 every command came 10 periods late); in lockstep one state is in flight at a time
-        latest = 1
+        depth = self.node_cfg.state_queue_depth  # see its help: 10 in lockstep, 1 running free
         if self.node_cfg.serialized_io:  # the 500 Hz topics as CDR bytes (agile_nav.cdr)
             self._joint_decoder = cdr.JointStateDecoder()
-            self.create_subscription(JointState, "/joint_states", self._on_joints_bytes, latest, raw=True)
+            self.create_subscription(JointState, "/joint_states", self._on_joints_bytes, depth, raw=True)
             if not self.estimating:
-                self.create_subscription(Odometry, "/ground_truth/odom", self._on_odom_bytes, latest, raw=True)
-            self.create_subscription(Imu, "/imu", self._on_imu_bytes, latest, raw=True)
+                self.create_subscription(Odometry, "/ground_truth/odom", self._on_odom_bytes, depth, raw=True)
+            self.create_subscription(Imu, "/imu", self._on_imu_bytes, depth, raw=True)
         else:
-            self.create_subscription(JointState, "/joint_states", self._on_joints, latest)
+            self.create_subscription(JointState, "/joint_states", self._on_joints, depth)
             if not self.estimating:
-                self.create_subscription(Odometry, "/ground_truth/odom", self._on_odom, latest)
-            self.create_subscription(Imu, "/imu", self._on_imu, latest)
+                self.create_subscription(Odometry, "/ground_truth/odom", self._on_odom, depth)
+            self.create_subscription(Imu, "/imu", self._on_imu, depth)
         self.create_subscription(Twist, "/cmd_vel", self._on_cmd_vel, 10)
         subscribe(self, MultiDOFJointTrajectory, "/trajectory", self._on_trajectory, 10)
         # the navigation pose; when it is the ground truth this node already reads, from that same reader

@@ -17,10 +17,12 @@ def test_graph_parameters_are_the_demos():
     assert set(p) == set(NODES)
     assert p["sim"]["lockstep"] is False and p["sim"]["real_time_factor"] == 1.0
     assert p["controller"]["state_source"] == "estimator" and p["controller"]["nav_odom_topic"] == "/odom"
+    assert p["controller"]["state_queue_depth"] == 1  # running free: the newest state, not a queued one
     assert p["mapping"]["odom_topic"] == p["planner"]["odom_topic"] == "/odom"
     assert p["controller"]["initial_pose"] == list(world.start)
     q = graph_parameters(world, start=(1.0, 2.0, 0.5))
     assert "nav_odom_topic" not in q["controller"]  # both on the sim's state: one frame, nothing to align
+    assert "state_queue_depth" not in q["controller"]  # lockstep: every state answered (the node's default)
     assert q["sim"]["start"] == [1.0, 2.0, 0.5] and q["sim"]["use_world_start"] is False
     assert q["odometry"]["initial_pose"][:2] == [1.0, 2.0] and q["odometry"]["initial_pose"][5] == 0.5
 
