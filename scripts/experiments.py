@@ -68,7 +68,7 @@ CORRIDOR_PARAMS = ["search_v_ref:=1.5", "search_w_ref:=1.0", "nto_v_max:=1.5"]
 DOORWAY_PARAMS = ["search_v_ref:=0.8", "search_w_ref:=1.2"]
 
 
-def run(world: str, planner: str, timeout: float, known_map: bool) -> dict:
+def run(world: str, planner: str, timeout: float, known_map: bool, extra: list[str]) -> dict:
     out = OUT / f"{world}_{planner}"
     if out.exists():
         shutil.rmtree(out)
@@ -79,7 +79,7 @@ def run(world: str, planner: str, timeout: float, known_map: bool) -> dict:
     # hand-set rows never pick up a config/identified.yaml a user may have written
     overlay = str(IDENTIFIED) if planner.endswith("-id") else "none"
     cmd = [str(ROOT / "scripts/demo.sh"), "--world", world, "--planner", mode, "--state-source", nav, "--controller-state", state, "--timeout",
-           str(timeout), "--out", str(out), "--overlay", overlay]
+           str(timeout), "--out", str(out), "--overlay", overlay, *extra]
     if world in ("corridor", "clutter"):
         cmd += ["--planner-param", *CORRIDOR_PARAMS]
     elif world in MAPPED:
@@ -182,7 +182,12 @@ def main(argv=None) -> int:
     p.add_argument("--no-readme", action="store_true")
     p.add_argument("--rows", nargs="*", default=[], choices=[f"{w}/{m}" for w, m in RUNS], metavar="WORLD/METHOD",
                    help="run only these rows (e.g. doorway/full-id), keeping the others from the last run")
+    p.add_argument("--rt-priority", type=int, metavar="PRIO",
+                   help="demo.sh --rt-priority: the sim and the controller under SCHED_FIFO (root or CAP_SYS_NICE); "
+                        "lockstep, so the same trajectories, in less wall time")
+    p.add_argument("--keep-bags", action="store_true", help="keep each row's bag and node logs (not for the repo)")
     a = p.parse_args(argv)
+    extra = ["--rt-priority", str(a.rt_priority)] if a.rt_priority is not None else []
     OUT.mkdir(parents=True, exist_ok=True)
     wanted = [tuple(r.split("/")) for r in a.rows] or [(w, m) for w, m in RUNS if not a.only or w == a.only]
     results = {}
@@ -193,7 +198,7 @@ def main(argv=None) -> int:
             if (world, planner) not in wanted:
                 results[(world, planner)] = m
     for world, planner in wanted:
-        results[(world, planner)] = run(world, planner, a.timeout, not a.unknown_doorway)
+        results[(world, planner)] = run(world, planner, a.timeout, not a.unknown_doorway, extra)
     results = {k: results[k] for k in RUNS if k in results}
     md = table(results)
     margin = doorway_margin(results)
@@ -208,7 +213,7 @@ def main(argv=None) -> int:
         f = OUT / f"{world}_{planner}" / "report" / "path.png"
         if f.exists():
             figures.append(str(f.relative_to(ROOT)))
-        for bulky in ("bag", "logs"):  # keep the reports in the repo, not the bags and node logs
+        for bulky in () if a.keep_bags else ("bag", "logs"):  # keep the reports in the repo, not the bags and node logs
             if (OUT / f"{world}_{planner}" / bulky).exists():
                 shutil.rmtree(OUT / f"{world}_{planner}" / bulky)
     print(md)

@@ -49,6 +49,8 @@ MPC_KINDS = ("convex", "nonlinear")
 MPC_MODES = ("inline", "threaded", "latest")
 MPC_WORKERS = ("thread", "process")
 MAX_GAIT_CATCH_UP = 0.1  # s: a longer gap is a stall, not skipped periods; the gait then resumes where it was
+STATE_PERIOD_WINDOW = 50  # steps over which the states' period is measured (its median: skips do not move it)
+PERIOD_MISMATCH = 0.25    # relative difference of the states' period from control_dt that is reported
 
 
 @dataclass
@@ -313,6 +315,10 @@ class Controller:
         self.plan_time = -np.inf
         self.next_mpc = -np.inf
         self._last_update_t = np.inf  # no catch-up at the first step
+        # the period the states come at, measured: the gait and the joint commands step by it, so a sim or a
+        # robot whose control period is not control_dt is followed in time (and reported: period_mismatch)
+        self.state_period = self.cfg.control_dt
+        self._gaps: list[float] = []
         self.skipped_periods = 0  # control periods with no step (their state skipped), caught up by the gait
         self.still_since = None
         self.safety_active = False   # the plan in use: h_s bound (or its slack was used) in its solve
@@ -354,9 +360,11 @@ class Controller:
         # the gait keeps to time: after skipped periods (a controller running free behind the world) its
         # phase catches up, else the feet run slow against the MPC and the reference, which go by t
         gap = t - self._last_update_t
-        if self.cfg.control_dt * 1.5 < gap < MAX_GAIT_CATCH_UP:
-            self.gait.advance(gap - self.cfg.control_dt)
-            self.skipped_periods += int(round(gap / self.cfg.control_dt)) - 1
+        if 0.0 < gap < MAX_GAIT_CATCH_UP:
+            self._measure_state_period(gap)
+            if gap > 1.5 * self.state_period:
+                self.gait.advance(gap - self.state_period)
+                self.skipped_periods += int(round(gap / self.state_period)) - 1
         self._last_update_t = t
         kin = self.model.update(state.pos, state.quat, state.lin_vel, state.ang_vel, state.q, state.dq)
         mode = self.cfg.mpc_mode
@@ -394,7 +402,7 @@ class Controller:
         if not res.ok:
             self.wbc_failures += 1
         self.wbc_ms.append((time.perf_counter() - t0) * 1e3)
-        self.gait.advance(self.cfg.control_dt)
+        self.gait.advance(self.state_period)  # to the next state's time
         return self._joint_command(kin, state, contacts, res, sw_pos, sw_vel)
 
     # ---- pieces -------------------------------------------------------------------------------------
@@ -516,8 +524,22 @@ class Controller:
         acc[3:] = np.linalg.solve(I_w, torque - np.cross(w, I_w @ w))
         return acc
 
+    def _measure_state_period(self, gap: float) -> None:
+        self._gaps.append(gap)
+        if len(self._gaps) >= STATE_PERIOD_WINDOW:
+            measured = float(np.median(self._gaps))
+            # control_dt itself while the states keep to it (stamps carry rounding; the gait stays exact)
+            close = abs(measured - self.cfg.control_dt) < 0.01 * self.cfg.control_dt
+            self.state_period = self.cfg.control_dt if close else measured
+            self._gaps.clear()
+
+    @property
+    def period_mismatch(self) -> bool:
+        """The states come at a period other than control_dt (a sim or robot set up with another one)."""
+        return abs(self.state_period - self.cfg.control_dt) > PERIOD_MISMATCH * self.cfg.control_dt
+
     def _joint_command(self, kin, state, contacts, res, sw_pos, sw_vel) -> JointCommand:
-        dt = self.cfg.control_dt
+        dt = self.state_period  # the command holds until the next state
         q, dq = state.q, state.dq
         qdd = res.qdd[6:]
         q_des = q + dq * dt + 0.5 * qdd * dt * dt
@@ -569,4 +591,6 @@ class Controller:
             "mpc_failures": self.mpc_failures, "wbc_failures": self.wbc_failures,
             "mpc_mode": self.cfg.mpc_mode, "mpc_plans": self.mpc_plans, "mpc_late": self.mpc_late,
             "skipped_periods": self.skipped_periods,
+            "state_period_ms": self.state_period * 1e3,
+            "period_mismatch": self.period_mismatch,
         }

@@ -23,7 +23,8 @@ from agile_nav.params import param
 @dataclass
 class AlignmentSettings:
     blend: float = param(0.2, "share of a small change of the navigation-to-controller transform taken per navigation pose", gt=0, le=1)
-    jump_distance: float = param(0.3, "a change of the transform beyond this is a pose jump: taken at once, reported [m]", ge=0)
+    jump_distance: float = param(0.3, "a move of the robot's mapped position beyond this when the transform changes is a "
+                                      "pose jump: taken at once, reported [m]", ge=0)
     jump_yaw: float = param(0.2, "a change of the transform's yaw beyond this is a pose jump [rad]", ge=0)
     history: float = param(2.0, "controller poses kept to match navigation poses by stamp [s]", gt=0)
     max_match_gap: float = param(0.02, "a navigation pose whose stamp lies this far from every kept controller pose is ignored [s]", gt=0)
@@ -63,11 +64,14 @@ class FrameAlignment:
         if abs(times[k] - t) > self.s.max_match_gap:
             return f"navigation pose at {t:.3f} s matches no controller pose (nearest {times[k]:.3f} s): ignored"
         own = np.array(self._poses[k][1:])
-        T_new = compose(own, inverse(np.asarray(nav_pose, float)))
+        nav_pose = np.asarray(nav_pose, float)
+        T_new = compose(own, inverse(nav_pose))
         if self.T is None:
             self.T = T_new
             return None
-        d = float(np.hypot(*(T_new[:2] - self.T[:2])))
+        # the jump is where the robot moves, not T's translation: that also turns with T's yaw, about the
+        # navigation frame's origin, so a 0.02 rad noise 20 m out read as a 0.4 m "jump"
+        d = float(np.hypot(*(own[:2] - compose(self.T, nav_pose)[:2])))
         dyaw = float(angle_diff(T_new[2], self.T[2]))
         if d > self.s.jump_distance or abs(dyaw) > self.s.jump_yaw:
             self.T = T_new

@@ -428,6 +428,12 @@ class ControllerNode(Node):
             return
         st = c.status()
         level = ERROR if c.fallen else (WARN if ("stale" in st["reason"] or "non-finite" in st["reason"] or "braking" in st["reason"]) else OK)
+        message = f"{st['mode']}: {st['reason']}"
+        if c.period_mismatch and not c.fallen:
+            level = max(level, WARN)
+            message += (f"; steps come every {st['state_period_ms']:.1f} ms, control_dt is "
+                        f"{self.cfg.control_dt * 1e3:.1f} ms: the gait and commands follow the states (set the "
+                        f"sim's or robot's control period and the controller's together: mission --control-dt)")
         values = {k: v for k, v in st.items() if k != "reason"}
         values.update(self.timing.summary("step"))
         values.update(self.mpc_timing.summary("mpc"))
@@ -435,7 +441,7 @@ class ControllerNode(Node):
         values.update(self.publish_timing.summary("publish"))
         values.update(self.tf_timing.summary("tf"))
         values.update(steps=self.steps, rejected=self.rejected, sim_time=self.time, state_source=self.source.name)
-        self.diag.set(level, f"{st['mode']}: {st['reason']}", **values)
+        self.diag.set(level, message, **values)
 
 
 def _odom_state(d: cdr.OdometryData) -> conv.OdomState:

@@ -1,9 +1,9 @@
 """Locomotion controller: unit tests of each piece, then closed-loop runs in MuJoCo through the harness.
 
 The closed-loop runs are the expensive part (0.8-2 s of wall time per simulated second on this shared
-machine, depending on its load); their durations are in CLOSED_LOOP below, shortened where the issue's
-would not fit this file's ~4 min budget. CLOSED_LOOP_NONLINEAR runs some of them again with the nonlinear
-MPC.
+machine, depending on its load): the module starts all of them at once on two worker processes
+(`closed_loop_runs`). Their durations are in CLOSED_LOOP below; CLOSED_LOOP_NONLINEAR runs some of them
+again with the nonlinear MPC.
 """
 from __future__ import annotations
 
@@ -378,26 +378,47 @@ CLOSED_LOOP = {
 CLOSED_LOOP_NONLINEAR = ("stand", "forward_yaw", "push", "random", "sideways_turn")
 
 
-@pytest.mark.parametrize("name", list(CLOSED_LOOP))
-def test_closed_loop(name):
-    """With the convex MPC, on the leg + IMU estimate, as on a robot; one ablation on ground truth."""
-    check_closed_loop(name, "convex")
+CLOSED_LOOP_TESTS = ("test_closed_loop", "test_closed_loop_nonlinear")
 
 
-@pytest.mark.parametrize("name", CLOSED_LOOP_NONLINEAR)
-def test_closed_loop_nonlinear(name):
-    """test_closed_loop's runs and bounds with the nonlinear MPC."""
-    check_closed_loop(name, "nonlinear")
-
-
-def check_closed_loop(name, mpc_kind):
+def simulate_closed_loop(name: str, mpc_kind: str):
+    """One closed-loop run (in a worker process): its controller settings, duration and metrics."""
     cfg = replace(load_controller_config(), state_source="estimator", mpc_kind=mpc_kind)
     if name.endswith("_ground_truth"):
         name, cfg = name[: -len("_ground_truth")], replace(cfg, state_source="ground_truth")
     profile = make_profile(name, CLOSED_LOOP[name][0], seed=3, cfg=cfg)
-    m = run(profile, cfg, seed=3)
+    return name, cfg, profile.duration, run(profile, cfg, seed=3)
+
+
+@pytest.fixture(scope="module")
+def closed_loop_runs(request):
+    """Every closed-loop run this session selected, started at once on two worker processes (one per
+    core; each run is one single-threaded process), the longest first: the module's runs then take about
+    half their serial wall time. A test waits for its own run only."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+    wanted = [(item.callspec.params["name"], "nonlinear" if item.originalname.endswith("_nonlinear") else "convex")
+              for item in request.session.items if getattr(item, "originalname", None) in CLOSED_LOOP_TESTS]
+    longest_first = sorted(wanted, key=lambda w: -(CLOSED_LOOP[w[0].removesuffix("_ground_truth")][0] or 20.0))
+    with ProcessPoolExecutor(max_workers=2, mp_context=multiprocessing.get_context("spawn")) as pool:
+        yield {w: pool.submit(simulate_closed_loop, *w) for w in longest_first}
+
+
+@pytest.mark.parametrize("name", list(CLOSED_LOOP))
+def test_closed_loop(name, closed_loop_runs):
+    """With the convex MPC, on the leg + IMU estimate, as on a robot; one ablation on ground truth."""
+    check_closed_loop(*closed_loop_runs[(name, "convex")].result())
+
+
+@pytest.mark.parametrize("name", CLOSED_LOOP_NONLINEAR)
+def test_closed_loop_nonlinear(name, closed_loop_runs):
+    """test_closed_loop's runs and bounds with the nonlinear MPC."""
+    check_closed_loop(*closed_loop_runs[(name, "nonlinear")].result())
+
+
+def check_closed_loop(name, cfg, duration, m):
     assert not m["fell"], m["fall_reason"]
-    assert m["duration_s"] == pytest.approx(profile.duration, abs=0.01)
+    assert m["duration_s"] == pytest.approx(duration, abs=0.01)
     assert m["mpc_failures"] <= 2 and m["wbc_failures"] <= 2
     if name == "stand":
         assert abs(m["mean_height"] - cfg.body_height) < 0.02 and m["foot_slip_m"] < 0.01

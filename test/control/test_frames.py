@@ -38,3 +38,20 @@ def test_alignment_maps_trajectories_blends_drift_and_reports_jumps():
     assert msg and "jumped" in msg and al.jumps == 1
     np.testing.assert_allclose(al.T, T_jump, atol=1e-9)
     assert al.update(0.3, [np.nan, 0.0, 0.0]) is None and al.jumps == 1  # a NaN pose changes nothing
+
+
+def test_a_small_turn_of_the_transform_far_from_the_origin_is_not_a_jump():
+    """0.02 rad of odometry yaw noise 20 m from the navigation frame's origin moves T's translation by
+    0.4 m but the robot's mapped position by nothing: no jump (the clutter mission reported 19 such)."""
+    al = FrameAlignment(AlignmentSettings(blend=0.2, jump_distance=0.3, jump_yaw=0.2))
+    nav = np.array([20.0, 3.0, 0.4])
+    al.record(0.0, nav)  # the controller's frame is the navigation frame, to start with
+    assert al.update(0.0, nav) is None
+    turned = np.array([0.0, 0.0, 0.02])  # the controller's estimate, turned about the robot
+    own = compose(compose(compose(nav, turned), inverse(nav)), nav)
+    al.record(0.1, own)
+    assert al.update(0.1, nav) is None and al.jumps == 0
+    assert abs(al.T[0]) + abs(al.T[1]) > 0.05  # T's translation did move (lever arm), blended in
+    # the robot really displaced by 0.5 m at the same place is one
+    al.record(0.2, compose(al.T, nav) + [0.5, 0.0, 0.0])
+    assert "jumped" in al.update(0.2, nav) and al.jumps == 1

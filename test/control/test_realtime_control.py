@@ -6,7 +6,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from agile_nav.control.controller import MAX_GAIT_CATCH_UP, Controller, ControllerConfig
+from agile_nav.control.controller import MAX_GAIT_CATCH_UP, STATE_PERIOD_WINDOW, Controller, ControllerConfig
 from agile_nav.control.state import RobotState
 from agile_nav.robot import model as robot
 
@@ -44,6 +44,32 @@ def test_a_stall_longer_than_the_catch_up_bound_resumes_the_gait_where_it_was():
     ctl.update(4 * dt + 2 * MAX_GAIT_CATCH_UP, standing_state())
     assert (ctl.gait.phase - before) % 1.0 == pytest.approx(dt / period, abs=1e-9)
     assert ctl.status()["skipped_periods"] == 0
+
+
+@pytest.mark.parametrize("state_dt, control_dt", [(0.002, 0.004), (0.004, 0.002)])
+def test_states_at_another_period_than_control_dt_are_followed_in_time_and_reported(state_dt, control_dt):
+    """A sim or robot whose control period is not the controller's: the gait keeps to the states' time
+    (it used to step control_dt per state: twice too fast at 2 ms states for 4 ms) and says so."""
+    cfg = replace(ControllerConfig(), gait_mode="walk", control_dt=control_dt)
+    ctl = Controller(cfg)
+    k = 0
+    for k in range(STATE_PERIOD_WINDOW + 1):  # until the period is measured
+        ctl.update(k * state_dt, standing_state())
+    assert ctl.status()["period_mismatch"] and ctl.status()["state_period_ms"] == pytest.approx(state_dt * 1e3)
+    period, before = ctl.gait.gait.period, ctl.gait.phase
+    n = 40  # fewer states than a trot cycle (0.1-0.2 s here), so the phase does not wrap
+    for j in range(1, n + 1):
+        ctl.update((k + j) * state_dt, standing_state())
+    assert (ctl.gait.phase - before) % 1.0 == pytest.approx(n * state_dt / period, abs=1e-9)
+    assert n * state_dt < period
+
+
+def test_states_at_control_dt_are_no_mismatch():
+    cfg = replace(ControllerConfig(), gait_mode="walk")
+    ctl = Controller(cfg)
+    for k in range(3 * STATE_PERIOD_WINDOW):
+        ctl.update(k * cfg.control_dt, standing_state())
+    assert not ctl.status()["period_mismatch"] and ctl.state_period == cfg.control_dt
 
 
 def _can_fifo() -> bool:

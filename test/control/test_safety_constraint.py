@@ -8,19 +8,6 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from rosbags.typesys.stores.ros2_jazzy import (builtin_interfaces__msg__Time as Time,
-                                               diagnostic_msgs__msg__DiagnosticArray as DiagArray,
-                                               diagnostic_msgs__msg__DiagnosticStatus as DiagStatus,
-                                               diagnostic_msgs__msg__KeyValue as KeyValue,
-                                               geometry_msgs__msg__Point as Point,
-                                               geometry_msgs__msg__Pose as Pose,
-                                               geometry_msgs__msg__PoseWithCovariance as PoseCov,
-                                               geometry_msgs__msg__Quaternion as Quat,
-                                               geometry_msgs__msg__Twist as Twist,
-                                               geometry_msgs__msg__TwistWithCovariance as TwistCov,
-                                               geometry_msgs__msg__Vector3 as Vec3,
-                                               nav_msgs__msg__Odometry as Odometry,
-                                               std_msgs__msg__Header as Header)
 
 from agile_nav.bagio import TYPESTORE, BagWriter
 from agile_nav.control.nmpc import Nmpc, NmpcSettings
@@ -31,6 +18,7 @@ from agile_nav.control.srb_mpc import MpcSettings, SrbMpc
 from agile_nav.eval.harness import Profile, load_controller_config, run
 from agile_nav.eval.report import make_report
 from agile_nav.robot import model as robot
+from bag_messages import diagnostics, odometry
 
 MU = 0.6
 UNSAFE = (1.5, 0.0, 2.0)  # inside the cmd_vel limits (1.5 x 0.6, 2 rad/s), h_s = 2.25 + 1.2 - 3 = +0.45
@@ -138,23 +126,6 @@ def test_active_steps_counted_on_an_unsafe_command(closed_loops):
 
 
 # --------------------------------------------------------------------------------------------- report
-def _hdr(t):
-    return Header(stamp=Time(sec=int(t), nanosec=int(round((t % 1) * 1e9))), frame_id="world")
-
-
-def _odom(t, x, vx, wz):
-    return Odometry(header=_hdr(t), child_frame_id="base_link",
-                    pose=PoseCov(pose=Pose(position=Point(x=x, y=0.0, z=0.3), orientation=Quat(x=0., y=0., z=0., w=1.)),
-                                 covariance=np.zeros(36)),
-                    twist=TwistCov(twist=Twist(linear=Vec3(x=vx, y=0.0, z=0.0), angular=Vec3(x=0.0, y=0.0, z=wz)),
-                                   covariance=np.zeros(36)))
-
-
-def _diag(t, **values):
-    return DiagArray(header=_hdr(t), status=[DiagStatus(level=0, name="controller", message="", hardware_id="agile_nav",
-                                                        values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])])
-
-
 def write_safety_bag(path):
     """10 s at 1 m/s, but 1.5 m/s turning at 2 rad/s (h_s = +0.45) for t in [5, 7); the controller reports
     every 0.5 s (250 steps) that its plans had h_s active in the steps of that interval, twice per report
@@ -168,7 +139,7 @@ def write_safety_bag(path):
         t = i * 0.01
         turning = 5.0 <= t < 7.0
         vx, wz = (1.5, 2.0) if turning else (1.0, 0.0)
-        w.write("/ground_truth/odom", int(round(t * 1e9)), ser(_odom(t, x, vx, wz), "nav_msgs/msg/Odometry"))
+        w.write("/ground_truth/odom", int(round(t * 1e9)), ser(odometry(t, x, 0.0, 0.0, vx, 0.0, wz), "nav_msgs/msg/Odometry"))
         x += vx * 0.01
         if i % 50 == 0 and i > 0:
             if abs(t - 8.0) < 1e-9:
@@ -185,7 +156,7 @@ def write_safety_bag(path):
                         h_s_threshold=3.0)
             for k in range(2 if 2.0 <= t < 3.0 else 1):
                 w.write("/diagnostics", int(round((t + 0.001 * k) * 1e9)),
-                        ser(_diag(t, **vals), "diagnostic_msgs/msg/DiagnosticArray"))
+                        ser(diagnostics(t, "controller", **vals), "diagnostic_msgs/msg/DiagnosticArray"))
     w.close()
 
 
@@ -211,7 +182,7 @@ def test_report_without_h_s_diagnostics_has_no_safety_panel(tmp_path):
     w = BagWriter(tmp_path / "bag")
     w.add_topic("/ground_truth/odom", "nav_msgs/msg/Odometry")
     for i in range(200):
-        w.write("/ground_truth/odom", i * 10_000_000, TYPESTORE.serialize_cdr(_odom(i * 0.01, i * 0.01, 1.0, 0.0),
+        w.write("/ground_truth/odom", i * 10_000_000, TYPESTORE.serialize_cdr(odometry(i * 0.01, i * 0.01, 0.0, 0.0, 1.0, 0.0, 0.0),
                                                                                 "nav_msgs/msg/Odometry"))
     w.close()
     m = make_report(tmp_path / "bag", tmp_path / "out")

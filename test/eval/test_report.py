@@ -5,44 +5,11 @@ import subprocess
 
 import numpy as np
 import pytest
-from rosbags.typesys.stores.ros2_jazzy import (builtin_interfaces__msg__Time as Time,
-                                               diagnostic_msgs__msg__DiagnosticArray as DiagArray,
-                                               diagnostic_msgs__msg__DiagnosticStatus as DiagStatus,
-                                               diagnostic_msgs__msg__KeyValue as KeyValue,
-                                               geometry_msgs__msg__Point as Point,
-                                               geometry_msgs__msg__Pose as Pose,
-                                               geometry_msgs__msg__PoseStamped as PoseStamped,
-                                               geometry_msgs__msg__PoseWithCovariance as PoseCov,
-                                               geometry_msgs__msg__Quaternion as Quat,
-                                               geometry_msgs__msg__Twist as Twist,
-                                               geometry_msgs__msg__TwistWithCovariance as TwistCov,
-                                               geometry_msgs__msg__Vector3 as Vec3,
-                                               nav_msgs__msg__Odometry as Odometry,
-                                               std_msgs__msg__Header as Header)
 
 from agile_nav.bagio import TYPESTORE, BagWriter
 from agile_nav.eval.report import make_report
+from bag_messages import PoseStamped, diagnostics, header, odometry, planar_pose
 from conftest import ROS2RUN
-
-
-def _hdr(t, frame):
-    return Header(stamp=Time(sec=int(t), nanosec=int(round((t % 1) * 1e9))), frame_id=frame)
-
-
-def _odom(t, x, y, yaw, vx, vy, wz):
-    q = Quat(x=0.0, y=0.0, z=math.sin(yaw / 2), w=math.cos(yaw / 2))
-    return Odometry(header=_hdr(t, "world"), child_frame_id="base_link",
-                    pose=PoseCov(pose=Pose(position=Point(x=x, y=y, z=0.3), orientation=q),
-                                 covariance=np.zeros(36)),
-                    twist=TwistCov(twist=Twist(linear=Vec3(x=vx, y=vy, z=0.0),
-                                               angular=Vec3(x=0.0, y=0.0, z=wz)),
-                                   covariance=np.zeros(36)))
-
-
-def _diag(name, **values):
-    return DiagArray(header=_hdr(0, ""), status=[DiagStatus(
-        level=0, name=name, message="", hardware_id="agile_nav",
-        values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])])
 
 
 def write_mission_bag(path, with_gt=True, fall=False, planner_ellipse=None, legged=False):
@@ -56,8 +23,7 @@ def write_mission_bag(path, with_gt=True, fall=False, planner_ellipse=None, legg
     if legged:
         w.add_topic("/odometry/legged", "nav_msgs/msg/Odometry")
     ser = TYPESTORE.serialize_cdr
-    goal = PoseStamped(header=_hdr(1.0, "map"),
-                       pose=Pose(position=Point(x=9.0, y=0.0, z=0.0), orientation=Quat(x=0., y=0., z=0., w=1.)))
+    goal = PoseStamped(header=header(1.0, "map"), pose=planar_pose(9.0, 0.0, 0.0, z=0.0))
     w.write("/goal_pose", int(1e9), ser(goal, "geometry_msgs/msg/PoseStamped"))
     dt = 0.01
     yaw = 0.0
@@ -68,26 +34,25 @@ def write_mission_bag(path, with_gt=True, fall=False, planner_ellipse=None, legg
         wz = 0.5 if 3.0 <= t < 4.0 else (-0.5 if 4.0 <= t < 5.0 else 0.0)
         if with_gt:
             w.write("/ground_truth/odom", int(round(t * 1e9)),
-                    ser(_odom(t, x, 0.0, yaw, 1.0 if moving else 0.0, 0.0, wz), "nav_msgs/msg/Odometry"))
+                    ser(odometry(t, x, 0.0, yaw, 1.0 if moving else 0.0, 0.0, wz), "nav_msgs/msg/Odometry"))
         if legged and i % 2 == 0:  # the estimate: 2 % drift forward, +0.02 m/s, 0.5 cm high, 0.5 deg roll
-            est = _odom(t, 1.0 + 1.02 * (x - 1.0), 0.0, yaw, (1.0 if moving else 0.0) + 0.02, 0.0, wz)
+            est = odometry(t, 1.0 + 1.02 * (x - 1.0), 0.0, yaw, (1.0 if moving else 0.0) + 0.02, 0.0, wz)
             est.pose.pose.position.z += 0.005
             h = math.radians(0.5) / 2
             q = est.pose.pose.orientation  # roll 0.5 deg on top of the yaw: q_yaw * q_roll
-            est.pose.pose.orientation = Quat(x=q.w * math.sin(h), y=q.z * math.sin(h), z=q.z * math.cos(h),
-                                             w=q.w * math.cos(h))
+            q.x, q.y, q.z, q.w = q.w * math.sin(h), q.z * math.sin(h), q.z * math.cos(h), q.w * math.cos(h)
             w.write("/odometry/legged", int(round(t * 1e9)), ser(est, "nav_msgs/msg/Odometry"))
         yaw += wz * dt
         if i % 100 == 0:
             w.write("/diagnostics", int(round(t * 1e9)),
-                    ser(_diag("sim", fallen=str(fall and t > 6).lower(), collisions=0,
+                    ser(diagnostics(0.0, "sim", fallen=str(fall and t > 6).lower(), collisions=0,
                               real_time_factor=1.0), "diagnostic_msgs/msg/DiagnosticArray"))
             w.write("/diagnostics", int(round(t * 1e9)),
-                    ser(_diag("controller", mpc_p50_ms=3.5, wbc_p50_ms=0.6),
+                    ser(diagnostics(0.0, "controller", mpc_p50_ms=3.5, wbc_p50_ms=0.6),
                         "diagnostic_msgs/msg/DiagnosticArray"))
             if planner_ellipse is not None:
                 w.write("/diagnostics", int(round(t * 1e9)),
-                        ser(_diag("planner", state="following", ellipse_v_mx=planner_ellipse[0],
+                        ser(diagnostics(0.0, "planner", state="following", ellipse_v_mx=planner_ellipse[0],
                                   ellipse_v_my=planner_ellipse[1]), "diagnostic_msgs/msg/DiagnosticArray"))
     w.close()
 
