@@ -10,7 +10,8 @@ rest (from the joint velocities and the gyro) and the foot height on the ground.
 is trusted comes from the gait's contact phase: its slip noise and its velocity and height noise grow
 smoothly near touchdown and lift-off (`trust_window`). A scheduled stance foot is dropped for an update
 (no velocity or height row, swing process noise) when its kinematic height is far above the ground
-(`height_gate`) or its base-velocity measurement fails a chi-square gate (`velocity_gate`, a slip); with
+(`height_gate`) or its base-velocity measurement fails a chi-square gate (`velocity_gate`, a slip; on the
+full-trust noise, `gate_max_inflation`, so a foot near touchdown is not waved through); with
 no stance foot left the filter coasts on the IMU (`gate_resync`). The foot contact sensor is not used.
 
 IMU timing: given the sample's stamp (`imu_time`, older than the joint state's t: the node's /imu
@@ -82,6 +83,14 @@ class EstimatorSettings:
     accel_extrapolation: float = param(0.0, "with `imu_time`: the same for the specific force (0: held; 1: linear; "
                                        "no gain in velocity in a 1.2 m/s harness run: 0.030 with or without it, "
                                        "so off)", ge=0, le=1)
+    gate_max_inflation: float = param(1.0, "the velocity gate's measurement noise takes the trust inflation up to "
+                                      "this multiplier (1: the full-trust noise, whatever the trust; 1 + "
+                                      "trust_inflation: all of it). Trust weighs a foot's rows; the gate asks whether "
+                                      "the foot is at rest at all, and an untrusted foot is not more likely to be: a "
+                                      "gate widened by the touchdown inflation passed feet scheduled down while still "
+                                      "swinging or touching down sliding at 1 m/s (clutter mission, flying trot, "
+                                      "64.76-64.81 s: chi-square 23-113 against the prediction, 0.0-0.6 inflated), and "
+                                      "their rows pulled the estimate from 1.5 to 0.5 m/s in 50 ms", ge=1)
     height_gate: float = param(10.8, "chi-square gate (1 dof; 10.8 = 99.9 %) of a stance foot's kinematic height "
                                "above the ground (base height + foot - base): a foot that far above it is in the air "
                                "(a late touchdown, a bounce) and is taken as swinging for that update; a foot below "
@@ -344,10 +353,11 @@ class LegImuEstimator:
                 contact &= ~in_air
         if s.velocity_gate > 0 and contact.any():
             P_vv = self.P[3:6, 3:6]
+            gate_inflation = np.minimum(inflation, s.gate_max_inflation)
             ok = contact.copy()
             for i in np.flatnonzero(contact):
                 nu = base_vel[i] - self.x[3:6]
-                S = P_vv + np.eye(3) * (s.foot_velocity_noise * inflation[i]) ** 2
+                S = P_vv + np.eye(3) * (s.foot_velocity_noise * gate_inflation[i]) ** 2
                 ok[i] = float(nu @ np.linalg.solve(S, nu)) <= s.velocity_gate
             self.gated += int(np.count_nonzero(contact & ~ok))
             # all failing at once is a gait switch or a flight phase (feet held down while still swinging,

@@ -24,10 +24,13 @@ Real-time iteration (multiple shooting, condensed; Gauss-Newton SQP plus h_s's c
 shifts the previous plan (forces, states, h_s multipliers) to now, linearises every step about it from
 the measured state (casadi, compiled C), condenses that into one dense QP in the stance forces
 (proxsuite) and takes the full step: one SQP iteration per control cycle; repeated on one problem the
-iterates reach the optimum ipopt finds. The linearisation is casadi C code compiled by the system
-compiler once and cached on disk (`NmpcSettings.compile`, `cache_dir`), keyed by a hash of the source:
-built at first use (or by `python -m agile_nav.control.nmpc`, which scripts/setup.sh runs); casadi's JIT
-runs as fast but compiles again in every process (6 s here), the interpreter is 3.4x slower (0.83 ms).
+iterates reach the optimum ipopt finds. The shifted plan's yaw is put on the measured yaw's branch (it
+wraps at +-pi), and a plan that ran away (`guess_max_tilt`, `guess_max_rate_error`) or preceded a failed
+QP is not linearised about again: the next solve starts from the reference, as the first one does.
+The linearisation is casadi C code compiled by the system compiler once and cached on disk
+(`NmpcSettings.compile`, `cache_dir`), keyed by a hash of the source: built at first use (or by
+`python -m agile_nav.control.nmpc`, which scripts/setup.sh runs); casadi's JIT runs as fast but compiles
+again in every process (6 s here), the interpreter is 3.4x slower (0.83 ms).
 """
 from __future__ import annotations
 
@@ -74,6 +77,14 @@ class NmpcSettings:
                                  "the solve)", ge=0)
     safety_screen: float = param(0.3, "h_s rows enter the QP at steps where the linearisation's or the reference's "
                                  "h_s > -safety_screen * threshold (the others are checked after the solve)", ge=0)
+    guess_max_tilt: float = param(0.6, "the previous plan is not linearised about again (the solve starts from the "
+                                  "reference, as the first one does) when it tilts beyond this roll or pitch [rad] "
+                                  "at any step: it ran away (walking at 1.15 m/s, turning at 1.75 rad/s, the plans "
+                                  "kept within 0.12 rad; the one after a bad linearisation tilted 3.5, and linearised "
+                                  "about it the iterates diverged and the robot fell)", gt=0)
+    guess_max_rate_error: float = param(5.0, "... or when its angular velocity departs from the reference's by more "
+                                        "than this [rad/s] at any step (in that turn within 1.3; 26 in the plan that "
+                                        "ran away)", gt=0)
 
 
 # ---------------------------------------------------------------------------------------------- model
@@ -297,6 +308,7 @@ class Nmpc:
         self.prev_lambda = np.zeros(settings.horizon)  # the last plan's h_s multipliers, steps 1..N
         self.last_h = np.zeros(settings.horizon)      # h_s of the last plan (first order), steps 1..N
         self.qp_kind = ""                             # the last QP: plain, hard (h_s rows) or soft (slacks)
+        self.guess_resets = 0                         # solves whose previous plan was dropped for the reference
 
     # ---- the model, for checks ----------------------------------------------------------------------
     def rollout(self, x0, forces, feet) -> np.ndarray:
@@ -326,10 +338,16 @@ class Nmpc:
         feet = np.asarray(feet[:N], dtype=float)
         use_safety = h is not None and h.constrains_mpc
         c = np.array([h.l1, h.ltheta, h.threshold]) if use_safety else np.zeros(3)
-        forces, Xbar, lam = self._guess(t, x_ref, contacts)
+        forces, Xbar, lam, shifted = self._guess(t, x0, x_ref, contacts)
+        if shifted and not self._plausible(Xbar, x_ref):
+            self.guess_resets += 1
+            forces, Xbar, lam, _ = self._cold_guess(x_ref, contacts)
         ok, status, active, h_lin = True, "PROXQP_SOLVED", False, np.zeros(N)
         for _ in range(self.ns.iterations):
             X, J, hs, Jh, Lh = self._eval(x0, Xbar, forces, feet, c)
+            if not (np.all(np.isfinite(X)) and np.all(np.isfinite(J))):
+                ok, status = False, "NONFINITE_LINEARISATION"
+                break
             step = self._sqp_step(X.ravel(), J, hs.ravel(), Jh, Lh, lam, forces, x0, x_ref, contacts,
                                   leg_jacobians, c)
             if step is None:
@@ -340,32 +358,54 @@ class Nmpc:
             result = MpcResult(forces, np.vstack([x0, Xbar]), True, status, 0.0, active)
             self.prev, self.prev_time, self.last_h, self.prev_lambda = result, t, h_lin, lam
         else:
+            # the next solve starts afresh: shifting this plan on (its states stale, or the cause of the
+            # failure) kept the QP failing for 13 solves in a row, and the robot fell
+            self.prev = None
             result = MpcResult(forces, np.tile(x0, (N + 1, 1)), False, status, 0.0, False)
         result.solve_ms = (time.perf_counter() - t_start) * 1e3
         return result
 
-    def _guess(self, t, x_ref, contacts):
+    def _guess(self, t, x0, x_ref, contacts):
         """Linearisation point: the previous plan shifted to now (forces and h_s multipliers at each
-        step's midpoint, states interpolated), else the reference; swing feet carry nothing, and feet
-        without a force there (new stance, first solve) the weight shared over the stance feet."""
+        step's midpoint, states interpolated, its yaw on the measured yaw's branch), else the reference;
+        swing feet carry nothing, and feet without a force there (new stance, first solve) the weight
+        shared over the stance feet; and whether it is the previous plan."""
         N, dt = self.s.horizon, self.s.dt
-        forces = np.zeros((N, 4, 3))
-        Xbar = np.array(x_ref[:N], dtype=float)
-        lam = np.zeros(N)
-        if self.prev is not None and t - self.prev_time < N * dt:
-            shift = (t - self.prev_time) / dt
-            idx = np.clip(np.floor(shift + np.arange(N) + 0.5).astype(int), 0, N - 1)
-            forces, lam = self.prev.forces[idx], self.prev_lambda[idx]
-            pos = np.clip(shift + np.arange(1, N + 1), 0.0, N)
-            j = np.minimum(pos.astype(int), N - 1)
-            frac = (pos - j)[:, None]
-            Xbar = (1.0 - frac) * self.prev.states[j] + frac * self.prev.states[j + 1]
+        if self.prev is None or t - self.prev_time >= N * dt:
+            return self._cold_guess(x_ref, contacts)
+        shift = (t - self.prev_time) / dt
+        idx = np.clip(np.floor(shift + np.arange(N) + 0.5).astype(int), 0, N - 1)
+        forces, lam = self.prev.forces[idx], self.prev_lambda[idx]
+        pos = np.clip(shift + np.arange(1, N + 1), 0.0, N)
+        j = np.minimum(pos.astype(int), N - 1)
+        frac = (pos - j)[:, None]
+        Xbar = (1.0 - frac) * self.prev.states[j] + frac * self.prev.states[j + 1]
+        # the measured yaw wraps at +-pi, the plan's does not: 2 pi apart, the linearisation about it took
+        # a 2 pi yaw error to first order (283 rad/s off in the predicted angular velocity) and the robot fell
+        Xbar[:, 2] += 2.0 * np.pi * np.round((x0[2] - Xbar[0, 2]) / (2.0 * np.pi))
+        return self._with_stance(forces, contacts), Xbar, lam, True
+
+    def _plausible(self, Xbar, x_ref) -> bool:
+        """The carried-over plan's states are fit to linearise about: finite, tilted within guess_max_tilt,
+        angular velocity within guess_max_rate_error of the reference's. Linearised about a plan that ran
+        away, the next plan ran further (pitch 3.5 rad, then 2.5e4 rad and numpy overflows)."""
+        N = self.s.horizon
+        return bool(np.all(np.isfinite(Xbar))
+                    and np.abs(Xbar[:, 0:2]).max() <= self.ns.guess_max_tilt
+                    and np.abs(Xbar[:, 6:9] - x_ref[:N, 6:9]).max() <= self.ns.guess_max_rate_error)
+
+    def _cold_guess(self, x_ref, contacts):
+        """Linearisation point without a previous plan: the reference, the weight on the stance feet."""
+        N = self.s.horizon
+        return self._with_stance(np.zeros((N, 4, 3)), contacts), np.array(x_ref[:N], dtype=float), np.zeros(N), False
+
+    def _with_stance(self, forces, contacts):
         forces = np.where(contacts[:, :, None], forces, 0.0)
         empty = contacts & (forces[:, :, 2] <= 0.0)
         share = self.m * G / np.maximum(contacts.sum(axis=1), 1)
         forces[empty] = 0.0
         forces[..., 2] += np.where(empty, share[:, None], 0.0)
-        return forces, Xbar, lam
+        return forces
 
     def _sqp_step(self, X, J, hs, Jh, Lh, lam, forces, x0, x_ref, contacts, leg_jacobians, c):
         """One SQP step: the QP in the absolute stance forces (scaled) about the linearisation (X, J, hs,

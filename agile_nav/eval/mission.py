@@ -37,6 +37,7 @@ class Status:
     pose: tuple | None = None
     planner_state: str = "-"
     planner_reason: str = ""
+    planner_goal: str = ""  # the goal the planner holds; "-" once it gave it up
     fallen: bool = False
     collisions: int = 0
     seen: dict = field(default_factory=dict)  # node -> level of its latest diagnostic
@@ -314,6 +315,7 @@ class Mission:
                 st.sim_time, st.pose, st.seen = d["sim_time"], d["pose"], d["seen"]
                 st.rtf = d["rtf"] if d["rtf"] is not None else float("nan")
                 st.planner_state, st.planner_reason = d["planner_state"], d["planner_reason"]
+                st.planner_goal = d.get("planner_goal", "")
                 st.fallen, st.collisions = d["fallen"], d["collisions"]
 
     def spin(self, seconds: float):
@@ -407,8 +409,11 @@ class Mission:
                 outcome = ("goal reached", True)
                 break
             if st.planner_state == "failed":
+                # failed with the goal still held is the planner retrying (replanner_retry_time); its own
+                # give-up ends the mission, or --fail-grace when given
                 failed_since = failed_since or st.sim_time
-                if st.sim_time - failed_since > a.fail_grace:
+                gave_up = st.planner_goal == "-"
+                if gave_up or (a.fail_grace is not None and st.sim_time - failed_since > a.fail_grace):
                     outcome = (f"planner failed: {st.planner_reason}", False)
                     break
             else:
@@ -450,8 +455,9 @@ def parse_args(argv):
     p.add_argument("--timeout", type=float, default=120.0, help="sim seconds from the goal (default 120)")
     p.add_argument("--wall-timeout", type=float, default=3600.0, help="wall-clock seconds (default 3600)")
     p.add_argument("--ready-timeout", type=float, default=90.0, help="wall seconds for nodes to come up")
-    p.add_argument("--fail-grace", type=float, default=3.0,
-                   help="sim seconds the planner may stay failed before the mission stops")
+    p.add_argument("--fail-grace", type=float, default=None,
+                   help="sim seconds the planner may stay failed (retrying) before the mission stops (default: "
+                        "until the planner gives the goal up itself, after its replanner_retry_time)")
     p.add_argument("--out", help="output directory (default runs/<world>_<time>)")
     p.add_argument("--planner-param", nargs="*", default=[], metavar="NAME:=VALUE",
                    help="extra planner parameters, e.g. search_v_ref:=1.5")

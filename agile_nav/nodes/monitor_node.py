@@ -4,7 +4,7 @@ as one JSON line on stdout every `period` seconds of wall time.
     ros2 run agile_nav monitor [--period 0.1]
 
 Each line: `sim_time` (/clock), `rtf` (sim's real-time factor), `pose` ([x, y, yaw] of
-/ground_truth/odom, or null), `planner_state` and `planner_reason`, `fallen` and `collisions` (sim),
+/ground_truth/odom, or null), `planner_state`, `planner_reason` and `planner_goal`, `fallen` and `collisions` (sim),
 and `seen` (node name -> level of its latest /diagnostics status; 3 = STALE, still starting).
 `agile_nav.eval.mission` reads these lines; it imports no rclpy itself.
 The 500 Hz topics arrive raw and only the newest message is decoded, once per line.
@@ -41,7 +41,7 @@ class MonitorNode:
     def __init__(self, node):
         self.node = node
         self.status = {"sim_time": 0.0, "rtf": None, "pose": None, "planner_state": "-",
-                       "planner_reason": "", "fallen": False, "collisions": 0, "seen": {}}
+                       "planner_reason": "", "planner_goal": "", "fallen": False, "collisions": 0, "seen": {}}
         self._latest: dict[str, bytes] = {}
         self._decoders = {"/clock": (Clock, self._on_clock), "/ground_truth/odom": (Odometry, self._on_odom)}
         node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, 50)
@@ -61,6 +61,7 @@ class MonitorNode:
             elif name == "planner":
                 st["planner_state"] = vals.get("state", st["planner_state"])
                 st["planner_reason"] = vals.get("reason", s.message)
+                st["planner_goal"] = vals.get("goal", st["planner_goal"])  # "-": it holds none (gave it up)
 
     def _on_clock(self, msg) -> None:
         self.status["sim_time"] = stamp_to_sec(msg.clock)

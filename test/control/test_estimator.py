@@ -213,6 +213,37 @@ def test_a_slipping_stance_foot_is_gated_out(model):
     assert np.linalg.norm(free.lin_vel) > 0.1
 
 
+def test_feet_touching_down_sliding_do_not_pull_the_estimate_through_the_touchdown_trust_ramp(model):
+    """The clutter mission's fall (flying trot): a diagonal pair comes into scheduled stance, the only stance
+    feet, while their legs still sweep at ~1 m/s for 0.06 s (a foot still swinging, or sliding on touchdown),
+    and the IMU says the body keeps its speed (here: at rest). Their trust is still ramping up, and a gate
+    widened by the touchdown inflation passed them all the way up, dragging the estimate; gated on the
+    full-trust noise they are out (every sweeping update) and the filter coasts on the IMU until they rest."""
+    flight_trot = np.array([False, True, True, False])
+    settings = EstimatorSettings()
+
+    def worst_speed(gate_max_inflation):
+        est = LegImuEstimator(EstimatorSettings(gate_max_inflation=gate_max_inflation), model)
+        dq = np.zeros(12)
+        worst = 0.0
+        for k in range(300):
+            t = k * DT
+            if k < 250:
+                phase = ContactPhase.standing()
+            else:  # 0.1 s after touchdown: trust rises from 0 to 1 over the 0.05 s trust window and stays there
+                since = (k - 250) * DT
+                phase = ContactPhase(flight_trot, np.where(flight_trot, since, 0.0), np.where(flight_trot, 0.1, 0.0))
+                # FR and RL thighs and calves sweeping (~1 m/s at each foot) for 0.06 s, then at rest
+                dq[3:9] = [0.0, 6.0, -6.0] * 2 if k < 280 else 0.0
+            e = est.update(t, LEVEL, np.zeros(3), AT_REST, robot.STANDING_Q, dq, phase)
+            worst = max(worst, float(np.linalg.norm(e.lin_vel)))
+        return worst, est
+    strict, est = worst_speed(settings.gate_max_inflation)
+    lenient, _ = worst_speed(1.0 + settings.trust_inflation)  # the whole inflation: the gate before the fix
+    assert strict < 0.02 and est.gated == 2 * 30
+    assert lenient > 0.2
+
+
 def test_a_stance_foot_still_in_the_air_does_not_pull_the_base_height_down(model):
     """FL is in scheduled stance but its leg holds it 8 cm above the ground (a late touchdown after a stumble,
     as in the doorway fall of issue #16): the height gate takes it as swinging; without it, the foot's

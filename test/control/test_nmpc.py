@@ -259,6 +259,75 @@ def test_warm_started_rti_converges_to_the_full_sqp_solution(rm, standing):
     assert err[0] > 0.1                           # the first step from the reference is not the answer
     assert err[5] < 1e-2 and err[-1] < 1e-4       # a few cycles are
 
+def _turning(kin, x_com, yaw, N, speed=1.0, wz=1.75, dt=MpcSettings().dt):
+    """A state turning at wz while walking forward at speed, heading yaw, and its reference (N steps on)."""
+    x = np.concatenate([[0.0, 0.0, yaw], x_com, [0.0, 0.0, wz], speed * np.array([np.cos(yaw), np.sin(yaw), 0.0])])
+    yaws = yaw + wz * dt * np.arange(1, N + 1)
+    x_ref = np.tile(x, (N, 1))
+    x_ref[:, 2] = yaws
+    x_ref[:, 9], x_ref[:, 10] = speed * np.cos(yaws), speed * np.sin(yaws)
+    x_ref[:, 3:5] = x_com[:2] + np.cumsum(x_ref[:, 9:11] * dt, axis=0)
+    return x, x_ref
+
+
+def test_a_yaw_wrap_between_solves_changes_nothing(rm, standing):
+    """The measured yaw wraps at +-pi, the plan carried over from the last solve does not: the solve just
+    after the wrap gets the plan of the same state 2 pi on (linearised about a plan 2 pi off, the
+    1.15 m/s, 1.75 rad/s turn predicted 283 rad/s off its own rollout, and the robot fell)."""
+    kin, x_stand, legs = standing
+    N, period = 13, 0.01
+    contacts = _trot(N)
+    yaw0 = np.pi - 0.01                                    # a period at 1.75 rad/s later it is past pi
+    c, s = np.cos(yaw0), np.sin(yaw0)
+    arms = np.tile((kin.feet - kin.com) @ np.array([[c, s, 0], [-s, c, 0], [0, 0, 1]]), (N, 1, 1))
+    x_a, ref_a = _turning(kin, x_stand[3:6], yaw0, N)
+    x_b, ref_b = _turning(kin, x_stand[3:6] + x_a[9:12] * period, yaw0 + 1.75 * period, N)
+    assert x_b[2] > np.pi
+    x_wrapped, ref_wrapped = x_b.copy(), ref_b.copy()
+    x_wrapped[2] -= 2 * np.pi                              # as the measured yaw comes: in (-pi, pi]
+    ref_wrapped[:, 2] -= 2 * np.pi                         # the reference is unwrapped near it
+    plans = []
+    for x_now, ref_now in ((x_b, ref_b), (x_wrapped, ref_wrapped)):
+        mpc = _nmpc(rm, horizon=N)
+        for _ in range(3):                                 # a settled plan up to the wrap
+            mpc.solve(0.0, x_a, ref_a, contacts, arms, legs)
+        plans.append(mpc.solve(period, x_now, ref_now, contacts, arms, legs))
+    straight, wrapped = plans
+    assert straight.ok and wrapped.ok
+    np.testing.assert_allclose(wrapped.forces, straight.forces, atol=1e-3)
+    shift = np.zeros(12)
+    shift[2] = 2 * np.pi
+    np.testing.assert_allclose(wrapped.states + shift, straight.states, atol=1e-6)
+
+
+def test_a_diverged_or_failed_plan_is_not_linearised_about_again(rm, standing, monkeypatch):
+    """A carried-over plan that ran away (tilted over) is not linearised about again but dropped for the
+    reference, as at the first solve, and so is the plan before a failed QP: the solve is then the first
+    solve's, with no numpy overflow."""
+    kin, x0, legs = standing
+    N = 13
+    contacts = _trot(N)
+    x_ref, arms = _problem(kin, x0, N, v_ref=(1.0, 0.0), wz_ref=1.0)
+    first = _nmpc(rm, horizon=N).solve(0.01, x0, x_ref, contacts, arms, legs)
+    mpc = _nmpc(rm, horizon=N)
+    mpc.solve(0.0, x0, x_ref, contacts, arms, legs)
+    mpc.prev.states[2:, 1] = 3.0                            # pitched over, as the plan after a wrap came out
+    with np.errstate(all="raise"):
+        res = mpc.solve(0.01, x0, x_ref, contacts, arms, legs)
+    assert res.ok
+    np.testing.assert_allclose(res.forces, first.forces, atol=1e-9)
+    assert mpc.guess_resets == 1
+    kept = mpc.solve(0.02, x0, x_ref, contacts, arms, legs)  # a plan that holds is carried over
+    assert mpc.guess_resets == 1
+    assert np.abs(kept.forces - first.forces).max() > 1e-3
+    monkeypatch.setattr(mpc, "_qp", lambda *a: (None, None))
+    assert not mpc.solve(0.03, x0, x_ref, contacts, arms, legs).ok
+    monkeypatch.undo()
+    again = mpc.solve(0.04, x0, x_ref, contacts, arms, legs)
+    np.testing.assert_allclose(again.forces, _nmpc(rm, horizon=N).solve(0.04, x0, x_ref, contacts, arms, legs).forces,
+                               atol=1e-9)
+
+
 # ------------------------------------------------------------------------------------------- plumbing
 def test_compiled_code_is_built_once_and_cached(tmp_path, monkeypatch):
     x = ca.SX.sym("x", 2)
