@@ -18,10 +18,9 @@ def test_a_pose_jump_mid_mission_is_survived_and_the_jumped_goal_reached(tmp_pat
     out = tmp_path / "jump"
     rc = pose_faults.main(["--jump", "1.0", "0.0", "0.3", "--jump-near", "3.2", "--world", "doorway", "--overlay",
                            "none", "--planner-param", "search_v_ref:=0.8", "search_w_ref:=1.2", "--timeout", "40",
-                           # the planner's own patience (replanner_retry_time 10 s), not the harness's 3 s: in one
-                           # CI run the robot braked 1 cm inside the door frame's margin (start_in_collision) and
-                           # the planner's retry planned it out 3.1 s later, after the harness had given up
-                           "--fail-grace", "10", "--wall-timeout", "600", "--out", str(out)])
+                           # (a planner failure ends the mission only once the planner gives the goal up: in one CI
+                           # run its retry planned the robot out of a start_in_collision 3.1 s after braking)
+                           "--wall-timeout", "600", "--out", str(out)])
     f = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert f["odom_after"] is not None, f  # the jump was made
     moved = [a - b for a, b in zip(f["odom_after"], f["odom_before"])]
